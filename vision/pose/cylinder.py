@@ -14,7 +14,9 @@ inversion, as for gates):
   covariance says so.
 
 Covariance: ``σ² (JᵀJ)⁻¹`` with ``J`` the Jacobian of the pixel residuals w.r.t. the parameters;
-the 3×3 block of the base centre is returned.
+the 3×3 block of the base centre is returned. Without attitude the tilt is integrated out instead
+of linearised (see :func:`_tilt_marginal_covariance`): far away the distance depends on it too
+nonlinearly for ``σ² (JᵀJ)⁻¹`` to hold.
 
 Convention: camera frame C is OpenCV's (x right, y down, z forward); ``p_C_base`` is the centre of
 the base (the bottom keypoint, object frame origin of :mod:`agilesight.objects`) in the camera
@@ -26,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 from scipy.linalg.lapack import dposv
@@ -286,6 +289,125 @@ def _collinear_solve(
     return np.array(base), np.array(axis), M[:5, :5].copy(), np.array(E).T, res, cost, it
 
 
+_TILT_NODES = 8
+
+
+@cache
+def _hermite_nodes(k: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Gauss–Hermite nodes and weights (summing to 1) for a standard normal variable."""
+    x, w = np.polynomial.hermite_e.hermegauss(k)
+    return tuple(x.tolist()), tuple((w / w.sum()).tolist())
+
+
+def _tilt_marginal_covariance(
+    base: np.ndarray, axis: np.ndarray, C5: np.ndarray, E: np.ndarray, length: float
+) -> np.ndarray:
+    """Covariance (3×3) of the base centre of a collinear (attitude-free) solution, with the tilt
+    of the pole towards the camera marginalised instead of linearised.
+
+    Why: the image fixes the bearings of top and bottom well, but the tilt only through the
+    midpoint's position along the pole's image, ``f = λ_t/(λ_t + λ_b)`` (λ: distances of top and
+    bottom). Far away ``f`` is barely off ½ and its noise is as large as the whole range of
+    plausible tilts, while the distance ``λ_b = L/|ρ r_t − r_b|`` (``ρ = f/(1−f)``) is a strongly
+    curved function of it: flat at a side-on pole, steep at a tilted one. ``σ²(JᵀJ)⁻¹`` at the
+    estimate then misstates the spread of the distance (NEES/dim 1.5–1.9 at 4–8 m, 0.5 px).
+
+    How: the pixel noise is Gaussian, and so is the posterior in the near-linear measurement
+    coordinates ``(r_t, r_b, f)`` (checked: mean Mahalanobis distance of the truth 1.00 per
+    dimension). Its conditional mean given ``f`` is a line in those coordinates; along it the base
+    is evaluated exactly at Gauss–Hermite nodes of ``f`` and the second moment about the estimate
+    is summed (law of total covariance). Given ``f`` (the tilt), what is left is the bearing and
+    image-length noise, whose effect on the base scales with its distance: the conditional
+    covariance at the estimate, scaled by ``|b_k|²/|b̂|²`` per node.
+
+    Prior: the nodes are weighted by a uniform prior on the pole's direction (uniform on the
+    sphere, hence uniform in the in-plane tilt angle φ given the plane through the camera that
+    holds the pole): weight ∝ ``dφ/df = |(I − a aᵀ) r_t| / (|ρ r_t − r_b| (1 − f)²)``. A prior
+    flat in ``f`` instead would put as much weight on poles lying almost along the line of sight
+    as on upright ones; near the camera (σ_f small) the two agree.
+
+    The estimate itself is not changed: this is its mean squared error about it. Falls back to
+    the linearised block when the quadrature has no valid node.
+    """
+    # Plain floats: numpy's per-call overhead dominates at 3-vectors and 8 nodes.
+    lin = 0.5 * (C5[:3, :3] + C5[:3, :3].T)
+    b0, b1, b2 = base.tolist()
+    a0, a1, a2 = axis.tolist()
+    (e00, e01), (e10, e11), (e20, e21) = E.tolist()
+    t0, t1, t2 = b0 + length * a0, b1 + length * a1, b2 + length * a2
+    lb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    lt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    rb = (b0 / lb, b1 / lb, b2 / lb)
+    rt = (t0 / lt, t1 / lt, t2 / lt)
+    rho = lt / lb
+    f0 = rho / (1.0 + rho)
+    # Gradient of f w.r.t. the 5 parameters (δbase, δaxis in the tangent basis E).
+    c = 1.0 / ((1.0 + rho) * (1.0 + rho))
+    q = lt / (lb * lb)
+    tf = [
+        c * (rt[0] / lb - q * rb[0]),
+        c * (rt[1] / lb - q * rb[1]),
+        c * (rt[2] / lb - q * rb[2]),
+        c * (length / lb) * (rt[0] * e00 + rt[1] * e10 + rt[2] * e20),
+        c * (length / lb) * (rt[0] * e01 + rt[1] * e11 + rt[2] * e21),
+    ]
+    u5 = [sum([ci * ti for ci, ti in zip(row, tf, strict=True)]) for row in C5.tolist()]  # Cov(θ, f)
+    sf2 = sum([ui * ti for ui, ti in zip(u5, tf, strict=True)])
+    if not (sf2 > 0.0 and math.isfinite(sf2)):
+        return lin
+    # Regression of the rays on f, d(r_t)/df and d(r_b)/df, along the conditional mean.
+    ux, uy, uz = u5[0], u5[1], u5[2]
+    gx = (ux + length * (e00 * u5[3] + e01 * u5[4])) / (lt * sf2)
+    gy = (uy + length * (e10 * u5[3] + e11 * u5[4])) / (lt * sf2)
+    gz = (uz + length * (e20 * u5[3] + e21 * u5[4])) / (lt * sf2)
+    k = gx * rt[0] + gy * rt[1] + gz * rt[2]
+    gt = (gx - k * rt[0], gy - k * rt[1], gz - k * rt[2])
+    k = (ux * rb[0] + uy * rb[1] + uz * rb[2]) / (lb * sf2)
+    gb = (ux / (lb * sf2) - k * rb[0], uy / (lb * sf2) - k * rb[1], uz / (lb * sf2) - k * rb[2])
+    sf = math.sqrt(sf2)
+    xs, ws = _hermite_nodes(_TILT_NODES)
+    tot = s2 = 0.0
+    m00 = m01 = m02 = m11 = m12 = m22 = 0.0
+    for x, w in zip(xs, ws, strict=True):
+        df = x * sf
+        fk = f0 + df
+        if not 0.0 < fk < 1.0:
+            continue
+        p0, p1, p2 = rt[0] + df * gt[0], rt[1] + df * gt[1], rt[2] + df * gt[2]
+        n = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+        p0, p1, p2 = p0 / n, p1 / n, p2 / n
+        h0, h1, h2 = rb[0] + df * gb[0], rb[1] + df * gb[1], rb[2] + df * gb[2]
+        n = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+        h0, h1, h2 = h0 / n, h1 / n, h2 / n
+        rk = fk / (1.0 - fk)
+        w0, w1, w2 = rk * p0 - h0, rk * p1 - h1, rk * p2 - h2
+        nw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        if not nw > 0.0:
+            continue
+        d0, d1, d2 = length * h0 / nw - b0, length * h1 / nw - b1, length * h2 / nw - b2
+        # |(I − a aᵀ) r_t| with a = w/|w|: the in-plane turn rate of the axis per unit ρ, times |w|.
+        k = (w0 * p0 + w1 * p1 + w2 * p2) / (nw * nw)
+        v0, v1, v2 = p0 - k * w0, p1 - k * w1, p2 - k * w2
+        wk = w * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) / (nw * (1.0 - fk) ** 2)
+        tot += wk
+        s2 += wk * (length / nw) ** 2  # |b_k|²
+        m00 += wk * d0 * d0
+        m01 += wk * d0 * d1
+        m02 += wk * d0 * d2
+        m11 += wk * d1 * d1
+        m12 += wk * d1 * d2
+        m22 += wk * d2 * d2
+    if not (tot > 0.0 and math.isfinite(tot + m00 + m11 + m22)):
+        return lin
+    scale = s2 / (tot * lb * lb)
+    vb = np.array(u5[:3])
+    cond = lin - np.outer(vb, vb) / sf2  # Cov(base | f) at the estimate
+    i = 1.0 / tot
+    M = np.array([[m00, m01, m02], [m01, m11, m12], [m02, m12, m22]])
+    C = M * i + scale * cond
+    return C if np.isfinite(C).all() else lin
+
+
 def solve_cylinder(
     keypoints_px: np.ndarray,
     camera: object,
@@ -382,7 +504,7 @@ def solve_cylinder(
         if C5 is None:
             return _fail("pole pose unobservable (singular Jacobian)", vis)
         C5 *= var
-        cov = 0.5 * (C5[:3, :3] + C5[:3, :3].T)
+        cov = _tilt_marginal_covariance(p_C, axis, C5, E, length)
         axis_cov = E @ C5[3:, 3:] @ E.T
         method, dof = "collinear", 5
     if not math.isfinite(cost) or not np.isfinite(cov).all():

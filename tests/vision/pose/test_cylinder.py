@@ -50,11 +50,13 @@ def test_two_keypoints_with_attitude(cam, rng):
 
 @pytest.mark.parametrize("attitude", [True, False])
 def test_covariance_is_consistent(cam, rng, attitude):
-    """Mean NEES of the base position within 20 % of 3 (0.5 px noise, 1–5 m)."""
+    """Mean NEES of the base position within 20 % of 3 (0.5 px noise; 1–5 m with attitude, 2–6 m
+    without: there the linearised σ²(JᵀJ)⁻¹ alone gives 1.15–1.65 × 3 over seeds, the tilt-marginal
+    covariance 0.94–1.12 × 3)."""
     nees = []
     sigma = 0.5
     for _ in range(400):
-        v = random_cylinder_view(rng, cam, distance=(1.0, 5.0) if attitude else (1.0, 2.5))
+        v = random_cylinder_view(rng, cam, distance=(1.0, 5.0) if attitude else (2.0, 6.0))
         r = solve_cylinder(
             v.keypoints_px + rng.normal(0, sigma, (3, 2)),
             cam,
@@ -66,10 +68,38 @@ def test_covariance_is_consistent(cam, rng, attitude):
             continue
         e = r.p_C_base - v.p_C_base
         nees.append(e @ np.linalg.solve(r.covariance, e))
-    assert len(nees) > 300
-    # Without attitude the problem is strongly nonlinear at range: use the median-based check there.
-    stat = np.mean(nees) if attitude else 3 * np.median(nees) / 2.366  # median of χ²(3) is 2.366
-    assert abs(stat / 3 - 1) < 0.2, stat
+    assert len(nees) > 390
+    assert abs(np.mean(nees) / 3 - 1) < 0.2, np.mean(nees)
+
+
+def test_collinear_covariance_tends_to_the_linear_propagation(cam, rng):
+    """At small noise the tilt-marginal covariance is σ² G Gᵀ, with G the numerical Jacobian of
+    the solver's base position w.r.t. the six keypoint coordinates."""
+    sigma, h = 0.01, 1e-2
+    for _ in range(5):
+        v = random_cylinder_view(rng, cam, distance=(2.0, 4.0))
+        kp = v.keypoints_px
+        G = np.zeros((3, 6))
+        for j in range(6):
+            d = np.zeros(6)
+            d[j] = h
+            plus = solve_cylinder(kp + d.reshape(3, 2), cam, sigma_px=1e-5)
+            minus = solve_cylinder(kp - d.reshape(3, 2), cam, sigma_px=1e-5)
+            G[:, j] = (plus.p_C_base - minus.p_C_base) / (2 * h)
+        r = solve_cylinder(kp, cam, sigma_px=sigma)
+        C_ref = sigma**2 * G @ G.T
+        np.testing.assert_allclose(r.covariance, C_ref, rtol=0.02, atol=1e-3 * np.abs(C_ref).max())
+
+
+def test_collinear_covariance_widens_along_the_line_of_sight_at_range(cam, rng):
+    """Far away the distance of a pole seen without attitude is uncertain mostly along the line of
+    sight (the tilt, hence the distance, is set by the midpoint's position alone)."""
+    v = random_cylinder_view(rng, cam, distance=(6.0, 7.0))
+    r = solve_cylinder(v.keypoints_px, cam, sigma_px=0.5)
+    w, V = np.linalg.eigh(r.covariance)
+    los = r.p_C_base / np.linalg.norm(r.p_C_base)
+    assert abs(V[:, -1] @ los) > 0.9
+    assert w[-1] > 25 * w[-2]
 
 
 def test_refinement_improves_on_linear_solution(cam, rng):
