@@ -85,6 +85,16 @@ def progress(
     return iter(tqdm(it, desc=desc, total=total, disable=disable, dynamic_ncols=True, leave=False))
 
 
+def progress_bar(total: int, desc: str, initial: int = 0, disable: bool | None = None) -> Any:
+    """A manually updated tqdm bar on stderr (``bar.update(n)``; hidden when stderr is not a
+    terminal, unless forced)."""
+    from tqdm import tqdm
+
+    if disable is None:
+        disable = not sys.stderr.isatty()
+    return tqdm(total=total, initial=initial, desc=desc, disable=disable, dynamic_ncols=True, leave=False)
+
+
 def require_file(path: str | Path, what: str = "file") -> Path:
     """Path of an existing file, or a one-line UsageError naming it."""
     p = Path(path)

@@ -1,4 +1,5 @@
-"""``agilesight fly``: closed-loop simulated flights, success rate and timing per case.
+"""``agilesight fly`` (closed-loop simulated flights, success rate and timing per case) and
+``agilesight policy train`` (the PPO planner).
 
 Only argparse and :mod:`agilesight.cliutil` are imported here; the simulator loads inside ``run``.
 """
@@ -7,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg
+from agilesight.cliutil import add_group, add_json_arg
 
 __all__ = ["register"]
 
@@ -28,7 +29,106 @@ the table prints the paper's Table I/II figures beside ours.
 """
 
 
+_TRAIN_EPILOG = """\
+examples:
+  # the paper's PPO (n_steps 2048, batch 256, entropy 0.01, gamma 0.99, clip 0.2, lr 1e-4), 8 envs
+  agilesight policy train --out runs/ppo --steps 3000000 --envs 8 --seed 0
+  # continue an interrupted or finished run up to 5 M steps in total
+  agilesight policy train --out runs/ppo --steps 5000000 --resume
+  # then fly it
+  agilesight fly --scenario all --planner policy:runs/ppo/policy.zip --episodes 15 --seed 100
+writes OUT/config.json, OUT/progress.csv + OUT/curves.png (mean reward and episode length),
+OUT/last.zip (full model, for --resume), OUT/checkpoints/, OUT/policy.zip (actor-critic without
+the optimizer: what --planner policy:PATH loads)
+"""
+
+
+def _register_policy(sub: argparse._SubParsersAction) -> None:
+    g = add_group(sub, "policy", "the DRL planner: train the PPO policy")
+    p = g.add_parser(
+        "train",
+        help="train the PPO planner on the batched flight environment (Stable-Baselines3)",
+        description="Train the AgilePilot PPO planner (actor-critic ReLU FC512-512-256-128, action "
+        "[vx, vy, vz, vmax]) on the batched flight environment: the paper's task randomisation mixed "
+        "with the case1..case5 scenes, the paper's reward (plus documented shaping), the drone model "
+        "agilesight fly uses. Paper parameters are the defaults.",
+        epilog=_TRAIN_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="run folder (created)")
+    p.add_argument("--steps", type=int, default=2_000_000, help="total environment steps (default 2e6)")
+    p.add_argument("--envs", type=int, default=8, help="parallel environments (default 8, as the paper)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.zip")
+    p.add_argument("--n-steps", type=int, default=2048, help="rollout steps per env per update (2048)")
+    p.add_argument("--batch", type=int, default=256, help="minibatch size (256)")
+    p.add_argument("--epochs", type=int, default=10, help="optimisation epochs per update (10)")
+    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (1e-4)")
+    p.add_argument("--ent", type=float, default=0.01, help="entropy coefficient (0.01)")
+    p.add_argument("--gamma", type=float, default=0.99, help="discount (0.99)")
+    p.add_argument("--clip", type=float, default=0.2, help="PPO clip range (0.2)")
+    p.add_argument(
+        "--mix",
+        default=None,
+        help="task mix 'KIND:W,...' of paper, case1..case5, real1..real3 "
+        "(default paper:0.4,case1:0.15,case2:0.1,case3:0.1,case4:0.1,case5:0.15)",
+    )
+    p.add_argument("--time-limit", type=float, default=12.0, help="training episode length in s (12)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
+    p.add_argument(
+        "--checkpoint-every", type=int, default=500_000, help="steps between checkpoints (default 5e5)"
+    )
+    add_json_arg(p)
+    p.set_defaults(func=run_train)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from agilesight.cliutil import emit_json
+    from agilesight.errors import UsageError
+    from agilesight.policy_runtime.env import EnvConfig
+    from agilesight.policy_runtime.tasks import parse_mix
+    from agilesight.policy_runtime.train import TrainOptions, train
+
+    if not args.time_limit > 0:
+        raise UsageError(f"--time-limit must be > 0, got {args.time_limit}")
+    if args.checkpoint_every < 1:
+        raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    opts = TrainOptions(
+        out=args.out,
+        steps=args.steps,
+        envs=args.envs,
+        seed=args.seed,
+        resume=args.resume,
+        n_steps=args.n_steps,
+        batch_size=args.batch,
+        n_epochs=args.epochs,
+        learning_rate=args.lr,
+        ent_coef=args.ent,
+        gamma=args.gamma,
+        clip_range=args.clip,
+        threads=args.threads,
+        checkpoint_every=args.checkpoint_every,
+        mix=parse_mix(args.mix) if args.mix else None,
+        env=EnvConfig(time_limit=args.time_limit),
+    )
+    r = train(opts)
+    res = {
+        "out": str(r.out),
+        "timesteps": r.timesteps,
+        "wall_s": round(r.wall_s, 1),
+        "steps_per_s": round(r.steps_per_s, 1),
+        "policy": str(r.policy_path),
+    }
+    if not emit_json(args, res):
+        print(
+            f"trained {r.timesteps:,} steps in {r.wall_s:.0f} s ({r.steps_per_s:.0f} steps/s); "
+            f"policy: {r.policy_path}"
+        )
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
+    _register_policy(sub)
     p = sub.add_parser(
         "fly",
         help="closed-loop simulated flights (APF or a trained policy): success rate, time, gate error",

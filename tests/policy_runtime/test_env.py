@@ -1,0 +1,74 @@
+"""The batched training environment against the runtime's exact episode code, side by side."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agilesight.policy_runtime.env import BatchFlightEnv, EnvConfig, FlightEnv, RewardConfig
+from agilesight.policy_runtime.observation import OBS_SIZE
+from agilesight.policy_runtime.tasks import sample_task
+
+KINDS = ("paper", "case1", "case2", "case3", "case4", "case5", "real2")
+
+
+def _steer(obs: np.ndarray, rng: np.random.Generator, noise: float) -> np.ndarray:
+    """A crude pilot: fly at the current target (obs 12:15), with noise so episodes differ."""
+    a = np.concatenate([obs[..., 12:15], np.ones(obs.shape[:-1] + (1,))], -1)
+    return a + rng.normal(0.0, noise, a.shape)
+
+
+def _tasks(kind: str, n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    return [sample_task(rng, {kind: 1.0}, time_limit=6.0) for _ in range(n)]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_batched_env_flies_exactly_as_sim_episode(kind: str) -> None:
+    tasks = _tasks(kind, 3, seed=7)
+    cfg = EnvConfig(time_limit=6.0)
+    outcomes = []
+    for i, task in enumerate(tasks):
+        env = FlightEnv(cfg, task_fn=lambda rng, t=task: t)
+        benv2 = BatchFlightEnv(num_envs=1, config=cfg, task_fn=lambda rng, t=task: t)
+        o_e, _ = env.reset()
+        o_b = benv2.reset()
+        assert o_e.shape == (OBS_SIZE,)
+        np.testing.assert_allclose(o_b[0], o_e, atol=2e-6)
+        rng_i = np.random.default_rng(100 + i)
+        for k in range(int(6.0 * cfg.rate_hz) + 2):
+            a = np.clip(_steer(o_e, rng_i, 0.3), -1, 1)
+            o_e, r_e, term, trunc, info_e = env.step(a)
+            o_b, r_b, d_b, info_b = benv2.step(a[None])
+            if d_b[0]:
+                o_b_cmp = info_b[0]["terminal_observation"]
+            else:
+                o_b_cmp = o_b[0]
+            np.testing.assert_allclose(o_b_cmp, o_e, atol=2e-5, err_msg=f"{kind} task {i} step {k}")
+            assert r_b[0] == pytest.approx(r_e, abs=1e-4), f"{kind} task {i} step {k}"
+            assert bool(d_b[0]) == (term or trunc), f"{kind} task {i} step {k}: {info_e} {info_b[0]}"
+            if d_b[0]:
+                o = info_e["outcome"]
+                want = (
+                    "collision"
+                    if o.startswith("collision")
+                    else ("timeout" if o.startswith("timeout") else o)
+                )
+                assert info_b[0]["outcome"] == want
+                assert info_b[0]["TimeLimit.truncated"] == trunc
+                outcomes.append(want)
+                break
+    assert outcomes
+
+
+def test_reward_rewards_progress_and_penalises_failure() -> None:
+    from agilesight.policy_runtime.env import reward
+
+    cfg = RewardConfig()
+    z = np.zeros(1)
+    f = np.zeros(1, bool)
+    closer = reward(cfg, np.array([5.0]), np.array([4.9]), np.array([2.0]), z, f, f, f)
+    farther = reward(cfg, np.array([5.0]), np.array([5.1]), np.array([2.0]), z, f, f, f)
+    assert closer[0] > farther[0]
+    crash = reward(cfg, np.array([5.0]), np.array([5.0]), np.array([0.0]), z, f, f, ~f)
+    assert crash[0] < -cfg.c_penal + 0.2
