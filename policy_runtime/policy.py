@@ -135,6 +135,18 @@ def _check_obs_size(src: str, n: int, what: str) -> None:
         )
 
 
+#: The action layout every loader expects (the paper's gym-pybullet-drones velocity action).
+ACT_LAYOUT: str = "[vx, vy, vz, vmax]"
+
+
+def _check_act_size(src: str, n: int, what: str) -> None:
+    if n != ACT_SIZE:
+        raise PolicyError(
+            f"{src}: {what} gives {n} action values, but agilesight action layout {ACT_LAYOUT} has "
+            f"{ACT_SIZE} (observation layout {layout_string()})"
+        )
+
+
 def _check_layout(src: str, layout: Any, version: Any) -> None:
     """Compare a layout stored in a file (list of [name, size]) with ours."""
     try:
@@ -210,6 +222,7 @@ def _load_sb3(p: Path) -> Policy:
     except KeyError as e:
         raise PolicyError(f"{src}: policy.pth lacks {e}") from None
     _check_obs_size(src, w.obs_size, "the network's first layer")
+    _check_act_size(src, w.shapes[-1][1], "the network's last layer")
     w.check(OBS_SIZE, HIDDEN_SIZES, src)
     clip = None
     a_space = data.get("action_space") or {}
@@ -218,8 +231,9 @@ def _load_sb3(p: Path) -> Policy:
             lo, hi = _parse_np_repr(a_space["low"]), _parse_np_repr(a_space["high"])
         except ValueError:
             raise PolicyError(f"{src}: action_space.low/high unreadable") from None
-        if lo.shape != (ACT_SIZE,) or hi.shape != (ACT_SIZE,):
-            raise PolicyError(f"{src}: action_space has shape {lo.shape}, expected ({ACT_SIZE},)")
+        if lo.shape != hi.shape or lo.ndim != 1:
+            raise PolicyError(f"{src}: action_space low/high shapes {lo.shape}/{hi.shape} unreadable")
+        _check_act_size(src, len(lo), "action_space")
         clip = (lo.astype(np.float32), hi.astype(np.float32))
     return NumpyPolicy(w, "sb3", src, clip)
 
@@ -282,6 +296,7 @@ def _load_torch(p: Path) -> Policy:
     except KeyError as e:
         raise PolicyError(f"{src}: state dict lacks {e}") from None
     _check_obs_size(src, w.obs_size, "the network's first layer")
+    _check_act_size(src, w.shapes[-1][1], "the network's last layer")
     w.check(OBS_SIZE, HIDDEN_SIZES, src)
     return NumpyPolicy(w, "torch", src)
 
@@ -367,8 +382,8 @@ def _load_onnx(p: Path) -> Policy:
     if n_in is not None:
         _check_obs_size(src, n_in, f"input '{ins[0].name}' {ishape}")
     n_out = _dim(oshape[-1]) if oshape else None
-    if n_out is not None and n_out != ACT_SIZE:
-        raise PolicyError(f"{src}: output '{outs[0].name}' {oshape} has {n_out} actions, expected {ACT_SIZE}")
+    if n_out is not None:
+        _check_act_size(src, int(n_out), f"output '{outs[0].name}' {oshape}")
     pol = OnnxPolicy(sess, src)
     try:  # shapes unknown from the graph: one probe run settles them at load time
         a = sess.run(None, {ins[0].name: np.zeros((1, OBS_SIZE), np.float32)})[0]

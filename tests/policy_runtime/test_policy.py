@@ -17,13 +17,15 @@ from agilesight.policy_runtime.policy import export_onnx, load_policy, save_torc
 torch.set_num_threads(1)
 
 
-def _sb3_model(obs_size: int, tmp_path: Path, pi=(512, 512, 256, 128), name: str = "ppo.zip", layout=None):
+def _sb3_model(
+    obs_size: int, tmp_path: Path, pi=(512, 512, 256, 128), name: str = "ppo.zip", layout=None, act_size=4
+):
     gym = pytest.importorskip("gymnasium")
     sb3 = pytest.importorskip("stable_baselines3")
 
     class TinyEnv(gym.Env):
         observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_size,), np.float32)
-        action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+        action_space = gym.spaces.Box(-1.0, 1.0, (act_size,), np.float32)
 
         def reset(self, seed=None, options=None):
             super().reset(seed=seed)
@@ -87,6 +89,24 @@ def test_sb3_zip_wrong_observation_size_names_both_layouts(tmp_path) -> None:
     _, path = _sb3_model(12, tmp_path)
     with pytest.raises(PolicyError, match=r"takes 12 observation values.*drone_position\[3\].*has 30"):
         load_policy(path)
+
+
+def test_sb3_zip_wrong_action_size_names_both_layouts(tmp_path) -> None:
+    _, path = _sb3_model(OBS_SIZE, tmp_path, act_size=3)
+    with pytest.raises(
+        PolicyError, match=r"gives 3 action values, but agilesight action layout \[vx, vy, vz, vmax\] has 4"
+    ):
+        load_policy(path)
+
+
+def test_torch_wrong_action_size_names_both_layouts(tmp_path) -> None:
+    import torch.nn as nn
+
+    m = nn.Sequential(nn.Linear(OBS_SIZE, 512), nn.ReLU(), nn.Linear(512, 512), nn.ReLU(), nn.Linear(512, 2))
+    p = tmp_path / "two.pt"
+    torch.save(m.state_dict(), p)
+    with pytest.raises(PolicyError, match=r"gives 2 action values.*\[vx, vy, vz, vmax\] has 4"):
+        load_policy(p)
 
 
 def test_sb3_zip_wrong_layer_shape_fails_at_load(tmp_path) -> None:
