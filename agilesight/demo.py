@@ -41,7 +41,7 @@ class DemoConfig:
         seconds: flight length (s); None = the scenario's own duration.
         model: detector model (None = the one shipped in the package).
         oracle_noise: use the true keypoints plus this pixel noise instead of the detector.
-        planner: ``apf`` or ``policy:PATH``.
+        planner: ``apf``, ``policy`` (the shipped policy) or ``policy:PATH``.
         image_stride: log every N-th image into the rerun recording.
     """
 
@@ -79,23 +79,14 @@ class PolicyReplay:
     """
 
     def __init__(self, flight: Any, planner: str = "apf") -> None:
-        from agilesight.policy_runtime.loop import ControlLoop, PolicyPlanner
+        from agilesight.policy_runtime.loop import ControlLoop
         from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
 
         scen = flight.metadata.get("scenario_def", {}) or {}
         target = np.asarray(scen.get("target", [0.0, 0.0, 1.0]), dtype=float)
-        if planner == "apf":
-            from agilesight.policy_runtime.apf import ApfPlanner
+        from agilesight.policy_runtime.fly import make_planner
 
-            plan = ApfPlanner()
-        elif planner.startswith("policy:"):
-            from agilesight.policy_runtime import load_policy
-
-            plan = PolicyPlanner(load_policy(planner.split(":", 1)[1]))
-        else:
-            from agilesight.errors import UsageError
-
-            raise UsageError(f"--planner {planner!r}: use 'apf' or 'policy:PATH'")
+        plan = make_planner(planner)  # apf, policy (the shipped one) or policy:PATH
         self.loop = ControlLoop(plan, ObservationBuilder(TargetSequencer(None, target)), rate_hz=30.0)
         self.drone = flight.poses[flight.drone]
         self._t_s = self.drone.t

@@ -29,7 +29,12 @@ switched off):
   minus its radius and the drone's), floored at 0.
 - ``c_progress``, ``c_gate``, ``c_success`` are additions to the paper's reward (progress is a
   potential-based shaping term; the bonuses make finishing worth more than hovering next to the
-  target, which the ``1/(d + c_p)`` term alone rewards). Set them to 0 for the paper's reward.
+  target, which the ``1/(d + c_p)`` term alone rewards: at γ = 0.99 hovering there is worth
+  about ``w_goal / (r_reach + c_p) / (1 − γ)`` ≈ 77, less than ``c_success``). Set them to 0 for
+  the paper's reward.
+- Scale: per-step rewards are of order 1 (``w_goal = 1`` as the paper's ``1/(d + c_p)``); with
+  rewards 10× smaller the paper's entropy coefficient 0.01 outweighs them and the policy's
+  action noise grows instead of shrinking (seen in a first run).
 
 Time limits end episodes as truncations (``TimeLimit.truncated``), not failures.
 
@@ -63,15 +68,15 @@ __all__ = [
 class RewardConfig:
     """Reward constants (see the module docstring)."""
 
-    w_goal: float = 0.1
+    w_goal: float = 1.0
     c_p: float = 1.0
-    c_o: float = 0.3
+    c_o: float = 1.0
     r_safety: float = 0.5
-    c_v: float = 0.02
-    c_penal: float = 10.0
-    c_progress: float = 1.0
-    c_gate: float = 5.0
-    c_success: float = 20.0
+    c_v: float = 0.1
+    c_penal: float = 50.0
+    c_progress: float = 10.0
+    c_gate: float = 25.0
+    c_success: float = 100.0
 
 
 @dataclass(frozen=True)
