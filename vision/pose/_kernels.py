@@ -80,20 +80,51 @@ def _inverse_table(
     return tab
 
 
-def _unproject_fisheye(cam: FisheyeCamera, uv: Sequence[tuple[float, float]]) -> list[Vec3 | None]:
-    fx, fy, cx, cy = cam.fx, cam.fy, cam.cx, cam.cy
+_FISHEYE_CONSTANTS: dict[int, tuple] = {}
+
+
+def _fisheye_constants(cam: FisheyeCamera) -> tuple:
+    """Per-camera constants of the unprojection (cached by identity; the camera is frozen and the
+    cache holds it, so its id cannot be reused while cached)."""
+    c = _FISHEYE_CONSTANTS.get(id(cam))
+    if c is not None and c[0] is cam:
+        return c
     k1, k2, k3, k4 = cam.k
     th_max = cam.theta_max
     t2 = th_max * th_max
     td_max = th_max * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-    td_lim = td_max * (1 + 1e-12)
     inv_h, tab_th, tab_d = _inverse_table(cam.k, th_max, td_max)
+    c = (
+        cam,
+        cam.fx,
+        cam.fy,
+        cam.cx,
+        cam.cy,
+        k1,
+        k2,
+        k3,
+        k4,
+        th_max,
+        td_max * (1 + 1e-12),
+        inv_h,
+        tab_th,
+        tab_d,
+    )
+    if len(_FISHEYE_CONSTANTS) >= 64:
+        _FISHEYE_CONSTANTS.clear()
+    _FISHEYE_CONSTANTS[id(cam)] = c
+    return c
+
+
+def _unproject_fisheye(cam: FisheyeCamera, uv: Sequence[tuple[float, float]]) -> list[Vec3 | None]:
+    _, fx, fy, cx, cy, k1, k2, k3, k4, th_max, td_lim, inv_h, tab_th, tab_d = _fisheye_constants(cam)
     h = 1.0 / inv_h
+    sqrt = math.sqrt
     out: list[Vec3 | None] = []
     for u, v in uv:
         xd = (u - cx) / fx
         yd = (v - cy) / fy
-        td = math.sqrt(xd * xd + yd * yd)
+        td = sqrt(xd * xd + yd * yd)
         if not td <= td_lim:  # also rejects NaN
             out.append(None)
             continue
@@ -131,7 +162,7 @@ def _unproject_fisheye(cam: FisheyeCamera, uv: Sequence[tuple[float, float]]) ->
         x = xd * sc
         y = yd * sc
         z = math.cos(th)
-        n = math.sqrt(x * x + y * y + z * z)
+        n = sqrt(x * x + y * y + z * z)
         out.append((x / n, y / n, z / n))
     return out
 
@@ -255,7 +286,7 @@ def rays_near_circle(
     Only the *initial* rays use this; the pixel-space refinement keeps the observed pixels.
     """
     rays = unproject(camera, uv)
-    if type(camera) is not FisheyeCamera or margin_px <= 0 or all(r is not None for r in rays):
+    if None not in rays or type(camera) is not FisheyeCamera or margin_px <= 0:
         return rays
     k1, k2, k3, k4 = camera.k
     th = camera.theta_max

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dposv
@@ -143,25 +143,25 @@ def _eval(
     tx, ty, tz = t
     res: list[float] = []
     rows: list[float] = []  # flat, row-major [J r]
-    fish = type(camera) is FisheyeCamera
-    if fish:
-        fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy  # type: ignore[attr-defined]
-        k1, k2, k3, k4 = camera.k  # type: ignore[attr-defined]
-        pj = None
-    else:
-        pj = _kernels.project_jacobian(camera, _points(R, t, obj))
-    for i, (c0, c1, c2) in enumerate(obj):
-        qx = r00 * c0 + r01 * c1 + r02 * c2
-        qy = r10 * c0 + r11 * c1 + r12 * c2
-        qz = r20 * c0 + r21 * c1 + r22 * c2
-        if fish:
+    six = up is None
+    if not six:
+        ux, uy, uz = up  # type: ignore[misc]
+    if type(camera) is FisheyeCamera:
+        fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
+        k1, k2, k3, k4 = camera.k
+        atan2, sqrt = math.atan2, math.sqrt
+        for (c0, c1, c2), (ou, ov) in zip(obj, obs, strict=True):
+            qx = r00 * c0 + r01 * c1 + r02 * c2
+            qy = r10 * c0 + r11 * c1 + r12 * c2
+            qz = r20 * c0 + r21 * c1 + r22 * c2
             # Kannala–Brandt projection and Jacobian (the formulas of FisheyeCamera.project_jacobian).
             x, y, z = qx + tx, qy + ty, qz + tz
             rho2 = x * x + y * y
-            r2 = rho2 + z * z
-            if rho2 > 1e-18 * z * z and rho2 > 0.0:
-                rho = math.sqrt(rho2)
-                th = math.atan2(rho, z)
+            zz = z * z
+            if rho2 > 1e-18 * zz and rho2 > 0.0:
+                r2 = rho2 + zz
+                rho = sqrt(rho2)
+                th = atan2(rho, z)
                 t2 = th * th
                 s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
                 dg = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
@@ -172,34 +172,99 @@ def _eval(
                 a = 0.0
                 sz = -s * s
             else:
-                m = 7 if up is None else 5
+                m = 7 if six else 5
                 return np.full((m, m), np.nan), [math.nan] * (2 * len(obj)), math.inf
-            u = fx * s * x + cx
-            v = fy * s * y + cy
-            xya = x * y * a
-            a0, a1, a2 = fx * (s + x * x * a), fx * xya, fx * x * sz
-            b0, b1, b2 = fy * xya, fy * (s + y * y * a), fy * y * sz
-        else:
-            (u, v), (a0, a1, a2, b0, b1, b2) = pj[i]  # type: ignore[index]
-        ru = u - obs[i][0]
-        rv = v - obs[i][1]
-        res.append(ru)
-        res.append(rv)
-        if up is None:
-            rows += (a0, a1, a2, qy * a2 - qz * a1, qz * a0 - qx * a2, qx * a1 - qy * a0, ru)
-            rows += (b0, b1, b2, qy * b2 - qz * b1, qz * b0 - qx * b2, qx * b1 - qy * b0, rv)
-        else:
-            ux, uy, uz = up
-            dx, dy, dz = uy * qz - uz * qy, uz * qx - ux * qz, ux * qy - uy * qx
-            rows += (a0, a1, a2, a0 * dx + a1 * dy + a2 * dz, ru)
-            rows += (b0, b1, b2, b0 * dx + b1 * dy + b2 * dz, rv)
-    Jr = np.array(rows).reshape(len(res), -1)
+            fxs = fx * s
+            fys = fy * s
+            ru = fxs * x + cx - ou
+            rv = fys * y + cy - ov
+            xa = x * a
+            ya = y * a
+            a0, a1, a2 = fxs + fx * x * xa, fx * y * xa, fx * x * sz
+            b0, b1, b2 = fy * x * ya, fys + fy * y * ya, fy * y * sz
+            res.append(ru)
+            res.append(rv)
+            if six:
+                rows += (
+                    a0,
+                    a1,
+                    a2,
+                    qy * a2 - qz * a1,
+                    qz * a0 - qx * a2,
+                    qx * a1 - qy * a0,
+                    ru,
+                    b0,
+                    b1,
+                    b2,
+                    qy * b2 - qz * b1,
+                    qz * b0 - qx * b2,
+                    qx * b1 - qy * b0,
+                    rv,
+                )
+            else:
+                dx, dy, dz = uy * qz - uz * qy, uz * qx - ux * qz, ux * qy - uy * qx
+                rows += (
+                    a0,
+                    a1,
+                    a2,
+                    a0 * dx + a1 * dy + a2 * dz,
+                    ru,
+                    b0,
+                    b1,
+                    b2,
+                    b0 * dx + b1 * dy + b2 * dz,
+                    rv,
+                )
+    else:
+        pj = _kernels.project_jacobian(camera, _points(R, t, obj))
+        for (c0, c1, c2), ((u, v), (a0, a1, a2, b0, b1, b2)), (ou, ov) in zip(obj, pj, obs, strict=True):
+            qx = r00 * c0 + r01 * c1 + r02 * c2
+            qy = r10 * c0 + r11 * c1 + r12 * c2
+            qz = r20 * c0 + r21 * c1 + r22 * c2
+            ru = u - ou
+            rv = v - ov
+            res.append(ru)
+            res.append(rv)
+            if six:
+                rows += (
+                    a0,
+                    a1,
+                    a2,
+                    qy * a2 - qz * a1,
+                    qz * a0 - qx * a2,
+                    qx * a1 - qy * a0,
+                    ru,
+                    b0,
+                    b1,
+                    b2,
+                    qy * b2 - qz * b1,
+                    qz * b0 - qx * b2,
+                    qx * b1 - qy * b0,
+                    rv,
+                )
+            else:
+                dx, dy, dz = uy * qz - uz * qy, uz * qx - ux * qz, ux * qy - uy * qx
+                rows += (
+                    a0,
+                    a1,
+                    a2,
+                    a0 * dx + a1 * dy + a2 * dz,
+                    ru,
+                    b0,
+                    b1,
+                    b2,
+                    b0 * dx + b1 * dy + b2 * dz,
+                    rv,
+                )
+    Jr = np.array(rows)
+    Jr.shape = (len(res), 7 if six else 5)
     M = Jr.T @ Jr
     cost = float(M[-1, -1])
     return M, res, cost if math.isfinite(cost) else math.inf
 
 
 _EYE = {k: np.eye(k) for k in (3, 4, 5, 6)}
+_RHS = {k: np.hstack([np.zeros((k, 1)), np.eye(k)]) for k in (3, 4, 5, 6)}
 
 
 def spd_inverse(A: np.ndarray) -> np.ndarray | None:
@@ -209,9 +274,9 @@ def spd_inverse(A: np.ndarray) -> np.ndarray | None:
     return x if info == 0 and np.isfinite(x).all() else None
 
 
-@dataclass
-class LMOutcome:
-    """Result of :func:`lm_pose`: the pose, residuals (px), normal matrix ``JᵀJ`` and counts."""
+class LMOutcome(NamedTuple):
+    """Result of :func:`lm_pose`: the pose, residuals (px), normal matrix ``JᵀJ`` and counts
+    (a named tuple: cheaper to build than a dataclass, at ~100 µs per solve it counts)."""
 
     R: Mat3
     t: list[float]
@@ -221,6 +286,7 @@ class LMOutcome:
     cost: float
     iterations: int
     cost0: float
+    JtJ_inv: np.ndarray | None = None  # (JᵀJ)⁻¹ when the last solve gave it (else compute it)
 
 
 def lm_pose(
@@ -267,19 +333,28 @@ def lm_pose(
     M, res, cost = _eval(camera, R, t, obj, obs, up)
     cost0 = cost
     n = M.shape[0] - 1
+    # Right-hand sides [Jᵀr | I]: one Cholesky solve gives the step and (JᵀJ)⁻¹ for the covariance.
+    rhs = _RHS[n]
+    inv: np.ndarray | None = None  # (JᵀJ)⁻¹ at the pose M was evaluated at, when solved undamped
     lam = 0.0  # Gauss–Newton while steps are accepted; damping only after a rejected step
     it = 0
     while it < max_iterations and math.isfinite(cost):
         it += 1
         A = M[:n, :n]
+        g = M[:n, n]
+        B = rhs.copy()
+        B[:, 0] = g
         if lam > 0.0:
             A = A.copy()
             A.flat[:: n + 1] *= 1.0 + lam
-        _, d, info = dposv(A, M[:n, n])  # A·d = Jᵀr; the step is −d
+        _, X, info = dposv(A, B)  # A·d = Jᵀr; the step is −d
         if info != 0:
             break
+        d = X[:, 0]
+        if lam == 0.0:
+            inv = X[:, 1:]
         dl = d.tolist()
-        dec = sum([a * b for a, b in zip(M[:n, n].tolist(), dl, strict=True)])  # δᵀAδ
+        dec = float(g @ d)  # δᵀAδ
         if not math.isfinite(dec) or dec < step_tol:
             break
         t_new = [t[0] - dl[0], t[1] - dl[1], t[2] - dl[2]]
@@ -299,9 +374,10 @@ def lm_pose(
         M_new, res_new, cost_new = _eval(camera, R_new, t_new, obj, obs, up)
         if cost_new < cost:
             R, t, psi, M, res, cost = R_new, t_new, psi_new, M_new, res_new, cost_new
+            inv = None
             lam = 0.0 if lam <= 1e-6 else lam * 0.1
         else:
             lam = 1e-4 if lam == 0.0 else lam * 10.0
             if lam > 1e6:
                 break
-    return LMOutcome(R=R, t=t, psi=psi, residuals=res, JtJ=M[:n, :n], cost=cost, iterations=it, cost0=cost0)
+    return LMOutcome(R, t, psi, res, M[:n, :n], cost, it, cost0, inv)

@@ -129,6 +129,14 @@ class GateResult:
         return None if self.T_C_G is None else self.T_C_G[:3, 3]
 
 
+def _ok_result(**fields: object) -> GateResult:
+    """``GateResult(ok=True, **fields)`` without the frozen dataclass's per-field
+    ``object.__setattr__`` (half its cost); every field is given, so nothing is left unset."""
+    r = object.__new__(GateResult)
+    r.__dict__.update(ok=True, reason="", meta={}, **fields)
+    return r
+
+
 def _fail(reason: str, visible: tuple[bool, ...] = ()) -> GateResult:
     return GateResult(ok=False, reason=reason, visible=visible)
 
@@ -230,6 +238,23 @@ def _rot_to_z(mx: float, my: float, mz: float) -> Mat3:
     ]
 
 
+def _dot_col1_so3(a: tuple[float, float, float], w: tuple[float, float, float]) -> float:
+    """``a · exp([w]×)[:, 1]``: a vector dotted with the second column of a rotation vector's matrix."""
+    w0, w1, w2 = w
+    th2 = w0 * w0 + w1 * w1 + w2 * w2
+    if th2 < 1e-24:
+        p, q = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        p = math.sin(th) / th
+        q = (1.0 - math.cos(th)) / th2
+    return (
+        a[0] * (-p * w2 + q * w0 * w1)
+        + a[1] * (1.0 - q * (w0 * w0 + w2 * w2))
+        + a[2] * (p * w0 + q * w1 * w2)
+    )
+
+
 def _rot_angle(Ra: Mat3, Rb: Mat3) -> float:
     """Angle (rad) of the rotation between two 3×3 nested-list rotations."""
     tr = sum(Ra[i][j] * Rb[i][j] for i in range(3) for j in range(3))
@@ -290,14 +315,23 @@ def _upright_linear(
 def _turns(p: list[tuple[float, float]]) -> list[float]:
     """Cross products of consecutive edges of the closed polygon ``p``, over the largest edge²
     (for 3 points the triangle has one turn; all its turns are equal)."""
-    n = len(p)
-    edges = [(p[(k + 1) % n][0] - p[k][0], p[(k + 1) % n][1] - p[k][1]) for k in range(n)]
-    scale = max(ex * ex + ey * ey for ex, ey in edges)
-    out = []
-    for k in range(n if n == 4 else 1):
-        (ax, ay), (bx, by) = edges[k], edges[(k + 1) % n]
-        out.append((ax * by - ay * bx) / scale)
-    return out
+    (x0, y0), (x1, y1), (x2, y2) = p[0], p[1], p[2]
+    ax, ay = x1 - x0, y1 - y0
+    bx, by = x2 - x1, y2 - y1
+    if len(p) == 3:
+        cx, cy = x0 - x2, y0 - y2
+        scale = max(ax * ax + ay * ay, bx * bx + by * by, cx * cx + cy * cy)
+        return [(ax * by - ay * bx) / scale]
+    x3, y3 = p[3]
+    cx, cy = x3 - x2, y3 - y2
+    dx, dy = x0 - x3, y0 - y3
+    scale = max(ax * ax + ay * ay, bx * bx + by * by, cx * cx + cy * cy, dx * dx + dy * dy)
+    return [
+        (ax * by - ay * bx) / scale,
+        (bx * cy - by * cx) / scale,
+        (cx * dy - cy * dx) / scale,
+        (dx * ay - dy * ax) / scale,
+    ]
 
 
 def _T(R: np.ndarray | list, t: np.ndarray | list) -> np.ndarray:
@@ -379,10 +413,12 @@ def solve_gate(
         return _fail("upright=True needs R_W_C", vis)
 
     obs: list[tuple[float, float]] = [pts[i] for i in idx]  # type: ignore[misc]
+    sep2 = min_separation_px * min_separation_px
     for a in range(n):
         ua, va = obs[a]
         for b in range(a + 1, n):
-            if math.hypot(ua - obs[b][0], va - obs[b][1]) < min_separation_px:
+            du, dv = ua - obs[b][0], va - obs[b][1]
+            if not du * du + dv * dv >= sep2:
                 return _fail(f"corners {CORNER_NAMES[idx[a]]} and {CORNER_NAMES[idx[b]]} coincide", vis)
     rays_o = _kernels.rays_near_circle(camera, obs, circle_margin_px)
     for k, r in enumerate(rays_o):
@@ -414,8 +450,8 @@ def solve_gate(
     # Shape and order: consecutive edges turn the same way (clockwise in the image, y down), in
     # the virtual plane (straight edges) and, for the collinearity test, in the pixels too.
     turn_v = _turns(nv)
-    least = min(abs(x) for x in turn_v)
-    if least < 1e-3 or (least < 0.05 and min(abs(x) for x in _turns(obs)) < 1e-3):
+    least = min(map(abs, turn_v))
+    if least < 1e-3 or (least < 0.05 and min(map(abs, _turns(obs))) < 1e-3):
         return _fail("gate corners are collinear", vis)
     if min(turn_v) < 0:
         return _fail("gate corners are not in TL, TR, BR, BL order as seen from the camera", vis)
@@ -423,7 +459,7 @@ def solve_gate(
     h = size / 2
     corners = ((0.0, -h, h), (0.0, h, h), (0.0, h, -h), (0.0, -h, -h))
     obj = [corners[i] for i in idx]
-    frame_C_W = R_wc  # rows: world x, y, z (up) in the camera frame
+    frame_C_W = None if R_wc is None else R_wc.tolist()  # rows: world x, y, z (up) in the camera frame
     alternative = None
     ambiguity = math.nan
 
@@ -437,12 +473,12 @@ def solve_gate(
             return _fail(f"IPPE failed: {str(exc).strip().splitlines()[-1]}", vis)
         # IPPE's errors are RMS in the virtual normalised plane: scale to pixels for the choice.
         px_scale = _kernels.pixel_scale(camera, (mx / mn, my / mn, mz / mn))
-        VT = [[V[0][0], V[1][0], V[2][0]], [V[0][1], V[1][1], V[2][1]], [V[0][2], V[1][2], V[2][2]]]
+        VT = [[v00, v10, v20], [v01, v11, v21], [v02, v12, v22]]
         cands: list[tuple[tuple, tuple, float]] = []
-        for k in range(int(nsol)):
-            (w0,), (w1,), (w2,) = rvecs[k].tolist()
-            (s0,), (s1,), (s2,) = tvecs[k].tolist()
-            e_k = float(errs[k][0]) * px_scale
+        for rv, tv, (e_k,) in zip(rvecs, tvecs, errs.tolist(), strict=False):
+            (w0,), (w1,), (w2,) = rv.tolist()
+            (s0,), (s1,), (s2,) = tv.tolist()
+            e_k *= px_scale
             if math.isfinite(e_k + s0 + s1 + s2 + w0 + w1 + w2):
                 cands.append(((w0, w1, w2), (s0, s1, s2), e_k))
         if not cands:
@@ -457,14 +493,18 @@ def solve_gate(
                 criterion = "prior"
             elif R_wc is not None:
                 # Gate z (= Q_y) in the world: up · (Vᵀ · column 1 of R_V_Q).
-                u0, u1, u2 = R_wc[2].tolist()
-                up_V = [u0 * VT[0][i] + u1 * VT[1][i] + u2 * VT[2][i] for i in range(3)]
+                u0, u1, u2 = frame_C_W[2]  # type: ignore[index]
+                up_V = (
+                    u0 * v00 + u1 * v01 + u2 * v02,
+                    u0 * v10 + u1 * v11 + u2 * v12,
+                    u0 * v20 + u1 * v21 + u2 * v22,
+                )
                 score = []
+                k_chi = n / (sigma_px * sigma_px)
                 for w, _, e_rms in cands:
-                    Rq = exp_so3(*w)
-                    cz = up_V[0] * Rq[0][1] + up_V[1] * Rq[1][1] + up_V[2] * Rq[2][1]
+                    cz = _dot_col1_so3(up_V, w)
                     tilt = math.acos(max(-1.0, min(1.0, cz)))
-                    score.append(n * e_rms * e_rms / sigma_px**2 + (tilt / tilt_sigma) ** 2)
+                    score.append(k_chi * e_rms * e_rms + (tilt / tilt_sigma) ** 2)
                 best = int(score[1] < score[0])
                 criterion = "upright"
             else:
@@ -477,22 +517,24 @@ def solve_gate(
         psi0 = 0.0
         if upright:
             # Yaw of the gate's x axis in the world: R_W_G[:, 0] = R_W_C · R0[:, 0].
-            xw0, xw1 = (R_wc[:2] @ np.array([R0[0][0], R0[1][0], R0[2][0]])).tolist()  # type: ignore[index]
-            psi0 = math.atan2(xw1, xw0)
+            (e0, e1, e2), (f0, f1, f2) = frame_C_W[0], frame_C_W[1]  # type: ignore[index]
+            psi0 = math.atan2(
+                f0 * R0[0][0] + f1 * R0[1][0] + f2 * R0[2][0], e0 * R0[0][0] + e1 * R0[1][0] + e2 * R0[2][0]
+            )
     else:
         criterion = "three-corner"
         if frame_C_W is None:
             # Up from the prior (an upright gate's z axis), yaw measured from the prior's x axis.
-            frame_C_W = R_prior.T  # type: ignore[union-attr]
-        sol = _upright_linear(rays, obj, frame_C_W)
+            frame_C_W = R_prior.T.tolist()  # type: ignore[union-attr]
+        sol = _upright_linear(rays, obj, np.array(frame_C_W))
         if sol is None:
             return _fail("3-corner upright solve is degenerate", vis)
         psi0, t0a = sol
         t0 = t0a.tolist()
-        R0 = upright_R(frame_C_W.tolist(), psi0)
+        R0 = upright_R(frame_C_W, psi0)
 
     four_dof = upright or n == 3
-    frame = frame_C_W.tolist() if four_dof else None  # type: ignore[union-attr]
+    frame = frame_C_W if four_dof else None
     out = lm_pose(
         camera,
         obj,
@@ -536,18 +578,24 @@ def _finish(
     rms = math.sqrt(out.cost / n)
     if not rms <= max_reprojection_error:
         return _fail(f"reprojection error {rms:.2f} px exceeds max_reprojection_error", vis)
-    C = spd_inverse(out.JtJ)  # (JᵀJ)⁻¹; None when not positive definite
+    # (JᵀJ)⁻¹ from the LM's last Cholesky solve (finite: its step was), or computed here.
+    C = out.JtJ_inv
     if C is None:
-        return _fail("pose unobservable from these corners (singular Jacobian)", vis)
-    C *= sigma_px * sigma_px
+        C = spd_inverse(out.JtJ)  # None when not positive definite
+        if C is None:
+            return _fail("pose unobservable from these corners (singular Jacobian)", vis)
+    C = C * (sigma_px * sigma_px)
     if frame is not None:
         A = np.zeros((6, 4))
         A[0, 0] = A[1, 1] = A[2, 2] = 1.0
         A[3:, 3] = frame[2]
         C = A @ C @ A.T
-    T = np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
-    return GateResult(
-        ok=True,
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    T = np.array((r00, r01, r02, t[0], r10, r11, r12, t[1], r20, r21, r22, t[2], 0.0, 0.0, 0.0, 1.0))
+    T.shape = (4, 4)
+    res = np.array(out.residuals)
+    res.shape = (n, 2)
+    return _ok_result(
         T_C_G=T,
         covariance=C,
         reprojection_error=rms,
@@ -555,7 +603,7 @@ def _finish(
         criterion=criterion,
         ambiguity_ratio=ambiguity,
         visible=vis,
-        residuals_px=np.array(out.residuals).reshape(n, 2),
+        residuals_px=res,
         dof=6 if frame is None else 4,
         iterations=out.iterations,
         sigma_px=sigma_px,
