@@ -158,12 +158,9 @@ def _unproject_fisheye(cam: FisheyeCamera, uv: Sequence[tuple[float, float]]) ->
             # below 1e-15.
             if abs(step) < 3e-8:
                 break
+        # (sin θ · (xd, yd)/θd, cos θ) has unit norm to rounding: no normalisation needed.
         sc = math.sin(th) / td if td > 1e-300 else 1.0
-        x = xd * sc
-        y = yd * sc
-        z = math.cos(th)
-        n = sqrt(x * x + y * y + z * z)
-        out.append((x / n, y / n, z / n))
+        out.append((xd * sc, yd * sc, math.cos(th)))
     return out
 
 

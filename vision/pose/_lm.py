@@ -101,12 +101,18 @@ def pixel_residuals(
         # Kannala–Brandt projection inline (the formulas of FisheyeCamera.project).
         fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
         k1, k2, k3, k4 = camera.k
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        tx, ty, tz = t
+        sqrt, atan2 = math.sqrt, math.atan2
         cost = 0.0
-        for (x, y, z), (ou, ov) in zip(_points(R, t, obj), obs, strict=True):
+        for (a, b, c), (ou, ov) in zip(obj, obs, strict=True):
+            x = r00 * a + r01 * b + r02 * c + tx
+            y = r10 * a + r11 * b + r12 * c + ty
+            z = r20 * a + r21 * b + r22 * c + tz
             rho2 = x * x + y * y
             if rho2 > 1e-18 * z * z and rho2 > 0.0:
-                rho = math.sqrt(rho2)
-                th = math.atan2(rho, z)
+                rho = sqrt(rho2)
+                th = atan2(rho, z)
                 t2 = th * th
                 sc = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
             elif z > 0.0:

@@ -191,8 +191,10 @@ def parse_keypoints(
             return [], f"visible must have {n_expected} entries, got {len(m)}"
     else:
         m = None
-    out: list[tuple[float, float] | None] = []
     isf = math.isfinite
+    if m is None and kp.shape[1] == 2:  # the common case: plain (n, 2) pixels
+        return [(u, v) if isf(u) and isf(v) else None for u, v in rows], ""
+    out: list[tuple[float, float] | None] = []
     for i, row in enumerate(rows):
         u, v = row[0], row[1]
         ok = isf(u) and isf(v) and (len(row) == 2 or row[2] > 0) and (m is None or m[i])
@@ -262,6 +264,7 @@ def _rot_angle(Ra: Mat3, Rb: Mat3) -> float:
 
 
 _EYE3 = np.eye(3)
+_ALL4 = (True, True, True, True)
 _IPPE_OBJECTS: dict[float, np.ndarray] = {}
 
 
@@ -389,7 +392,7 @@ def solve_gate(
     pts, vis, R_wc, err = check_inputs(keypoints_px, visible, 4, "size", size, sigma_px, R_W_C)
     if err:
         return _fail(err, vis)
-    idx = [i for i in range(4) if vis[i]]
+    idx = [0, 1, 2, 3] if vis == _ALL4 else [i for i in range(4) if vis[i]]
     n = len(idx)
     R_prior = None
     if prior_T_C_G is not None:
@@ -510,7 +513,8 @@ def solve_gate(
             else:
                 best = int(cands[1][2] < cands[0][2])
             wa, sa, ea = cands[1 - best]
-            alternative = GateAlternative(ea, (wa, sa, VT))
+            alternative = object.__new__(GateAlternative)  # frozen: skip per-field __setattr__
+            alternative.__dict__.update(reprojection_error=ea, _ippe=(wa, sa, VT))
             eb = cands[best][2]
             ambiguity = ea / eb if eb > 0 else math.inf
         R0, t0 = _ippe_to_camera(cands[best][0], cands[best][1], VT)
