@@ -237,7 +237,8 @@ def _collinear_solve(
     max_iterations: int,
     step_tol: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[float], float, int] | str:
-    """Base, axis, 5×5 normal matrix, tangent basis (3×2), residuals, cost, iterations — or a reason."""
+    """Base, axis, 5×5 normal matrix, tangent basis (3×2), residuals, cost, iterations and the
+    normal matrix's inverse when the last solve gave it (else None) — or a reason."""
     rt, rm, rb = rays
     nrm = _cross(rt, rb)
     n2 = _dot(nrm, nrm)
@@ -258,17 +259,24 @@ def _collinear_solve(
     lam = 0.0
     it = 0
     M, res, cost, E = _collinear_eval(camera, base, axis, s, obs)
+    inv = None  # (JᵀJ)⁻¹ at the current pose, from an undamped solve [Jᵀr | I]
     while refine and it < max_iterations and math.isfinite(cost):
         it += 1
         A = M[:5, :5]
+        g = M[:5, 5]
+        B = _RHS5.copy()
+        B[:, 0] = g
         if lam > 0:
             A = A.copy()
             A.flat[::6] *= 1.0 + lam
-        _, d, info = dposv(A, M[:5, 5])
+        _, X, info = dposv(A, B)
         if info != 0:
             break
+        d = X[:, 0]
+        if lam == 0:
+            inv = X[:, 1:]
         dl = d.tolist()
-        dec = sum([x * y for x, y in zip(M[:5, 5].tolist(), dl, strict=True)])
+        dec = float(g @ d)
         if not math.isfinite(dec) or dec < step_tol:
             break
         (e1, e2) = E
@@ -279,6 +287,7 @@ def _collinear_solve(
         M_n, res_n, cost_n, E_n = _collinear_eval(camera, base_n, axis_n, s, obs)
         if cost_n < cost:
             base, axis, M, res, cost, E = base_n, axis_n, M_n, res_n, cost_n, E_n
+            inv = None
             lam = 0.0 if lam <= 1e-6 else lam * 0.1
         else:
             lam = 1e-4 if lam == 0 else lam * 10
@@ -286,10 +295,18 @@ def _collinear_solve(
                 break
     if not math.isfinite(cost):
         return "keypoints put the pole behind the camera"
-    return np.array(base), np.array(axis), M[:5, :5].copy(), np.array(E).T, res, cost, it
+    return np.array(base), np.array(axis), M[:5, :5].copy(), np.array(E).T, res, cost, it, inv
 
 
-_TILT_NODES = 8
+_RHS5 = np.hstack([np.zeros((5, 1)), np.eye(5)])
+
+
+def _linear_block(C5: np.ndarray) -> np.ndarray:
+    """The base-centre block of the linearised covariance, symmetrised."""
+    return 0.5 * (C5[:3, :3] + C5[:3, :3].T)
+
+
+_TILT_NODES = 6
 
 
 @cache
@@ -329,8 +346,7 @@ def _tilt_marginal_covariance(
     The estimate itself is not changed: this is its mean squared error about it. Falls back to
     the linearised block when the quadrature has no valid node.
     """
-    # Plain floats: numpy's per-call overhead dominates at 3-vectors and 8 nodes.
-    lin = 0.5 * (C5[:3, :3] + C5[:3, :3].T)
+    # Plain floats: numpy's per-call overhead dominates at 3-vectors and a few nodes.
     b0, b1, b2 = base.tolist()
     a0, a1, a2 = axis.tolist()
     (e00, e01), (e10, e11), (e20, e21) = E.tolist()
@@ -351,10 +367,12 @@ def _tilt_marginal_covariance(
         c * (length / lb) * (rt[0] * e00 + rt[1] * e10 + rt[2] * e20),
         c * (length / lb) * (rt[0] * e01 + rt[1] * e11 + rt[2] * e21),
     ]
-    u5 = [sum([ci * ti for ci, ti in zip(row, tf, strict=True)]) for row in C5.tolist()]  # Cov(θ, f)
-    sf2 = sum([ui * ti for ui, ti in zip(u5, tf, strict=True)])
+    C = C5.tolist()
+    t0_, t1_, t2_, t3_, t4_ = tf
+    u5 = [c0 * t0_ + c1 * t1_ + c2 * t2_ + c3 * t3_ + c4 * t4_ for c0, c1, c2, c3, c4 in C]  # Cov(θ, f)
+    sf2 = u5[0] * t0_ + u5[1] * t1_ + u5[2] * t2_ + u5[3] * t3_ + u5[4] * t4_
     if not (sf2 > 0.0 and math.isfinite(sf2)):
-        return lin
+        return _linear_block(C5)
     # Regression of the rays on f, d(r_t)/df and d(r_b)/df, along the conditional mean.
     ux, uy, uz = u5[0], u5[1], u5[2]
     gx = (ux + length * (e00 * u5[3] + e01 * u5[4])) / (lt * sf2)
@@ -398,14 +416,24 @@ def _tilt_marginal_covariance(
         m12 += wk * d1 * d2
         m22 += wk * d2 * d2
     if not (tot > 0.0 and math.isfinite(tot + m00 + m11 + m22)):
-        return lin
-    scale = s2 / (tot * lb * lb)
-    vb = np.array(u5[:3])
-    cond = lin - np.outer(vb, vb) / sf2  # Cov(base | f) at the estimate
+        return _linear_block(C5)
+    # C = Σ wₖ dₖdₖᵀ + scale · Cov(base | f), Cov(base | f) = lin − v vᵀ/σ_f² (v = Cov(base, f)).
     i = 1.0 / tot
-    M = np.array([[m00, m01, m02], [m01, m11, m12], [m02, m12, m22]])
-    C = M * i + scale * cond
-    return C if np.isfinite(C).all() else lin
+    scale = s2 * i / (lb * lb)
+    k = scale / sf2
+    (c00, c01, c02), (_, c11, c12), (_, _, c22) = (C[0][:3], C[1][:3], C[2][:3])
+    c01 = 0.5 * (c01 + C[1][0])
+    c02 = 0.5 * (c02 + C[2][0])
+    c12 = 0.5 * (c12 + C[2][1])
+    x00 = m00 * i + scale * c00 - k * ux * ux
+    x01 = m01 * i + scale * c01 - k * ux * uy
+    x02 = m02 * i + scale * c02 - k * ux * uz
+    x11 = m11 * i + scale * c11 - k * uy * uy
+    x12 = m12 * i + scale * c12 - k * uy * uz
+    x22 = m22 * i + scale * c22 - k * uz * uz
+    if not math.isfinite(x00 + x01 + x02 + x11 + x12 + x22):
+        return _linear_block(C5)
+    return np.array([[x00, x01, x02], [x01, x11, x12], [x02, x12, x22]])
 
 
 def solve_cylinder(
@@ -499,11 +527,12 @@ def solve_cylinder(
         outc = _collinear_solve(camera, rays, length, obs, refine, max_iterations, step_tol)  # type: ignore[arg-type]
         if isinstance(outc, str):
             return _fail(outc, vis)
-        p_C, axis, N5, E, res, cost, it = outc
-        C5 = spd_inverse(N5)
+        p_C, axis, N5, E, res, cost, it, C5 = outc
         if C5 is None:
-            return _fail("pole pose unobservable (singular Jacobian)", vis)
-        C5 *= var
+            C5 = spd_inverse(N5)
+            if C5 is None:
+                return _fail("pole pose unobservable (singular Jacobian)", vis)
+        C5 = C5 * var
         cov = _tilt_marginal_covariance(p_C, axis, C5, E, length)
         axis_cov = E @ C5[3:, 3:] @ E.T
         method, dof = "collinear", 5
