@@ -181,11 +181,15 @@ def _dot(a: Sequence[float], b: Sequence[float]) -> float:
 
 
 def _tangent_basis(ax: Sequence[float]) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-    h = (1.0, 0.0, 0.0) if abs(ax[0]) < 0.9 else (0.0, 1.0, 0.0)
-    e1 = _cross(ax, h)
-    n = math.sqrt(_dot(e1, e1))
-    e1 = (e1[0] / n, e1[1] / n, e1[2] / n)
-    return e1, _cross(ax, e1)
+    """Two unit vectors completing the unit axis to a right-handed orthonormal basis."""
+    a0, a1, a2 = ax
+    if abs(a0) < 0.9:  # e1 = ax × e_x
+        c0, c1, c2 = 0.0, a2, -a1
+    else:  # e1 = ax × e_y
+        c0, c1, c2 = -a2, 0.0, a0
+    n = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    c0, c1, c2 = c0 / n, c1 / n, c2 / n
+    return (c0, c1, c2), (a1 * c2 - a2 * c1, a2 * c0 - a0 * c2, a0 * c1 - a1 * c0)
 
 
 def _collinear_eval(
@@ -197,7 +201,11 @@ def _collinear_eval(
 ) -> tuple[np.ndarray, list[float], float, tuple]:
     """``[J r]ᵀ[J r]`` (6×6) over (base, δaxis in the tangent basis), residuals, cost, basis."""
     e1, e2 = _tangent_basis(axis)
-    P = [(base[0] + si * axis[0], base[1] + si * axis[1], base[2] + si * axis[2]) for si in s]
+    p0, p1, p2 = base
+    x0, x1, x2 = axis
+    f0, f1, f2 = e1
+    g0, g1, g2 = e2
+    P = [(p0 + si * x0, p1 + si * x1, p2 + si * x2) for si in s]
     rows: list[float] = []
     res: list[float] = []
     for ((u, v), (a0, a1, a2, b0, b1, b2)), si, (ou, ov) in zip(
@@ -210,19 +218,18 @@ def _collinear_eval(
             a0,
             a1,
             a2,
-            si * (a0 * e1[0] + a1 * e1[1] + a2 * e1[2]),
-            si * (a0 * e2[0] + a1 * e2[1] + a2 * e2[2]),
+            si * (a0 * f0 + a1 * f1 + a2 * f2),
+            si * (a0 * g0 + a1 * g1 + a2 * g2),
             ru,
-        )
-        rows += (
             b0,
             b1,
             b2,
-            si * (b0 * e1[0] + b1 * e1[1] + b2 * e1[2]),
-            si * (b0 * e2[0] + b1 * e2[1] + b2 * e2[2]),
+            si * (b0 * f0 + b1 * f1 + b2 * f2),
+            si * (b0 * g0 + b1 * g1 + b2 * g2),
             rv,
         )
-    Jr = np.array(rows).reshape(len(res), 6)
+    Jr = np.array(rows)
+    Jr.shape = (len(res), 6)
     M = Jr.T @ Jr
     cost = float(M[5, 5])
     return M, res, cost if math.isfinite(cost) else math.inf, (e1, e2)

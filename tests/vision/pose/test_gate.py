@@ -261,3 +261,34 @@ def test_any_camera_with_the_model_methods_works(cam, rng):
     assert a.ok and b.ok
     np.testing.assert_allclose(b.T_C_G, a.T_C_G, atol=1e-6)
     np.testing.assert_allclose(b.covariance, a.covariance, rtol=1e-4, atol=1e-12)
+
+
+def test_covariance_is_the_inverse_normal_matrix_of_the_camera_model(cam, rng):
+    """σ²(JᵀJ)⁻¹ with J the finite-difference Jacobian of ``cam.project`` of the corners w.r.t. the
+    pose (order x, y, z, θx, θy, θz; left rotation about camera axes), near the returned pose: the
+    covariance the LM's single Cholesky solve returns is that of the camera model."""
+    from scipy.spatial.transform import Rotation
+
+    sigma, h = 0.5, 1e-6
+    corners = gate_corners(1.5)
+    for _ in range(10):
+        v = random_gate_view(rng, cam, distance=(1.0, 6.0))
+        r = solve_gate(v.keypoints_px + rng.normal(0, sigma, (4, 2)), cam, R_W_C=v.R_W_C, sigma_px=sigma)
+        assert r.ok and r.dof == 6
+        R, t = r.T_C_G[:3, :3], r.T_C_G[:3, 3]
+        J = np.zeros((8, 6))
+        for j in range(6):
+            uv = []
+            for sgn in (1.0, -1.0):
+                d = np.zeros(6)
+                d[j] = sgn * h
+                Rp = Rotation.from_rotvec(d[3:]).as_matrix() @ R
+                uv.append(cam.project(corners @ Rp.T + t + d[:3]).reshape(8))
+            J[:, j] = (uv[0] - uv[1]) / (2 * h)
+        C_ref = sigma**2 * np.linalg.inv(J.T @ J)
+        # JᵀJ is taken one sub-σ Gauss–Newton step before the returned pose: a few % apart.
+        s_ref = np.sqrt(np.diag(C_ref))
+        np.testing.assert_allclose(np.sqrt(np.diag(r.covariance)), s_ref, rtol=0.1)
+        np.testing.assert_allclose(
+            r.covariance / np.outer(s_ref, s_ref), C_ref / np.outer(s_ref, s_ref), atol=0.05
+        )
