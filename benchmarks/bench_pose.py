@@ -38,18 +38,6 @@ from agilesight.vision.pose.synthetic import (  # noqa: E402
 BANDS = [(1.0, 2.0), (2.0, 4.0), (4.0, 6.0), (6.0, 8.0)]
 
 
-def _cpu_time_per_call(f, n: int = 200, repeats: int = 40) -> float:
-    """Best-of-``repeats`` CPU time per call (µs): robust on a shared, loaded machine."""
-    f()
-    best = math.inf
-    for _ in range(repeats):
-        t = time.process_time()
-        for _ in range(n):
-            f()
-        best = min(best, (time.process_time() - t) / n)
-    return best * 1e6
-
-
 def accuracy(cam: FisheyeCamera, rng: np.random.Generator, draws: int) -> dict:
     """Per band: errors at 0.5 px for three configurations, truth-choice rate, NEES, 1 px comparison."""
     configs = {
@@ -66,6 +54,7 @@ def accuracy(cam: FisheyeCamera, rng: np.random.Generator, draws: int) -> dict:
         band = f"{lo:g}-{hi:g} m"
         err = {k: {"pos": [], "yaw": []} for k in configs}
         cyl = {"pos_vertical": [], "pos_collinear": []}
+        n_free0 = len(nees_cyl_free)
         cmp = {"ippe_pos": [], "lm_pos": [], "ippe_yaw": [], "lm_yaw": [], "ippe_rep": [], "lm_rep": []}
         for _ in range(draws):
             v = random_gate_view(rng, cam, distance=(lo, hi))
@@ -147,6 +136,7 @@ def accuracy(cam: FisheyeCamera, rng: np.random.Generator, draws: int) -> dict:
         out["bands"][band]["cylinder"] = {
             k: {"median_m": float(np.median(x)), "p95_m": float(np.percentile(x, 95))} for k, x in cyl.items()
         }
+        out["bands"][band]["cylinder"]["nees_collinear_per_dim"] = float(np.mean(nees_cyl_free[n_free0:]) / 3)
         out["refine_vs_ippe"][band] = {k: float(np.mean(x)) for k, x in cmp.items()}
         out["refine_vs_ippe"][band]["n"] = len(cmp["lm_pos"])
         out["refine_vs_ippe"][band]["lm_better_pos_fraction"] = float(
@@ -186,7 +176,7 @@ def _T(R: np.ndarray) -> np.ndarray:
     return T
 
 
-def timing(cam: FisheyeCamera, rng: np.random.Generator, n_views: int = 100) -> dict:
+def timing(cam: FisheyeCamera, rng: np.random.Generator, n_views: int = 100, passes: int = 40) -> dict:
     """CPU µs per call, averaged over ``n_views`` random views (1–8 m, 0.5 px noise): bare IPPE
     anchor (on the same views' exact normalised corners), solve_gate and solve_cylinder variants."""
     gates = [random_gate_view(rng, cam) for _ in range(n_views)]
@@ -202,24 +192,34 @@ def timing(cam: FisheyeCamera, rng: np.random.Generator, n_views: int = 100) -> 
     eye = np.eye(3)
     flag = cv2.SOLVEPNP_IPPE_SQUARE
 
-    def per_view(f):
-        return _cpu_time_per_call(lambda: [f(i) for i in range(n_views)], n=3, repeats=25) / n_views
-
-    out = {
-        "ippe_anchor_us": per_view(lambda i: cv2.solvePnPGeneric(obj, nrm[i], eye, None, flags=flag)),
-        "gate_us": per_view(lambda i: solve_gate(g_uv[i], cam, sigma_px=0.5)),
-        "gate_attitude_us": per_view(lambda i: solve_gate(g_uv[i], cam, R_W_C=gates[i].R_W_C, sigma_px=0.5)),
-        "gate_upright_us": per_view(
-            lambda i: solve_gate(g_uv[i], cam, R_W_C=gates[i].R_W_C, upright=True, sigma_px=0.5)
+    calls = {
+        "ippe_anchor_us": lambda i: cv2.solvePnPGeneric(obj, nrm[i], eye, None, flags=flag),
+        "gate_us": lambda i: solve_gate(g_uv[i], cam, sigma_px=0.5),
+        "gate_attitude_us": lambda i: solve_gate(g_uv[i], cam, R_W_C=gates[i].R_W_C, sigma_px=0.5),
+        "gate_upright_us": lambda i: solve_gate(
+            g_uv[i], cam, R_W_C=gates[i].R_W_C, upright=True, sigma_px=0.5
         ),
-        "gate_noise_free_us": per_view(lambda i: solve_gate(gates[i].keypoints_px, cam)),
-        "cylinder_vertical_us": per_view(
-            lambda i: solve_cylinder(c_uv[i], cam, R_W_C=cyls[i].R_W_C, sigma_px=0.5)
-        ),
-        "cylinder_collinear_us": per_view(lambda i: solve_cylinder(c_uv[i], cam, sigma_px=0.5)),
+        "gate_noise_free_us": lambda i: solve_gate(gates[i].keypoints_px, cam),
+        "cylinder_vertical_us": lambda i: solve_cylinder(c_uv[i], cam, R_W_C=cyls[i].R_W_C, sigma_px=0.5),
+        "cylinder_collinear_us": lambda i: solve_cylinder(c_uv[i], cam, sigma_px=0.5),
     }
+    # Interleaved passes (each item once per pass, best pass kept): on a shared machine a burst of
+    # load then hits the anchor and the solvers alike instead of whichever was being timed.
+    best = dict.fromkeys(calls, math.inf)
+    for f in calls.values():  # warm-up
+        for i in range(n_views):
+            f(i)
+    for _ in range(passes):
+        for k, f in calls.items():
+            t0 = time.process_time()
+            for _ in range(3):
+                for i in range(n_views):
+                    f(i)
+            best[k] = min(best[k], (time.process_time() - t0) / (3 * n_views))
+    out = {k: v * 1e6 for k, v in best.items()}
     out["gate_over_ippe"] = out["gate_attitude_us"] / out["ippe_anchor_us"]
     out["cylinder_over_ippe"] = out["cylinder_vertical_us"] / out["ippe_anchor_us"]
+    out["passes"] = passes
     out["load_average_1min"] = os.getloadavg()[0]
     out["cpus"] = os.cpu_count()
     out["views"] = n_views
@@ -255,14 +255,16 @@ def main() -> int:
         print("  upright: R_W_C given and 4-DoF (x, y, z, yaw) LM")
         print()
         print("Cylinder base position error at 0.5 px")
-        print(f"{'band':>8} {'vertical med':>13} {'p95':>8} {'collinear med':>14} {'p95':>8}")
+        print(f"{'band':>8} {'vertical med':>13} {'p95':>8} {'collinear med':>14} {'p95':>8} {'NEES/dim':>9}")
         for band, rows in res["bands"].items():
             c = rows["cylinder"]
             print(
                 f"{band:>8} {100 * c['pos_vertical']['median_m']:11.2f}cm"
                 f" {100 * c['pos_vertical']['p95_m']:6.2f}cm"
                 f" {100 * c['pos_collinear']['median_m']:12.2f}cm {100 * c['pos_collinear']['p95_m']:6.2f}cm"
+                f" {c['nees_collinear_per_dim']:9.2f}"
             )
+        print("  NEES/dim: collinear (no attitude) base covariance, per band")
         ch = res["choice"]
         print()
         print(
@@ -292,7 +294,8 @@ def main() -> int:
     t = res["timing"]
     print()
     print(
-        f"Timing (CPU time per call, mean over {t['views']} random views at 0.5 px, best of 25 passes;"
+        f"Timing (CPU time per call, mean over {t['views']} random views at 0.5 px, best of {t['passes']}"
+        " interleaved passes;"
         f" load average {t['load_average_1min']:.1f} on {t['cpus']} CPUs):"
     )
     print(f"  bare cv2.solvePnPGeneric IPPE_SQUARE (anchor): {t['ippe_anchor_us']:7.1f} µs")
