@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -40,6 +41,11 @@ def test_result_fields_are_documented_shapes(cam, rng):
     # Gate +x faces the camera.
     assert r.T_C_G[:3, 0] @ -r.T_C_G[:3, 3] > 0
     np.testing.assert_allclose(r.position_C, r.T_C_G[:3, 3])
+    # The fast constructors set every field, and the results stay frozen.
+    assert set(vars(r)) == {f.name for f in dataclasses.fields(GateResult)} and r.meta == {}
+    assert set(vars(r.alternative)) == {f.name for f in dataclasses.fields(type(r.alternative))}
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.ok = False  # type: ignore[misc]
 
 
 def test_attitude_chooses_the_true_solution(cam, rng):
