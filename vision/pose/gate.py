@@ -216,7 +216,7 @@ def check_inputs(
     pts, err = parse_keypoints(keypoints_px, visible, n_keypoints)
     if err:
         return [], (), None, err
-    vis = tuple(p is not None for p in pts)
+    vis = tuple([p is not None for p in pts])
     if not (math.isfinite(size) and size > 0):
         return pts, vis, None, f"{size_name} must be a positive length, got {size}"
     if not (math.isfinite(sigma_px) and sigma_px > 0):
@@ -415,7 +415,7 @@ def solve_gate(
     if upright and R_wc is None:
         return _fail("upright=True needs R_W_C", vis)
 
-    obs: list[tuple[float, float]] = [pts[i] for i in idx]  # type: ignore[misc]
+    obs: list[tuple[float, float]] = pts if n == 4 else [pts[i] for i in idx]  # type: ignore[assignment]
     sep2 = min_separation_px * min_separation_px
     for a in range(n):
         ua, va = obs[a]
@@ -461,7 +461,7 @@ def solve_gate(
 
     h = size / 2
     corners = ((0.0, -h, h), (0.0, h, h), (0.0, h, -h), (0.0, -h, -h))
-    obj = [corners[i] for i in idx]
+    obj = corners if n == 4 else [corners[i] for i in idx]
     frame_C_W = None if R_wc is None else R_wc.tolist()  # rows: world x, y, z (up) in the camera frame
     alternative = None
     ambiguity = math.nan
