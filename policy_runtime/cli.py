@@ -78,6 +78,17 @@ def _register_policy(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--checkpoint-every", type=int, default=500_000, help="steps between checkpoints (default 5e5)"
     )
+    p.add_argument(
+        "--bc-steps",
+        type=int,
+        default=0,
+        metavar="N",
+        help="warm start: clone the observation-space teacher pilot into actor and critic from N "
+        "transitions before PPO (default 0: PPO from scratch, as the paper)",
+    )
+    p.add_argument(
+        "--log-std-init", type=float, default=-0.5, help="initial log std of the action noise (default -0.5)"
+    )
     add_json_arg(p)
     p.set_defaults(func=run_train)
 
@@ -91,6 +102,8 @@ def run_train(args: argparse.Namespace) -> int:
 
     if not args.time_limit > 0:
         raise UsageError(f"--time-limit must be > 0, got {args.time_limit}")
+    if args.bc_steps < 0:
+        raise UsageError(f"--bc-steps must be >= 0, got {args.bc_steps}")
     if args.checkpoint_every < 1:
         raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
     opts = TrainOptions(
@@ -108,6 +121,8 @@ def run_train(args: argparse.Namespace) -> int:
         clip_range=args.clip,
         threads=args.threads,
         checkpoint_every=args.checkpoint_every,
+        bc_steps=args.bc_steps,
+        log_std_init=args.log_std_init,
         mix=parse_mix(args.mix) if args.mix else None,
         env=EnvConfig(time_limit=args.time_limit),
     )

@@ -78,6 +78,8 @@ class TrainOptions:
     log_std_init: float = -0.5
     threads: int = 2
     checkpoint_every: int = 500_000
+    bc_steps: int = 0
+    bc_epochs: int = 8
     mix: dict[str, float] | None = None
     env: EnvConfig = field(default_factory=EnvConfig)
     progress_bar: bool | None = None
@@ -186,6 +188,76 @@ def plot_curves(rows: list[dict[str, Any]], out: Path, title: str = "") -> None:
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     atomic_write_bytes(out, buf.getvalue())
+
+
+def behaviour_clone(model: Any, opts: TrainOptions) -> dict[str, float]:
+    """Warm start: fit the actor's mean action to :func:`~agilesight.policy_runtime.teacher.
+    teacher_actions` and the critic to the discounted returns, on ``opts.bc_steps`` transitions of
+    the teacher flying with the policy's initial action noise (``exp(log_std_init)``) in the batched
+    environment. Returns the final losses and the teacher's outcome counts."""
+    import torch
+
+    from agilesight.policy_runtime.env import BatchFlightEnv
+    from agilesight.policy_runtime.teacher import teacher_actions
+
+    n_env = 32
+    env = BatchFlightEnv(n_env, seed=opts.seed + 10_000, config=opts.env, mix=opts.mix)
+    rng = np.random.default_rng(opts.seed + 10_000)
+    sigma = float(np.exp(opts.log_std_init))
+    steps = max(1, opts.bc_steps // n_env)
+    O = np.empty((steps, n_env, env.observation_space.shape[0]), np.float32)
+    A = np.empty((steps, n_env, 4), np.float32)
+    R = np.empty((steps, n_env), np.float32)
+    D = np.empty((steps, n_env), bool)
+    obs = env.reset()
+    outcomes: dict[str, int] = {}
+    for k in range(steps):
+        a = teacher_actions(obs)
+        O[k], A[k] = obs, a
+        obs, r, d, infos = env.step(np.clip(a + rng.normal(0.0, sigma, a.shape), -1, 1))
+        R[k], D[k] = r, d
+        for i in np.flatnonzero(d):
+            key = infos[i]["outcome"]
+            outcomes[key] = outcomes.get(key, 0) + 1
+    G = np.zeros((steps, n_env), np.float32)
+    g = np.zeros(n_env, np.float32)
+    for k in range(steps - 1, -1, -1):  # returns; the unfinished tails are cut (bootstrap 0)
+        g = R[k] + opts.gamma * g * (~D[k])
+        G[k] = g
+    keep = slice(0, max(1, steps - 200))  # drop the last 5 s, whose returns are cut short
+    X = torch.from_numpy(O[keep].reshape(-1, O.shape[-1]))
+    Y = torch.from_numpy(A[keep].reshape(-1, 4))
+    Z = torch.from_numpy(G[keep].reshape(-1, 1))
+    pol = model.policy
+    params = (
+        list(pol.mlp_extractor.parameters())
+        + list(pol.action_net.parameters())
+        + list(pol.value_net.parameters())
+    )
+    opt = torch.optim.Adam(params, lr=1e-3)
+    z_scale = float(Z.std()) + 1e-6
+    gen = torch.Generator().manual_seed(opts.seed)
+    la = lv = float("nan")
+    for _ in range(opts.bc_epochs):
+        perm = torch.randperm(len(X), generator=gen)
+        for j in range(0, len(X), 1024):
+            b = perm[j : j + 1024]
+            f = pol.extract_features(X[b], pol.pi_features_extractor)
+            mean = pol.action_net(pol.mlp_extractor.forward_actor(f))
+            val = pol.value_net(pol.mlp_extractor.forward_critic(f))
+            loss_a = torch.mean((mean - Y[b]) ** 2)
+            loss_v = torch.mean(((val - Z[b]) / z_scale) ** 2)
+            opt.zero_grad()
+            (loss_a + 0.5 * loss_v).backward()
+            opt.step()
+            la, lv = float(loss_a.detach()), float(loss_v.detach())
+    return {
+        "bc_samples": int(len(X)),
+        "bc_action_mse": la,
+        "bc_value_mse_normalised": lv,
+        "teacher_outcomes": outcomes,
+        "teacher_noise": sigma,
+    }
 
 
 def _make_callback(out: Path, opts: TrainOptions, rows: list[dict[str, Any]], t_offset: float) -> Any:
@@ -315,6 +387,9 @@ def train(opts: TrainOptions) -> TrainResult:
         )
     setattr(model, SB3_LAYOUT_ATTR, layout_metadata())
     t0 = time.perf_counter()
+    if not opts.resume and opts.bc_steps > 0:
+        bc = behaviour_clone(model, opts)
+        atomic_write_text(out / "bc.json", json.dumps(bc, indent=2) + "\n")
     start_steps = int(model.num_timesteps)
     remaining = opts.steps - start_steps
     if remaining > 0:
