@@ -109,3 +109,40 @@ def test_help_has_examples(capsys) -> None:
     assert e.value.code == 0
     out = capsys.readouterr().out
     assert "examples:" in out and "--resume" in out
+
+
+def test_bc_warm_start_clones_the_teacher(tmp_path) -> None:
+    from agilesight.policy_runtime.env import BatchFlightEnv
+    from agilesight.policy_runtime.policy import load_policy
+    from agilesight.policy_runtime.teacher import teacher_actions
+
+    out = tmp_path / "bc"
+    args = ["--envs", "2", "--n-steps", "64", "--batch", "64", "--epochs", "1", "--lr", "1e-9"]
+    assert main(["policy", "train", "--out", str(out), "--steps", "128", "--bc-steps", "12800", *args]) == 0
+    bc = json.loads((out / "bc.json").read_text())
+    assert bc["bc_samples"] > 1000 and sum(bc["teacher_outcomes"].values()) > 0
+    pol = load_policy(out / "policy.zip")
+    env = BatchFlightEnv(4, seed=5)
+    obs = env.reset()
+    err = []
+    for _ in range(40):
+        a = teacher_actions(obs)
+        err.append(np.abs(pol.weights.forward(obs) - a).mean())
+        obs, *_ = env.step(a)
+    assert float(np.mean(err)) < 0.15  # an untrained actor is ~0.5 off
+
+
+def test_teacher_flies_the_cases() -> None:
+    from collections import Counter
+
+    from agilesight.policy_runtime.env import BatchFlightEnv
+    from agilesight.policy_runtime.teacher import teacher_actions
+
+    env = BatchFlightEnv(10, seed=9, mix={"case2": 1.0})
+    obs = env.reset()
+    res: Counter = Counter()
+    while sum(res.values()) < 10:
+        obs, _, done, infos = env.step(teacher_actions(obs))
+        for i in np.flatnonzero(done):
+            res[infos[i]["outcome"]] += 1
+    assert res["success"] >= 8, res
