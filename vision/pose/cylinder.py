@@ -31,10 +31,9 @@ from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
-from scipy.linalg.lapack import dposv
 
+from agilesight.calib.camera import FisheyeCamera
 from agilesight.vision.pose import _kernels
-from agilesight.vision.pose._lm import spd_inverse
 from agilesight.vision.pose.gate import check_inputs
 
 __all__ = ["CYLINDER_KEYPOINT_NAMES", "CylinderResult", "solve_cylinder"]
@@ -198,15 +197,22 @@ def _collinear_eval(
     axis: Sequence[float],
     s: Sequence[float],
     obs: list[tuple[float, float]],
-) -> tuple[np.ndarray, list[float], float, tuple]:
-    """``[J r]ᵀ[J r]`` (6×6) over (base, δaxis in the tangent basis), residuals, cost, basis."""
+) -> tuple[list[float], list[float], list[float], float, tuple]:
+    """Normal matrix ``JᵀJ`` (15 upper-triangle entries, row-major) and gradient ``Jᵀr`` (5) over
+    (δbase, δaxis in the tangent basis), residuals, cost, tangent basis.
+
+    Plain floats, by blocks: a point at ``s`` along the axis has the Jacobian ``[A, s·A·E]`` with
+    ``A`` its 2×3 projection Jacobian, so ``JᵀJ = [[ΣAᵀA, Σ s AᵀA E], [·, Eᵀ(Σ s² AᵀA)E]]``.
+    """
     e1, e2 = _tangent_basis(axis)
     p0, p1, p2 = base
     x0, x1, x2 = axis
-    f0, f1, f2 = e1
-    g0, g1, g2 = e2
     P = [(p0 + si * x0, p1 + si * x1, p2 + si * x2) for si in s]
-    rows: list[float] = []
+    n00 = n01 = n02 = n11 = n12 = n22 = 0.0  # Σ AᵀA
+    m00 = m01 = m02 = m11 = m12 = m22 = 0.0  # Σ s AᵀA
+    q00 = q01 = q02 = q11 = q12 = q22 = 0.0  # Σ s² AᵀA
+    h0 = h1 = h2 = k0 = k1 = k2 = 0.0  # Σ Aᵀr, Σ s Aᵀr
+    cost = 0.0
     res: list[float] = []
     for ((u, v), (a0, a1, a2, b0, b1, b2)), si, (ou, ov) in zip(
         _kernels.project_jacobian(camera, P), s, obs, strict=True
@@ -214,25 +220,272 @@ def _collinear_eval(
         ru, rv = u - ou, v - ov
         res.append(ru)
         res.append(rv)
-        rows += (
-            a0,
-            a1,
-            a2,
-            si * (a0 * f0 + a1 * f1 + a2 * f2),
-            si * (a0 * g0 + a1 * g1 + a2 * g2),
-            ru,
-            b0,
-            b1,
-            b2,
-            si * (b0 * f0 + b1 * f1 + b2 * f2),
-            si * (b0 * g0 + b1 * g1 + b2 * g2),
-            rv,
-        )
-    Jr = np.array(rows)
-    Jr.shape = (len(res), 6)
-    M = Jr.T @ Jr
-    cost = float(M[5, 5])
-    return M, res, cost if math.isfinite(cost) else math.inf, (e1, e2)
+        cost += ru * ru + rv * rv
+        c00 = a0 * a0 + b0 * b0
+        c01 = a0 * a1 + b0 * b1
+        c02 = a0 * a2 + b0 * b2
+        c11 = a1 * a1 + b1 * b1
+        c12 = a1 * a2 + b1 * b2
+        c22 = a2 * a2 + b2 * b2
+        g0 = a0 * ru + b0 * rv
+        g1 = a1 * ru + b1 * rv
+        g2 = a2 * ru + b2 * rv
+        n00 += c00
+        n01 += c01
+        n02 += c02
+        n11 += c11
+        n12 += c12
+        n22 += c22
+        h0 += g0
+        h1 += g1
+        h2 += g2
+        if si != 0.0:
+            m00 += si * c00
+            m01 += si * c01
+            m02 += si * c02
+            m11 += si * c11
+            m12 += si * c12
+            m22 += si * c22
+            k0 += si * g0
+            k1 += si * g1
+            k2 += si * g2
+            si2 = si * si
+            q00 += si2 * c00
+            q01 += si2 * c01
+            q02 += si2 * c02
+            q11 += si2 * c11
+            q12 += si2 * c12
+            q22 += si2 * c22
+    f0, f1, f2 = e1
+    g0, g1, g2 = e2
+    # Σ s AᵀA E (3×2) and Eᵀ Σ s² AᵀA E (2×2).
+    w0 = q00 * f0 + q01 * f1 + q02 * f2
+    w1 = q01 * f0 + q11 * f1 + q12 * f2
+    w2 = q02 * f0 + q12 * f1 + q22 * f2
+    z0 = q00 * g0 + q01 * g1 + q02 * g2
+    z1 = q01 * g0 + q11 * g1 + q12 * g2
+    z2 = q02 * g0 + q12 * g1 + q22 * g2
+    N = [
+        n00,
+        n01,
+        n02,
+        m00 * f0 + m01 * f1 + m02 * f2,
+        m00 * g0 + m01 * g1 + m02 * g2,
+        n11,
+        n12,
+        m01 * f0 + m11 * f1 + m12 * f2,
+        m01 * g0 + m11 * g1 + m12 * g2,
+        n22,
+        m02 * f0 + m12 * f1 + m22 * f2,
+        m02 * g0 + m12 * g1 + m22 * g2,
+        w0 * f0 + w1 * f1 + w2 * f2,
+        w0 * g0 + w1 * g1 + w2 * g2,
+        z0 * g0 + z1 * g1 + z2 * g2,
+    ]
+    grad = [h0, h1, h2, k0 * f0 + k1 * f1 + k2 * f2, k0 * g0 + k1 * g1 + k2 * g2]
+    return N, grad, res, cost if math.isfinite(cost) else math.inf, (e1, e2)
+
+
+def _kb4_normal(
+    cam: FisheyeCamera, x: float, y: float, z: float, ou: float, ov: float
+) -> tuple[float, ...] | None:
+    """One point through the KB4 fisheye model (the formulas of :func:`._kernels.project_jacobian`):
+    residuals ``ru rv`` and its ``AᵀA`` (6 entries 00 01 02 11 12 22) and ``Aᵀr`` (3), ``A`` the
+    2×3 projection Jacobian; None on the optical axis (left to the generic path)."""
+    rho2 = x * x + y * y
+    if not (rho2 > 1e-18 * z * z and rho2 > 0.0):
+        return None
+    fx, fy = cam.fx, cam.fy
+    k1, k2, k3, k4 = cam.k
+    r2 = rho2 + z * z
+    rho = math.sqrt(rho2)
+    th = math.atan2(rho, z)
+    t2 = th * th
+    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
+    dg = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+    a = (dg * z / r2 - s) / rho2
+    sz = -dg / r2
+    ru = fx * s * x + cam.cx - ou
+    rv = fy * s * y + cam.cy - ov
+    xya = x * y * a
+    a0, a1, a2 = fx * (s + x * x * a), fx * xya, fx * x * sz
+    b0, b1, b2 = fy * xya, fy * (s + y * y * a), fy * y * sz
+    return (
+        ru,
+        rv,
+        a0 * a0 + b0 * b0,
+        a0 * a1 + b0 * b1,
+        a0 * a2 + b0 * b2,
+        a1 * a1 + b1 * b1,
+        a1 * a2 + b1 * b2,
+        a2 * a2 + b2 * b2,
+        a0 * ru + b0 * rv,
+        a1 * ru + b1 * rv,
+        a2 * ru + b2 * rv,
+    )
+
+
+def _collinear_eval_kb4(
+    cam: FisheyeCamera,
+    base: Sequence[float],
+    axis: Sequence[float],
+    length: float,
+    obs: list[tuple[float, float]],
+) -> tuple[list[float], list[float], list[float], float, tuple] | None:
+    """:func:`_collinear_eval` for a fisheye camera and all three keypoints (top at ``s = L``,
+    middle ``L/2``, bottom 0), unrolled; None where a point lies on the optical axis."""
+    p0, p1, p2 = base
+    x0, x1, x2 = axis
+    (tu, tv), (mu, mv), (bu, bv) = obs
+    h = 0.5 * length
+    T = _kb4_normal(cam, p0 + length * x0, p1 + length * x1, p2 + length * x2, tu, tv)
+    M = _kb4_normal(cam, p0 + h * x0, p1 + h * x1, p2 + h * x2, mu, mv)
+    B = _kb4_normal(cam, p0, p1, p2, bu, bv)
+    if T is None or M is None or B is None:
+        return None
+    tru, trv, t00, t01, t02, t11, t12, t22, tg0, tg1, tg2 = T
+    mru, mrv, m00, m01, m02, m11, m12, m22, mg0, mg1, mg2 = M
+    bru, brv, b00, b01, b02, b11, b12, b22, bg0, bg1, bg2 = B
+    cost = tru * tru + trv * trv + mru * mru + mrv * mrv + bru * bru + brv * brv
+    (f0, f1, f2), (g0, g1, g2) = E = _tangent_basis(axis)
+    # Σ s AᵀA = L (A_t + A_m / 2), Σ s² AᵀA = L² (A_t + A_m / 4).
+    s00, s01, s02 = length * (t00 + 0.5 * m00), length * (t01 + 0.5 * m01), length * (t02 + 0.5 * m02)
+    s11, s12, s22 = length * (t11 + 0.5 * m11), length * (t12 + 0.5 * m12), length * (t22 + 0.5 * m22)
+    L2 = length * length
+    q00, q01, q02 = L2 * (t00 + 0.25 * m00), L2 * (t01 + 0.25 * m01), L2 * (t02 + 0.25 * m02)
+    q11, q12, q22 = L2 * (t11 + 0.25 * m11), L2 * (t12 + 0.25 * m12), L2 * (t22 + 0.25 * m22)
+    w0 = q00 * f0 + q01 * f1 + q02 * f2
+    w1 = q01 * f0 + q11 * f1 + q12 * f2
+    w2 = q02 * f0 + q12 * f1 + q22 * f2
+    z0 = q00 * g0 + q01 * g1 + q02 * g2
+    z1 = q01 * g0 + q11 * g1 + q12 * g2
+    z2 = q02 * g0 + q12 * g1 + q22 * g2
+    k0 = length * (tg0 + 0.5 * mg0)
+    k1 = length * (tg1 + 0.5 * mg1)
+    k2 = length * (tg2 + 0.5 * mg2)
+    N = [
+        t00 + m00 + b00,
+        t01 + m01 + b01,
+        t02 + m02 + b02,
+        s00 * f0 + s01 * f1 + s02 * f2,
+        s00 * g0 + s01 * g1 + s02 * g2,
+        t11 + m11 + b11,
+        t12 + m12 + b12,
+        s01 * f0 + s11 * f1 + s12 * f2,
+        s01 * g0 + s11 * g1 + s12 * g2,
+        t22 + m22 + b22,
+        s02 * f0 + s12 * f1 + s22 * f2,
+        s02 * g0 + s12 * g1 + s22 * g2,
+        w0 * f0 + w1 * f1 + w2 * f2,
+        w0 * g0 + w1 * g1 + w2 * g2,
+        z0 * g0 + z1 * g1 + z2 * g2,
+    ]
+    grad = [
+        tg0 + mg0 + bg0,
+        tg1 + mg1 + bg1,
+        tg2 + mg2 + bg2,
+        k0 * f0 + k1 * f1 + k2 * f2,
+        k0 * g0 + k1 * g1 + k2 * g2,
+    ]
+    return N, grad, [tru, trv, mru, mrv, bru, brv], cost if math.isfinite(cost) else math.inf, E
+
+
+def _chol5(N: Sequence[float], damp: float) -> tuple[float, ...] | None:
+    """Cholesky factor of the symmetric 5×5 ``N`` (15 upper entries, row-major) with its diagonal
+    scaled by ``1 + damp``: 10 sub-diagonal entries ``l10 l20 l21 l30 l31 l32 l40 l41 l42 l43`` then
+    the 5 reciprocal diagonal entries; None if not positive definite (as LAPACK's ``dpotrf``)."""
+    n00, n01, n02, n03, n04, n11, n12, n13, n14, n22, n23, n24, n33, n34, n44 = N
+    if damp:
+        k = 1.0 + damp
+        n00 *= k
+        n11 *= k
+        n22 *= k
+        n33 *= k
+        n44 *= k
+    sqrt = math.sqrt
+    if not n00 > 0.0:
+        return None
+    i0 = 1.0 / sqrt(n00)
+    l10, l20, l30, l40 = n01 * i0, n02 * i0, n03 * i0, n04 * i0
+    x = n11 - l10 * l10
+    if not x > 0.0:
+        return None
+    i1 = 1.0 / sqrt(x)
+    l21 = (n12 - l20 * l10) * i1
+    l31 = (n13 - l30 * l10) * i1
+    l41 = (n14 - l40 * l10) * i1
+    x = n22 - l20 * l20 - l21 * l21
+    if not x > 0.0:
+        return None
+    i2 = 1.0 / sqrt(x)
+    l32 = (n23 - l30 * l20 - l31 * l21) * i2
+    l42 = (n24 - l40 * l20 - l41 * l21) * i2
+    x = n33 - l30 * l30 - l31 * l31 - l32 * l32
+    if not x > 0.0:
+        return None
+    i3 = 1.0 / sqrt(x)
+    l43 = (n34 - l40 * l30 - l41 * l31 - l42 * l32) * i3
+    x = n44 - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43
+    if not (x > 0.0 and math.isfinite(x)):
+        return None
+    i4 = 1.0 / sqrt(x)
+    return (l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, i0, i1, i2, i3, i4)
+
+
+def _chol5_solve(L: Sequence[float], g: Sequence[float]) -> tuple[list[float], float]:
+    """``N⁻¹ g`` from :func:`_chol5`'s factor, and ``gᵀN⁻¹g``."""
+    l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, i0, i1, i2, i3, i4 = L
+    g0, g1, g2, g3, g4 = g
+    y0 = g0 * i0
+    y1 = (g1 - l10 * y0) * i1
+    y2 = (g2 - l20 * y0 - l21 * y1) * i2
+    y3 = (g3 - l30 * y0 - l31 * y1 - l32 * y2) * i3
+    y4 = (g4 - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) * i4
+    d4 = y4 * i4
+    d3 = (y3 - l43 * d4) * i3
+    d2 = (y2 - l32 * d3 - l42 * d4) * i2
+    d1 = (y1 - l21 * d2 - l31 * d3 - l41 * d4) * i1
+    d0 = (y0 - l10 * d1 - l20 * d2 - l30 * d3 - l40 * d4) * i0
+    return [d0, d1, d2, d3, d4], y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3 + y4 * y4
+
+
+def _chol5_inverse(L: Sequence[float], scale: float) -> list[list[float]]:
+    """``scale · N⁻¹`` (5×5 nested lists) from :func:`_chol5`'s factor: ``L⁻ᵀ L⁻¹``."""
+    l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, i0, i1, i2, i3, i4 = L
+    # W = L⁻¹ (lower triangular), column by column.
+    w10 = -l10 * i0 * i1
+    w20 = -(l20 * i0 + l21 * w10) * i2
+    w21 = -l21 * i1 * i2
+    w30 = -(l30 * i0 + l31 * w10 + l32 * w20) * i3
+    w31 = -(l31 * i1 + l32 * w21) * i3
+    w32 = -l32 * i2 * i3
+    w40 = -(l40 * i0 + l41 * w10 + l42 * w20 + l43 * w30) * i4
+    w41 = -(l41 * i1 + l42 * w21 + l43 * w31) * i4
+    w42 = -(l42 * i2 + l43 * w32) * i4
+    w43 = -l43 * i3 * i4
+    s = scale
+    c44 = s * i4 * i4
+    c34 = s * w43 * i4
+    c33 = s * (i3 * i3 + w43 * w43)
+    c24 = s * w42 * i4
+    c23 = s * (w32 * i3 + w42 * w43)
+    c22 = s * (i2 * i2 + w32 * w32 + w42 * w42)
+    c14 = s * w41 * i4
+    c13 = s * (w31 * i3 + w41 * w43)
+    c12 = s * (w21 * i2 + w31 * w32 + w41 * w42)
+    c11 = s * (i1 * i1 + w21 * w21 + w31 * w31 + w41 * w41)
+    c04 = s * w40 * i4
+    c03 = s * (w30 * i3 + w40 * w43)
+    c02 = s * (w20 * i2 + w30 * w32 + w40 * w42)
+    c01 = s * (w10 * i1 + w20 * w21 + w30 * w31 + w40 * w41)
+    c00 = s * (i0 * i0 + w10 * w10 + w20 * w20 + w30 * w30 + w40 * w40)
+    return [
+        [c00, c01, c02, c03, c04],
+        [c01, c11, c12, c13, c14],
+        [c02, c12, c22, c23, c24],
+        [c03, c13, c23, c33, c34],
+        [c04, c14, c24, c34, c44],
+    ]
 
 
 def _collinear_solve(
@@ -243,58 +496,57 @@ def _collinear_solve(
     refine: bool,
     max_iterations: int,
     step_tol: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[float], float, int] | str:
-    """Base, axis, 5×5 normal matrix, tangent basis (3×2), residuals, cost, iterations and the
-    normal matrix's inverse when the last solve gave it (else None) — or a reason."""
-    rt, rm, rb = rays
-    nrm = _cross(rt, rb)
-    n2 = _dot(nrm, nrm)
-    if n2 < 1e-12:
+) -> tuple[list[float], list[float], tuple, tuple, list[float], float, int] | str:
+    """Base, axis, Cholesky factor of the 5×5 normal matrix (:func:`_chol5`), tangent basis
+    ``(e1, e2)``, residuals, cost, iterations — or a reason."""
+    (t0, t1, t2), (m0, m1, m2), (b0, b1, b2) = rays
+    n0, n1, n2 = t1 * b2 - t2 * b1, t2 * b0 - t0 * b2, t0 * b1 - t1 * b0  # r_t × r_b
+    nn = n0 * n0 + n1 * n1 + n2 * n2
+    if nn < 1e-12:
         return "top and bottom rays are parallel (pole seen end-on)"
-    lt = 2.0 * _dot(_cross(rm, rb), nrm) / n2
-    lb = 2.0 * _dot(_cross(rt, rm), nrm) / n2
+    # λ_t = 2 (r_m × r_b)·n/|n|², λ_b = 2 (r_t × r_m)·n/|n|².
+    lt = 2.0 * ((m1 * b2 - m2 * b1) * n0 + (m2 * b0 - m0 * b2) * n1 + (m0 * b1 - m1 * b0) * n2) / nn
+    lb = 2.0 * ((t1 * m2 - t2 * m1) * n0 + (t2 * m0 - t0 * m2) * n1 + (t0 * m1 - t1 * m0) * n2) / nn
     if not (lt > 0 and lb > 0):
         return "no collinear solution in front of the camera (middle keypoint not between top and bottom?)"
-    seg = [lt * rt[i] - lb * rb[i] for i in range(3)]
-    sl = math.sqrt(_dot(seg, seg))
+    s0, s1, s2 = lt * t0 - lb * b0, lt * t1 - lb * b1, lt * t2 - lb * b2
+    sl = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
     if not sl > 1e-12:
         return "degenerate collinear solution"
-    k = length / sl
-    base = [k * lb * rb[i] for i in range(3)]
-    axis = [seg[i] / sl for i in range(3)]
+    k = length / sl * lb
+    base = [k * b0, k * b1, k * b2]
+    axis = [s0 / sl, s1 / sl, s2 / sl]
     s = (length, length / 2, 0.0)
     lam = 0.0
     it = 0
-    M, res, cost, E = _collinear_eval(camera, base, axis, s, obs)
-    inv = None  # (JᵀJ)⁻¹ at the current pose, from an undamped solve [Jᵀr | I]
+    kb4 = type(camera) is FisheyeCamera
+
+    def evaluate(base: list[float], axis: list[float]) -> tuple:
+        out = _collinear_eval_kb4(camera, base, axis, length, obs) if kb4 else None  # type: ignore[arg-type]
+        return out if out is not None else _collinear_eval(camera, base, axis, s, obs)
+
+    N, g, res, cost, E = evaluate(base, axis)
+    L = None  # factor of the undamped normal matrix at the current pose
     while refine and it < max_iterations and math.isfinite(cost):
         it += 1
-        A = M[:5, :5]
-        g = M[:5, 5]
-        B = _RHS5.copy()
-        B[:, 0] = g
-        if lam > 0:
-            A = A.copy()
-            A.flat[::6] *= 1.0 + lam
-        _, X, info = dposv(A, B)
-        if info != 0:
+        F = _chol5(N, lam)
+        if F is None:
             break
-        d = X[:, 0]
         if lam == 0:
-            inv = X[:, 1:]
-        dl = d.tolist()
-        dec = float(g @ d)
+            L = F
+        d, dec = _chol5_solve(F, g)
         if not math.isfinite(dec) or dec < step_tol:
             break
         (e1, e2) = E
-        base_n = [base[i] - dl[i] for i in range(3)]
-        ax = [axis[i] - dl[3] * e1[i] - dl[4] * e2[i] for i in range(3)]
+        d3, d4 = d[3], d[4]
+        base_n = [base[0] - d[0], base[1] - d[1], base[2] - d[2]]
+        ax = [axis[i] - d3 * e1[i] - d4 * e2[i] for i in range(3)]
         na = math.sqrt(_dot(ax, ax))
         axis_n = [x / na for x in ax]
-        M_n, res_n, cost_n, E_n = _collinear_eval(camera, base_n, axis_n, s, obs)
+        N_n, g_n, res_n, cost_n, E_n = evaluate(base_n, axis_n)
         if cost_n < cost:
-            base, axis, M, res, cost, E = base_n, axis_n, M_n, res_n, cost_n, E_n
-            inv = None
+            base, axis, N, g, res, cost, E = base_n, axis_n, N_n, g_n, res_n, cost_n, E_n
+            L = None
             lam = 0.0 if lam <= 1e-6 else lam * 0.1
         else:
             lam = 1e-4 if lam == 0 else lam * 10
@@ -302,15 +554,16 @@ def _collinear_solve(
                 break
     if not math.isfinite(cost):
         return "keypoints put the pole behind the camera"
-    return np.array(base), np.array(axis), M[:5, :5].copy(), np.array(E).T, res, cost, it, inv
+    if L is None:
+        L = _chol5(N, 0.0)
+        if L is None:
+            return "pole pose unobservable (singular Jacobian)"
+    return base, axis, L, E, res, cost, it
 
 
-_RHS5 = np.hstack([np.zeros((5, 1)), np.eye(5)])
-
-
-def _linear_block(C5: np.ndarray) -> np.ndarray:
-    """The base-centre block of the linearised covariance, symmetrised."""
-    return 0.5 * (C5[:3, :3] + C5[:3, :3].T)
+def _linear_block(C: list[list[float]]) -> tuple[float, float, float, float, float, float]:
+    """The base-centre block of the linearised covariance (entries 00 01 02 11 12 22)."""
+    return (C[0][0], C[0][1], C[0][2], C[1][1], C[1][2], C[2][2])
 
 
 _TILT_NODES = 6
@@ -324,8 +577,8 @@ def _hermite_nodes(k: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
 
 
 def _tilt_marginal_covariance(
-    base: np.ndarray, axis: np.ndarray, C5: np.ndarray, E: np.ndarray, length: float
-) -> np.ndarray:
+    base: Sequence[float], axis: Sequence[float], C: list[list[float]], E: tuple, length: float
+) -> tuple[float, float, float, float, float, float]:
     """Covariance (3×3) of the base centre of a collinear (attitude-free) solution, with the tilt
     of the pole towards the camera marginalised instead of linearised.
 
@@ -354,9 +607,9 @@ def _tilt_marginal_covariance(
     the linearised block when the quadrature has no valid node.
     """
     # Plain floats: numpy's per-call overhead dominates at 3-vectors and a few nodes.
-    b0, b1, b2 = base.tolist()
-    a0, a1, a2 = axis.tolist()
-    (e00, e01), (e10, e11), (e20, e21) = E.tolist()
+    b0, b1, b2 = base
+    a0, a1, a2 = axis
+    (e00, e10, e20), (e01, e11, e21) = E
     t0, t1, t2 = b0 + length * a0, b1 + length * a1, b2 + length * a2
     lb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
     lt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
@@ -374,12 +627,11 @@ def _tilt_marginal_covariance(
         c * (length / lb) * (rt[0] * e00 + rt[1] * e10 + rt[2] * e20),
         c * (length / lb) * (rt[0] * e01 + rt[1] * e11 + rt[2] * e21),
     ]
-    C = C5.tolist()
     t0_, t1_, t2_, t3_, t4_ = tf
     u5 = [c0 * t0_ + c1 * t1_ + c2 * t2_ + c3 * t3_ + c4 * t4_ for c0, c1, c2, c3, c4 in C]  # Cov(θ, f)
     sf2 = u5[0] * t0_ + u5[1] * t1_ + u5[2] * t2_ + u5[3] * t3_ + u5[4] * t4_
     if not (sf2 > 0.0 and math.isfinite(sf2)):
-        return _linear_block(C5)
+        return _linear_block(C)
     # Regression of the rays on f, d(r_t)/df and d(r_b)/df, along the conditional mean.
     ux, uy, uz = u5[0], u5[1], u5[2]
     gx = (ux + length * (e00 * u5[3] + e01 * u5[4])) / (lt * sf2)
@@ -390,48 +642,58 @@ def _tilt_marginal_covariance(
     k = (ux * rb[0] + uy * rb[1] + uz * rb[2]) / (lb * sf2)
     gb = (ux / (lb * sf2) - k * rb[0], uy / (lb * sf2) - k * rb[1], uz / (lb * sf2) - k * rb[2])
     sf = math.sqrt(sf2)
+    # Along the line the rays are r_t + δf g_t and r_b + δf g_b normalised (g ⊥ r), so every node
+    # needs only scalars: their norms, their dot product, |w| with w = ρ p − h (p, h the unit rays)
+    # and the prior weight; the base b_k = L h/|w| = c_k (r_b + δf g_b) (c_k = L/(|w| |r_b + δf g_b|))
+    # keeps d_k = b_k − b̂ in span{r_b, g_b}, so Σ wₖ dₖdₖᵀ takes three sums.
+    Gt = gt[0] * gt[0] + gt[1] * gt[1] + gt[2] * gt[2]
+    Gb = gb[0] * gb[0] + gb[1] * gb[1] + gb[2] * gb[2]
+    P0 = rt[0] * rb[0] + rt[1] * rb[1] + rt[2] * rb[2]
+    P1 = rt[0] * gb[0] + rt[1] * gb[1] + rt[2] * gb[2] + gt[0] * rb[0] + gt[1] * rb[1] + gt[2] * rb[2]
+    P2 = gt[0] * gb[0] + gt[1] * gb[1] + gt[2] * gb[2]
     xs, ws = _hermite_nodes(_TILT_NODES)
-    tot = s2 = 0.0
-    m00 = m01 = m02 = m11 = m12 = m22 = 0.0
+    sqrt = math.sqrt
+    tot = s2 = sa = sab = sbb = 0.0
     for x, w in zip(xs, ws, strict=True):
         df = x * sf
         fk = f0 + df
         if not 0.0 < fk < 1.0:
             continue
-        p0, p1, p2 = rt[0] + df * gt[0], rt[1] + df * gt[1], rt[2] + df * gt[2]
-        n = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-        p0, p1, p2 = p0 / n, p1 / n, p2 / n
-        h0, h1, h2 = rb[0] + df * gb[0], rb[1] + df * gb[1], rb[2] + df * gb[2]
-        n = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
-        h0, h1, h2 = h0 / n, h1 / n, h2 / n
+        df2 = df * df
+        nh = sqrt(1.0 + df2 * Gb)
+        ph = (P0 + df * P1 + df2 * P2) / (sqrt(1.0 + df2 * Gt) * nh)  # p · h
         rk = fk / (1.0 - fk)
-        w0, w1, w2 = rk * p0 - h0, rk * p1 - h1, rk * p2 - h2
-        nw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-        if not nw > 0.0:
+        nw2 = rk * rk + 1.0 - 2.0 * rk * ph
+        if not nw2 > 0.0:
             continue
-        d0, d1, d2 = length * h0 / nw - b0, length * h1 / nw - b1, length * h2 / nw - b2
-        # |(I − a aᵀ) r_t| with a = w/|w|: the in-plane turn rate of the axis per unit ρ, times |w|.
-        k = (w0 * p0 + w1 * p1 + w2 * p2) / (nw * nw)
-        v0, v1, v2 = p0 - k * w0, p1 - k * w1, p2 - k * w2
-        wk = w * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) / (nw * (1.0 - fk) ** 2)
+        # |(I − a aᵀ) p| with a = w/|w| (the in-plane turn rate of the axis per unit ρ, times |w|):
+        # √(1 − (w·p)²/|w|²), w·p = ρ − p·h.
+        v2 = 1.0 - (rk - ph) * (rk - ph) / nw2
+        nw = sqrt(nw2)
+        wk = w * sqrt(v2 if v2 > 0.0 else 0.0) / (nw * (1.0 - fk) ** 2)
+        ck = length / (nw * nh)
+        ea = ck - lb  # d_k = ea r_b + eb g_b
+        eb = ck * df
         tot += wk
-        s2 += wk * (length / nw) ** 2  # |b_k|²
-        m00 += wk * d0 * d0
-        m01 += wk * d0 * d1
-        m02 += wk * d0 * d2
-        m11 += wk * d1 * d1
-        m12 += wk * d1 * d2
-        m22 += wk * d2 * d2
-    if not (tot > 0.0 and math.isfinite(tot + m00 + m11 + m22)):
-        return _linear_block(C5)
+        s2 += wk * length * length / nw2  # |b_k|²
+        sa += wk * ea * ea
+        sab += wk * ea * eb
+        sbb += wk * eb * eb
+    if not (tot > 0.0 and math.isfinite(tot + sa + sab + sbb)):
+        return _linear_block(C)
+    r0, r1, r2 = rb
+    q0, q1, q2 = gb
+    m00 = sa * r0 * r0 + 2.0 * sab * r0 * q0 + sbb * q0 * q0
+    m01 = sa * r0 * r1 + sab * (r0 * q1 + q0 * r1) + sbb * q0 * q1
+    m02 = sa * r0 * r2 + sab * (r0 * q2 + q0 * r2) + sbb * q0 * q2
+    m11 = sa * r1 * r1 + 2.0 * sab * r1 * q1 + sbb * q1 * q1
+    m12 = sa * r1 * r2 + sab * (r1 * q2 + q1 * r2) + sbb * q1 * q2
+    m22 = sa * r2 * r2 + 2.0 * sab * r2 * q2 + sbb * q2 * q2
     # C = Σ wₖ dₖdₖᵀ + scale · Cov(base | f), Cov(base | f) = lin − v vᵀ/σ_f² (v = Cov(base, f)).
     i = 1.0 / tot
     scale = s2 * i / (lb * lb)
     k = scale / sf2
     (c00, c01, c02), (_, c11, c12), (_, _, c22) = (C[0][:3], C[1][:3], C[2][:3])
-    c01 = 0.5 * (c01 + C[1][0])
-    c02 = 0.5 * (c02 + C[2][0])
-    c12 = 0.5 * (c12 + C[2][1])
     x00 = m00 * i + scale * c00 - k * ux * ux
     x01 = m01 * i + scale * c01 - k * ux * uy
     x02 = m02 * i + scale * c02 - k * ux * uz
@@ -439,8 +701,8 @@ def _tilt_marginal_covariance(
     x12 = m12 * i + scale * c12 - k * uy * uz
     x22 = m22 * i + scale * c22 - k * uz * uz
     if not math.isfinite(x00 + x01 + x02 + x11 + x12 + x22):
-        return _linear_block(C5)
-    return np.array([[x00, x01, x02], [x01, x11, x12], [x02, x12, x22]])
+        return _linear_block(C)
+    return (x00, x01, x02, x11, x12, x22)
 
 
 def solve_cylinder(
@@ -525,28 +787,33 @@ def solve_cylinder(
         if inv is None:
             return _fail("pole position unobservable (singular Jacobian)", vis)
         i0, i1, i2, i3, i4, i5 = (x * var for x in inv)
-        cov = np.array([[i0, i1, i2], [i1, i3, i4], [i2, i4, i5]])
-        p_C = np.array(p)
-        axis = np.array(up)
-        axis_cov = np.zeros((3, 3))
+        if not math.isfinite(cost + i0 + i1 + i2 + i3 + i4 + i5):
+            return _fail("solution is not finite", vis)
+        covs = [i0, i1, i2, i1, i3, i4, i2, i4, i5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        ax_l = up
         method, dof = "vertical", 3
     else:
         outc = _collinear_solve(camera, rays, length, obs, refine, max_iterations, step_tol)  # type: ignore[arg-type]
         if isinstance(outc, str):
             return _fail(outc, vis)
-        p_C, axis, N5, E, res, cost, it, C5 = outc
-        if C5 is None:
-            C5 = spd_inverse(N5)
-            if C5 is None:
-                return _fail("pole pose unobservable (singular Jacobian)", vis)
-        C5 = C5 * var
-        cov = _tilt_marginal_covariance(p_C, axis, C5, E, length)
-        axis_cov = E @ C5[3:, 3:] @ E.T
+        p, ax_l, L5, E, res, cost, it = outc
+        C5 = _chol5_inverse(L5, var)
+        c00, c01, c02, c11, c12, c22 = _tilt_marginal_covariance(p, ax_l, C5, E, length)
+        if not math.isfinite(cost + c00 + c01 + c02 + c11 + c12 + c22):
+            return _fail("solution is not finite", vis)
+        # E C[3:, 3:] Eᵀ: the axis covariance (rank 2).
+        (f0, f1, f2), (g0, g1, g2) = E
+        s33, s34, s44 = C5[3][3], C5[3][4], C5[4][4]
+        y0, y1, y2 = s33 * f0 + s34 * g0, s33 * f1 + s34 * g1, s33 * f2 + s34 * g2
+        z0, z1, z2 = s34 * f0 + s44 * g0, s34 * f1 + s44 * g1, s34 * f2 + s44 * g2
+        a01 = f0 * y1 + g0 * z1
+        a02 = f0 * y2 + g0 * z2
+        a12 = f1 * y2 + g1 * z2
+        covs = [c00, c01, c02, c01, c11, c12, c02, c12, c22]
+        covs += (f0 * y0 + g0 * z0, a01, a02, a01, f1 * y1 + g1 * z1, a12, a02, a12, f2 * y2 + g2 * z2)
         method, dof = "collinear", 5
-    if not math.isfinite(cost) or not np.isfinite(cov).all():
-        return _fail("solution is not finite", vis)
-    px, py, pz = p_C.tolist()
-    ax, ay, az = axis.tolist()
+    px, py, pz = p
+    ax, ay, az = ax_l
     for i, (rx, ry, rz) in zip(idx, rays, strict=True):  # type: ignore[misc]
         si = s_all[i]
         if (px + si * ax) * rx + (py + si * ay) * ry + (pz + si * az) * rz <= 0:
@@ -554,14 +821,18 @@ def solve_cylinder(
     rms = math.sqrt(cost / n)
     if not rms <= max_reprojection_error:
         return _fail(f"reprojection error {rms:.2f} px exceeds max_reprojection_error", vis)
-    return CylinderResult(
+    # One allocation for all the output arrays (disjoint views of it).
+    buf = np.array([*p, *ax_l, *covs, *res])
+    r = object.__new__(CylinderResult)  # frozen dataclass: skip the per-field __setattr__ (as gate.py)
+    r.__dict__.update(
         ok=True,
-        p_C_base=p_C,
-        covariance=cov,
-        axis_C=axis,
-        axis_covariance=axis_cov,
+        reason="",
+        p_C_base=buf[0:3],
+        covariance=buf[6:15].reshape(3, 3),
+        axis_C=buf[3:6],
+        axis_covariance=buf[15:24].reshape(3, 3),
         reprojection_error=rms,
-        residuals_px=np.array(res).reshape(n, 2),
+        residuals_px=buf[24:].reshape(n, 2),
         method=method,
         visible=vis,
         dof=dof,
@@ -569,3 +840,4 @@ def solve_cylinder(
         sigma_px=sigma_px,
         length=length,
     )
+    return r

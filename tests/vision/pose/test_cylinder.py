@@ -159,3 +159,54 @@ def test_random_garbage_never_raises_or_returns_nan(cam, rng):
             assert math.isfinite(r.reprojection_error)
         else:
             assert r.reason and r.p_C_base is None
+
+
+def test_collinear_fisheye_fast_path_matches_the_generic_camera_path(cam, rng):
+    # The unrolled KB4 normal matrix against the one built from the camera kernels' Jacobians,
+    # and the plain-float Cholesky solve / inverse against numpy.
+    from agilesight.vision.pose import cylinder as cyl
+
+    for _ in range(50):
+        v = random_cylinder_view(rng, cam)
+        obs = [tuple(p) for p in (v.keypoints_px + rng.normal(0.0, 1.0, (3, 2))).tolist()]
+        base = (v.p_C_base + rng.normal(0.0, 0.05, 3)).tolist()
+        axis = v.R_W_C[2] + rng.normal(0.0, 0.05, 3)
+        axis = (axis / np.linalg.norm(axis)).tolist()
+        fast = cyl._collinear_eval_kb4(cam, base, axis, 1.0, obs)
+        slow = cyl._collinear_eval(cam, base, axis, (1.0, 0.5, 0.0), obs)
+        assert fast is not None
+        for a, b in zip(fast[:4], slow[:4], strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-9 * np.max(np.abs(slow[0])))
+        N = np.zeros((5, 5))
+        N[np.triu_indices(5)] = fast[0]
+        N = N + np.triu(N, 1).T
+        L = cyl._chol5(fast[0], 0.0)
+        d, dec = cyl._chol5_solve(L, fast[1])
+        np.testing.assert_allclose(d, np.linalg.solve(N, fast[1]), rtol=1e-8)
+        assert dec == pytest.approx(float(np.dot(fast[1], d)), rel=1e-8)
+        np.testing.assert_allclose(cyl._chol5_inverse(L, 2.0), 2.0 * np.linalg.inv(N), rtol=1e-7, atol=0)
+    assert cyl._chol5([1.0, 2.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0, 1.0, 0, 1.0], 0.0) is None  # not SPD
+
+
+def test_collinear_solution_through_a_pinhole_camera(rng):
+    # Any camera other than the fisheye takes the generic Jacobian path.
+    from agilesight.calib.camera import PinholeCamera
+
+    cam = PinholeCamera.from_fov(640, 480, 90.0)
+    n = 0
+    for _ in range(100):
+        p = np.array([rng.uniform(-1, 1), rng.uniform(-0.5, 0.5), rng.uniform(2, 6)])
+        axis = np.array([0.0, -1.0, 0.0]) + rng.normal(0.0, 0.2, 3)
+        axis /= np.linalg.norm(axis)
+        P = np.array([p + axis, p + 0.5 * axis, p])
+        uv = cam.project(P)
+        if not cam.in_image(uv).all():
+            continue
+        n += 1
+        r = solve_cylinder(uv + rng.normal(0.0, 1e-9, (3, 2)), cam)
+        assert r.ok, r.reason
+        assert r.method == "collinear"
+        np.testing.assert_allclose(r.p_C_base, p, atol=1e-5)
+        np.testing.assert_allclose(r.axis_C, axis, atol=1e-5)
+        assert np.all(np.linalg.eigvalsh(r.covariance) > 0)
+    assert n > 50
