@@ -171,14 +171,6 @@ def _vertical(
     return p, [a, b, c, d, e, f], res, cost, it
 
 
-def _cross(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _dot(a: Sequence[float], b: Sequence[float]) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
 def _tangent_basis(ax: Sequence[float]) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """Two unit vectors completing the unit axis to a right-handed orthonormal basis."""
     a0, a1, a2 = ax
@@ -286,114 +278,171 @@ def _collinear_eval(
     return N, grad, res, cost if math.isfinite(cost) else math.inf, (e1, e2)
 
 
-def _kb4_normal(
-    cam: FisheyeCamera, x: float, y: float, z: float, ou: float, ov: float
-) -> tuple[float, ...] | None:
-    """One point through the KB4 fisheye model (the formulas of :func:`._kernels.project_jacobian`):
-    residuals ``ru rv`` and its ``AᵀA`` (6 entries 00 01 02 11 12 22) and ``Aᵀr`` (3), ``A`` the
-    2×3 projection Jacobian; None on the optical axis (left to the generic path)."""
-    rho2 = x * x + y * y
-    if not (rho2 > 1e-18 * z * z and rho2 > 0.0):
-        return None
-    fx, fy = cam.fx, cam.fy
+def _kb4_constants(cam: FisheyeCamera) -> tuple[float, ...]:
+    """``fx fy cx cy k1 k2 k3 k4`` and the coefficients ``3k1 5k2 7k3 9k4`` of θd'(θ)."""
     k1, k2, k3, k4 = cam.k
-    r2 = rho2 + z * z
-    rho = math.sqrt(rho2)
-    th = math.atan2(rho, z)
-    t2 = th * th
-    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
-    dg = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-    a = (dg * z / r2 - s) / rho2
-    sz = -dg / r2
-    ru = fx * s * x + cam.cx - ou
-    rv = fy * s * y + cam.cy - ov
-    xya = x * y * a
-    a0, a1, a2 = fx * (s + x * x * a), fx * xya, fx * x * sz
-    b0, b1, b2 = fy * xya, fy * (s + y * y * a), fy * y * sz
-    return (
-        ru,
-        rv,
-        a0 * a0 + b0 * b0,
-        a0 * a1 + b0 * b1,
-        a0 * a2 + b0 * b2,
-        a1 * a1 + b1 * b1,
-        a1 * a2 + b1 * b2,
-        a2 * a2 + b2 * b2,
-        a0 * ru + b0 * rv,
-        a1 * ru + b1 * rv,
-        a2 * ru + b2 * rv,
-    )
+    return (cam.fx, cam.fy, cam.cx, cam.cy, k1, k2, k3, k4, 3 * k1, 5 * k2, 7 * k3, 9 * k4)
 
 
 def _collinear_eval_kb4(
-    cam: FisheyeCamera,
+    kc: tuple[float, ...],
     base: Sequence[float],
     axis: Sequence[float],
     length: float,
     obs: list[tuple[float, float]],
 ) -> tuple[list[float], list[float], list[float], float, tuple] | None:
     """:func:`_collinear_eval` for a fisheye camera and all three keypoints (top at ``s = L``,
-    middle ``L/2``, bottom 0), unrolled; None where a point lies on the optical axis."""
+    middle ``L/2``, bottom 0), unrolled, with the KB4 projection and its Jacobian ``A`` inlined
+    (the formulas of :func:`._kernels.project_jacobian`); None where a point lies on the optical
+    axis (left to the generic path). ``kc``: :func:`_kb4_constants` of the camera."""
+    fx, fy, cx, cy, k1, k2, k3, k4, c1, c2, c3, c4 = kc
+    sqrt, atan2 = math.sqrt, math.atan2
     p0, p1, p2 = base
     x0, x1, x2 = axis
     (tu, tv), (mu, mv), (bu, bv) = obs
     h = 0.5 * length
-    T = _kb4_normal(cam, p0 + length * x0, p1 + length * x1, p2 + length * x2, tu, tv)
-    M = _kb4_normal(cam, p0 + h * x0, p1 + h * x1, p2 + h * x2, mu, mv)
-    B = _kb4_normal(cam, p0, p1, p2, bu, bv)
-    if T is None or M is None or B is None:
+    X, Y, Z = p0 + length * x0, p1 + length * x1, p2 + length * x2
+    # top: residual, AᵀA (00 01 02 11 12 22), Aᵀr
+    rho2 = X * X + Y * Y
+    if not (rho2 > 1e-18 * Z * Z and rho2 > 0.0):
         return None
-    tru, trv, t00, t01, t02, t11, t12, t22, tg0, tg1, tg2 = T
-    mru, mrv, m00, m01, m02, m11, m12, m22, mg0, mg1, mg2 = M
-    bru, brv, b00, b01, b02, b11, b12, b22, bg0, bg1, bg2 = B
+    r2 = rho2 + Z * Z
+    rho = sqrt(rho2)
+    th = atan2(rho, Z)
+    t2 = th * th
+    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
+    dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
+    a = (dg * Z / r2 - s) / rho2
+    sz = -dg / r2
+    tru = fx * s * X + cx - tu
+    trv = fy * s * Y + cy - tv
+    xya = X * Y * a
+    a0, a1, a2 = fx * (s + X * X * a), fx * xya, fx * X * sz
+    b0, b1, b2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
+    t00 = a0 * a0 + b0 * b0
+    t01 = a0 * a1 + b0 * b1
+    t02 = a0 * a2 + b0 * b2
+    t11 = a1 * a1 + b1 * b1
+    t12 = a1 * a2 + b1 * b2
+    t22 = a2 * a2 + b2 * b2
+    tg0 = a0 * tru + b0 * trv
+    tg1 = a1 * tru + b1 * trv
+    tg2 = a2 * tru + b2 * trv
+    X, Y, Z = p0 + h * x0, p1 + h * x1, p2 + h * x2
+    # middle
+    rho2 = X * X + Y * Y
+    if not (rho2 > 1e-18 * Z * Z and rho2 > 0.0):
+        return None
+    r2 = rho2 + Z * Z
+    rho = sqrt(rho2)
+    th = atan2(rho, Z)
+    t2 = th * th
+    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
+    dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
+    a = (dg * Z / r2 - s) / rho2
+    sz = -dg / r2
+    mru = fx * s * X + cx - mu
+    mrv = fy * s * Y + cy - mv
+    xya = X * Y * a
+    a0, a1, a2 = fx * (s + X * X * a), fx * xya, fx * X * sz
+    b0, b1, b2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
+    m00 = a0 * a0 + b0 * b0
+    m01 = a0 * a1 + b0 * b1
+    m02 = a0 * a2 + b0 * b2
+    m11 = a1 * a1 + b1 * b1
+    m12 = a1 * a2 + b1 * b2
+    m22 = a2 * a2 + b2 * b2
+    mg0 = a0 * mru + b0 * mrv
+    mg1 = a1 * mru + b1 * mrv
+    mg2 = a2 * mru + b2 * mrv
+    # bottom
+    rho2 = p0 * p0 + p1 * p1
+    if not (rho2 > 1e-18 * p2 * p2 and rho2 > 0.0):
+        return None
+    r2 = rho2 + p2 * p2
+    rho = sqrt(rho2)
+    th = atan2(rho, p2)
+    t2 = th * th
+    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
+    dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
+    a = (dg * p2 / r2 - s) / rho2
+    sz = -dg / r2
+    bru = fx * s * p0 + cx - bu
+    brv = fy * s * p1 + cy - bv
+    xya = p0 * p1 * a
+    a0, a1, a2 = fx * (s + p0 * p0 * a), fx * xya, fx * p0 * sz
+    b0, b1, b2 = fy * xya, fy * (s + p1 * p1 * a), fy * p1 * sz
+    b00 = a0 * a0 + b0 * b0
+    b01 = a0 * a1 + b0 * b1
+    b02 = a0 * a2 + b0 * b2
+    b11 = a1 * a1 + b1 * b1
+    b12 = a1 * a2 + b1 * b2
+    b22 = a2 * a2 + b2 * b2
+    bg0 = a0 * bru + b0 * brv
+    bg1 = a1 * bru + b1 * brv
+    bg2 = a2 * bru + b2 * brv
     cost = tru * tru + trv * trv + mru * mru + mrv * mrv + bru * bru + brv * brv
-    (f0, f1, f2), (g0, g1, g2) = E = _tangent_basis(axis)
-    # Σ s AᵀA = L (A_t + A_m / 2), Σ s² AᵀA = L² (A_t + A_m / 4).
-    s00, s01, s02 = length * (t00 + 0.5 * m00), length * (t01 + 0.5 * m01), length * (t02 + 0.5 * m02)
-    s11, s12, s22 = length * (t11 + 0.5 * m11), length * (t12 + 0.5 * m12), length * (t22 + 0.5 * m22)
-    L2 = length * length
-    q00, q01, q02 = L2 * (t00 + 0.25 * m00), L2 * (t01 + 0.25 * m01), L2 * (t02 + 0.25 * m02)
-    q11, q12, q22 = L2 * (t11 + 0.25 * m11), L2 * (t12 + 0.25 * m12), L2 * (t22 + 0.25 * m22)
-    w0 = q00 * f0 + q01 * f1 + q02 * f2
-    w1 = q01 * f0 + q11 * f1 + q12 * f2
-    w2 = q02 * f0 + q12 * f1 + q22 * f2
-    z0 = q00 * g0 + q01 * g1 + q02 * g2
-    z1 = q01 * g0 + q11 * g1 + q12 * g2
-    z2 = q02 * g0 + q12 * g1 + q22 * g2
-    k0 = length * (tg0 + 0.5 * mg0)
-    k1 = length * (tg1 + 0.5 * mg1)
-    k2 = length * (tg2 + 0.5 * mg2)
+    # The tangent basis of _tangent_basis, inlined.
+    if abs(x0) < 0.9:  # e1 = ax × e_x
+        f0, f1, f2 = 0.0, x2, -x1
+    else:  # e1 = ax × e_y
+        f0, f1, f2 = -x2, 0.0, x0
+    k = sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    f0, f1, f2 = f0 / k, f1 / k, f2 / k
+    g0, g1, g2 = x1 * f2 - x2 * f1, x2 * f0 - x0 * f2, x0 * f1 - x1 * f0
+    E = ((f0, f1, f2), (g0, g1, g2))
+    # With F, G = L·e1, L·e2: Σ s AᵀA E = (A_t + A_m/2)[F G], Eᵀ(Σ s² AᵀA)E = [F G]ᵀ(A_t + A_m/4)[F G].
+    F0, F1, F2, G0, G1, G2 = length * f0, length * f1, length * f2, length * g0, length * g1, length * g2
+    m00, m01, m02, m11, m12, m22 = 0.25 * m00, 0.25 * m01, 0.25 * m02, 0.25 * m11, 0.25 * m12, 0.25 * m22
+    u00, u01, u02, u11, u12, u22 = t00 + m00, t01 + m01, t02 + m02, t11 + m11, t12 + m12, t22 + m22
+    v00, v01, v02, v11, v12, v22 = u00 + m00, u01 + m01, u02 + m02, u11 + m11, u12 + m12, u22 + m22
+    w0 = u00 * F0 + u01 * F1 + u02 * F2
+    w1 = u01 * F0 + u11 * F1 + u12 * F2
+    w2 = u02 * F0 + u12 * F1 + u22 * F2
+    z0 = u00 * G0 + u01 * G1 + u02 * G2
+    z1 = u01 * G0 + u11 * G1 + u12 * G2
+    z2 = u02 * G0 + u12 * G1 + u22 * G2
+    k0, k1, k2 = tg0 + 0.5 * mg0, tg1 + 0.5 * mg1, tg2 + 0.5 * mg2
+    m00, m01, m02, m11, m12, m22 = (
+        4.0 * m00 + b00,
+        4.0 * m01 + b01,
+        4.0 * m02 + b02,
+        4.0 * m11 + b11,
+        4.0 * m12 + b12,
+        4.0 * m22 + b22,
+    )
     N = [
-        t00 + m00 + b00,
-        t01 + m01 + b01,
-        t02 + m02 + b02,
-        s00 * f0 + s01 * f1 + s02 * f2,
-        s00 * g0 + s01 * g1 + s02 * g2,
-        t11 + m11 + b11,
-        t12 + m12 + b12,
-        s01 * f0 + s11 * f1 + s12 * f2,
-        s01 * g0 + s11 * g1 + s12 * g2,
-        t22 + m22 + b22,
-        s02 * f0 + s12 * f1 + s22 * f2,
-        s02 * g0 + s12 * g1 + s22 * g2,
-        w0 * f0 + w1 * f1 + w2 * f2,
-        w0 * g0 + w1 * g1 + w2 * g2,
-        z0 * g0 + z1 * g1 + z2 * g2,
+        t00 + m00,
+        t01 + m01,
+        t02 + m02,
+        v00 * F0 + v01 * F1 + v02 * F2,
+        v00 * G0 + v01 * G1 + v02 * G2,
+        t11 + m11,
+        t12 + m12,
+        v01 * F0 + v11 * F1 + v12 * F2,
+        v01 * G0 + v11 * G1 + v12 * G2,
+        t22 + m22,
+        v02 * F0 + v12 * F1 + v22 * F2,
+        v02 * G0 + v12 * G1 + v22 * G2,
+        w0 * F0 + w1 * F1 + w2 * F2,
+        w0 * G0 + w1 * G1 + w2 * G2,
+        z0 * G0 + z1 * G1 + z2 * G2,
     ]
     grad = [
         tg0 + mg0 + bg0,
         tg1 + mg1 + bg1,
         tg2 + mg2 + bg2,
-        k0 * f0 + k1 * f1 + k2 * f2,
-        k0 * g0 + k1 * g1 + k2 * g2,
+        k0 * F0 + k1 * F1 + k2 * F2,
+        k0 * G0 + k1 * G1 + k2 * G2,
     ]
     return N, grad, [tru, trv, mru, mrv, bru, brv], cost if math.isfinite(cost) else math.inf, E
 
 
-def _chol5(N: Sequence[float], damp: float) -> tuple[float, ...] | None:
+def _chol5_step(N: Sequence[float], damp: float, g: Sequence[float]) -> tuple | None:
     """Cholesky factor of the symmetric 5×5 ``N`` (15 upper entries, row-major) with its diagonal
-    scaled by ``1 + damp``: 10 sub-diagonal entries ``l10 l20 l21 l30 l31 l32 l40 l41 l42 l43`` then
-    the 5 reciprocal diagonal entries; None if not positive definite (as LAPACK's ``dpotrf``)."""
+    scaled by ``1 + damp``, and with it ``d = N⁻¹ g`` and ``gᵀN⁻¹g``: ``(factor, d, gᵀd)``, or None
+    if ``N`` is not positive definite (as LAPACK's ``dpotrf``). The factor: the 10 sub-diagonal
+    entries ``l10 l20 l21 l30 l31 l32 l40 l41 l42 l43`` then the 5 reciprocal diagonal entries."""
     n00, n01, n02, n03, n04, n11, n12, n13, n14, n22, n23, n24, n33, n34, n44 = N
     if damp:
         k = 1.0 + damp
@@ -429,12 +478,6 @@ def _chol5(N: Sequence[float], damp: float) -> tuple[float, ...] | None:
     if not (x > 0.0 and math.isfinite(x)):
         return None
     i4 = 1.0 / sqrt(x)
-    return (l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, i0, i1, i2, i3, i4)
-
-
-def _chol5_solve(L: Sequence[float], g: Sequence[float]) -> tuple[list[float], float]:
-    """``N⁻¹ g`` from :func:`_chol5`'s factor, and ``gᵀN⁻¹g``."""
-    l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, i0, i1, i2, i3, i4 = L
     g0, g1, g2, g3, g4 = g
     y0 = g0 * i0
     y1 = (g1 - l10 * y0) * i1
@@ -446,11 +489,18 @@ def _chol5_solve(L: Sequence[float], g: Sequence[float]) -> tuple[list[float], f
     d2 = (y2 - l32 * d3 - l42 * d4) * i2
     d1 = (y1 - l21 * d2 - l31 * d3 - l41 * d4) * i1
     d0 = (y0 - l10 * d1 - l20 * d2 - l30 * d3 - l40 * d4) * i0
-    return [d0, d1, d2, d3, d4], y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3 + y4 * y4
+    return (
+        (l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, i0, i1, i2, i3, i4),
+        (d0, d1, d2, d3, d4),
+        y0 * y0 + y1 * y1 + y2 * y2 + y3 * y3 + y4 * y4,
+    )
+
+
+_ZERO5 = (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def _chol5_inverse(L: Sequence[float], scale: float) -> list[list[float]]:
-    """``scale · N⁻¹`` (5×5 nested lists) from :func:`_chol5`'s factor: ``L⁻ᵀ L⁻¹``."""
+    """``scale · N⁻¹`` (5×5 nested lists) from :func:`_chol5_step`'s factor: ``L⁻ᵀ L⁻¹``."""
     l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, i0, i1, i2, i3, i4 = L
     # W = L⁻¹ (lower triangular), column by column.
     w10 = -l10 * i0 * i1
@@ -497,7 +547,7 @@ def _collinear_solve(
     max_iterations: int,
     step_tol: float,
 ) -> tuple[list[float], list[float], tuple, tuple, list[float], float, int] | str:
-    """Base, axis, Cholesky factor of the 5×5 normal matrix (:func:`_chol5`), tangent basis
+    """Base, axis, Cholesky factor of the 5×5 normal matrix (:func:`_chol5_step`), tangent basis
     ``(e1, e2)``, residuals, cost, iterations — or a reason."""
     (t0, t1, t2), (m0, m1, m2), (b0, b1, b2) = rays
     n0, n1, n2 = t1 * b2 - t2 * b1, t2 * b0 - t0 * b2, t0 * b1 - t1 * b0  # r_t × r_b
@@ -520,30 +570,32 @@ def _collinear_solve(
     lam = 0.0
     it = 0
     kb4 = type(camera) is FisheyeCamera
-
-    def evaluate(base: list[float], axis: list[float]) -> tuple:
-        out = _collinear_eval_kb4(camera, base, axis, length, obs) if kb4 else None  # type: ignore[arg-type]
-        return out if out is not None else _collinear_eval(camera, base, axis, s, obs)
-
-    N, g, res, cost, E = evaluate(base, axis)
+    kc = _kb4_constants(camera) if kb4 else ()  # type: ignore[arg-type]
+    out = _collinear_eval_kb4(kc, base, axis, length, obs) if kb4 else None
+    N, g, res, cost, E = out if out is not None else _collinear_eval(camera, base, axis, s, obs)
     L = None  # factor of the undamped normal matrix at the current pose
     while refine and it < max_iterations and math.isfinite(cost):
         it += 1
-        F = _chol5(N, lam)
-        if F is None:
+        step = _chol5_step(N, lam, g)
+        if step is None:
             break
+        F, d, dec = step
         if lam == 0:
             L = F
-        d, dec = _chol5_solve(F, g)
         if not math.isfinite(dec) or dec < step_tol:
             break
-        (e1, e2) = E
-        d3, d4 = d[3], d[4]
-        base_n = [base[0] - d[0], base[1] - d[1], base[2] - d[2]]
-        ax = [axis[i] - d3 * e1[i] - d4 * e2[i] for i in range(3)]
-        na = math.sqrt(_dot(ax, ax))
-        axis_n = [x / na for x in ax]
-        N_n, g_n, res_n, cost_n, E_n = evaluate(base_n, axis_n)
+        (f0, f1, f2), (h0, h1, h2) = E
+        d0, d1, d2, d3, d4 = d
+        base_n = [base[0] - d0, base[1] - d1, base[2] - d2]
+        x0 = axis[0] - d3 * f0 - d4 * h0
+        x1 = axis[1] - d3 * f1 - d4 * h1
+        x2 = axis[2] - d3 * f2 - d4 * h2
+        na = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        axis_n = [x0 / na, x1 / na, x2 / na]
+        out = _collinear_eval_kb4(kc, base_n, axis_n, length, obs) if kb4 else None
+        N_n, g_n, res_n, cost_n, E_n = (
+            out if out is not None else _collinear_eval(camera, base_n, axis_n, s, obs)
+        )
         if cost_n < cost:
             base, axis, N, g, res, cost, E = base_n, axis_n, N_n, g_n, res_n, cost_n, E_n
             L = None
@@ -555,9 +607,10 @@ def _collinear_solve(
     if not math.isfinite(cost):
         return "keypoints put the pole behind the camera"
     if L is None:
-        L = _chol5(N, 0.0)
-        if L is None:
+        step = _chol5_step(N, 0.0, _ZERO5)
+        if step is None:
             return "pole pose unobservable (singular Jacobian)"
+        L = step[0]
     return base, axis, L, E, res, cost, it
 
 
@@ -567,6 +620,14 @@ def _linear_block(C: list[list[float]]) -> tuple[float, float, float, float, flo
 
 
 _TILT_NODES = 6
+
+
+@cache
+def _hermite_pairs(k: int) -> tuple[tuple[float, float], ...]:
+    """The nodes ``x ≥ 0`` of :func:`_hermite_nodes` with their weights, each standing for ``±x``
+    (a node at 0, for odd ``k``, gets half its weight: it is counted for both signs)."""
+    xs, ws = _hermite_nodes(k)
+    return tuple((x, w if x > 0 else 0.5 * w) for x, w in zip(xs, ws, strict=True) if x >= 0)
 
 
 @cache
@@ -607,82 +668,108 @@ def _tilt_marginal_covariance(
     the linearised block when the quadrature has no valid node.
     """
     # Plain floats: numpy's per-call overhead dominates at 3-vectors and a few nodes.
+    sqrt = math.sqrt
     b0, b1, b2 = base
     a0, a1, a2 = axis
     (e00, e10, e20), (e01, e11, e21) = E
     t0, t1, t2 = b0 + length * a0, b1 + length * a1, b2 + length * a2
-    lb = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
-    lt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-    rb = (b0 / lb, b1 / lb, b2 / lb)
-    rt = (t0 / lt, t1 / lt, t2 / lt)
+    lb = sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    lt = sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    r0, r1, r2 = b0 / lb, b1 / lb, b2 / lb  # r_b
+    o0, o1, o2 = t0 / lt, t1 / lt, t2 / lt  # r_t
     rho = lt / lb
     f0 = rho / (1.0 + rho)
     # Gradient of f w.r.t. the 5 parameters (δbase, δaxis in the tangent basis E).
     c = 1.0 / ((1.0 + rho) * (1.0 + rho))
     q = lt / (lb * lb)
-    tf = [
-        c * (rt[0] / lb - q * rb[0]),
-        c * (rt[1] / lb - q * rb[1]),
-        c * (rt[2] / lb - q * rb[2]),
-        c * (length / lb) * (rt[0] * e00 + rt[1] * e10 + rt[2] * e20),
-        c * (length / lb) * (rt[0] * e01 + rt[1] * e11 + rt[2] * e21),
-    ]
-    t0_, t1_, t2_, t3_, t4_ = tf
-    u5 = [c0 * t0_ + c1 * t1_ + c2 * t2_ + c3 * t3_ + c4 * t4_ for c0, c1, c2, c3, c4 in C]  # Cov(θ, f)
-    sf2 = u5[0] * t0_ + u5[1] * t1_ + u5[2] * t2_ + u5[3] * t3_ + u5[4] * t4_
+    cl = c * length / lb
+    tf0 = c * (o0 / lb - q * r0)
+    tf1 = c * (o1 / lb - q * r1)
+    tf2 = c * (o2 / lb - q * r2)
+    tf3 = cl * (o0 * e00 + o1 * e10 + o2 * e20)
+    tf4 = cl * (o0 * e01 + o1 * e11 + o2 * e21)
+    ux, uy, uz, u3, u4 = [c0 * tf0 + c1 * tf1 + c2 * tf2 + c3 * tf3 + c4 * tf4 for c0, c1, c2, c3, c4 in C]
+    sf2 = ux * tf0 + uy * tf1 + uz * tf2 + u3 * tf3 + u4 * tf4  # Cov(θ, f) = u, Var f
     if not (sf2 > 0.0 and math.isfinite(sf2)):
         return _linear_block(C)
     # Regression of the rays on f, d(r_t)/df and d(r_b)/df, along the conditional mean.
-    ux, uy, uz = u5[0], u5[1], u5[2]
-    gx = (ux + length * (e00 * u5[3] + e01 * u5[4])) / (lt * sf2)
-    gy = (uy + length * (e10 * u5[3] + e11 * u5[4])) / (lt * sf2)
-    gz = (uz + length * (e20 * u5[3] + e21 * u5[4])) / (lt * sf2)
-    k = gx * rt[0] + gy * rt[1] + gz * rt[2]
-    gt = (gx - k * rt[0], gy - k * rt[1], gz - k * rt[2])
-    k = (ux * rb[0] + uy * rb[1] + uz * rb[2]) / (lb * sf2)
-    gb = (ux / (lb * sf2) - k * rb[0], uy / (lb * sf2) - k * rb[1], uz / (lb * sf2) - k * rb[2])
-    sf = math.sqrt(sf2)
+    k = 1.0 / (lt * sf2)
+    gx = (ux + length * (e00 * u3 + e01 * u4)) * k
+    gy = (uy + length * (e10 * u3 + e11 * u4)) * k
+    gz = (uz + length * (e20 * u3 + e21 * u4)) * k
+    k = gx * o0 + gy * o1 + gz * o2
+    v0, v1, v2 = gx - k * o0, gy - k * o1, gz - k * o2  # g_t
+    k = 1.0 / (lb * sf2)
+    q0, q1, q2 = ux * k, uy * k, uz * k
+    k = q0 * r0 + q1 * r1 + q2 * r2
+    q0, q1, q2 = q0 - k * r0, q1 - k * r1, q2 - k * r2  # g_b
+    sf = sqrt(sf2)
     # Along the line the rays are r_t + δf g_t and r_b + δf g_b normalised (g ⊥ r), so every node
     # needs only scalars: their norms, their dot product, |w| with w = ρ p − h (p, h the unit rays)
     # and the prior weight; the base b_k = L h/|w| = c_k (r_b + δf g_b) (c_k = L/(|w| |r_b + δf g_b|))
     # keeps d_k = b_k − b̂ in span{r_b, g_b}, so Σ wₖ dₖdₖᵀ takes three sums.
-    Gt = gt[0] * gt[0] + gt[1] * gt[1] + gt[2] * gt[2]
-    Gb = gb[0] * gb[0] + gb[1] * gb[1] + gb[2] * gb[2]
-    P0 = rt[0] * rb[0] + rt[1] * rb[1] + rt[2] * rb[2]
-    P1 = rt[0] * gb[0] + rt[1] * gb[1] + rt[2] * gb[2] + gt[0] * rb[0] + gt[1] * rb[1] + gt[2] * rb[2]
-    P2 = gt[0] * gb[0] + gt[1] * gb[1] + gt[2] * gb[2]
-    xs, ws = _hermite_nodes(_TILT_NODES)
-    sqrt = math.sqrt
+    Gt = v0 * v0 + v1 * v1 + v2 * v2
+    Gb = q0 * q0 + q1 * q1 + q2 * q2
+    P0 = o0 * r0 + o1 * r1 + o2 * r2
+    P1 = o0 * q0 + o1 * q1 + o2 * q2 + v0 * r0 + v1 * r1 + v2 * r2
+    P2 = v0 * q0 + v1 * q1 + v2 * q2
     tot = s2 = sa = sab = sbb = 0.0
-    for x, w in zip(xs, ws, strict=True):
+    # The nodes come in pairs ±x (equal weights): their norms and the even part of p·h are shared.
+    for x, w in _hermite_pairs(_TILT_NODES):
         df = x * sf
-        fk = f0 + df
-        if not 0.0 < fk < 1.0:
-            continue
         df2 = df * df
         nh = sqrt(1.0 + df2 * Gb)
-        ph = (P0 + df * P1 + df2 * P2) / (sqrt(1.0 + df2 * Gt) * nh)  # p · h
-        rk = fk / (1.0 - fk)
-        nw2 = rk * rk + 1.0 - 2.0 * rk * ph
-        if not nw2 > 0.0:
-            continue
-        # |(I − a aᵀ) p| with a = w/|w| (the in-plane turn rate of the axis per unit ρ, times |w|):
-        # √(1 − (w·p)²/|w|²), w·p = ρ − p·h.
-        v2 = 1.0 - (rk - ph) * (rk - ph) / nw2
-        nw = sqrt(nw2)
-        wk = w * sqrt(v2 if v2 > 0.0 else 0.0) / (nw * (1.0 - fk) ** 2)
-        ck = length / (nw * nh)
-        ea = ck - lb  # d_k = ea r_b + eb g_b
-        eb = ck * df
-        tot += wk
-        s2 += wk * length * length / nw2  # |b_k|²
-        sa += wk * ea * ea
-        sab += wk * ea * eb
-        sbb += wk * eb * eb
+        nth = sqrt(1.0 + df2 * Gt) * nh
+        pe = P0 + df2 * P2
+        po = df * P1
+        ck0 = length / nh
+        fk = f0 + df
+        om = 1.0 - fk
+        if fk > 0.0 and om > 0.0:
+            ph = (pe + po) / nth  # p · h
+            rk = fk / om
+            nw2 = rk * rk + 1.0 - 2.0 * rk * ph
+            if nw2 > 0.0:
+                # |(I − a aᵀ) p| with a = w/|w| (the in-plane turn rate of the axis per unit ρ, times
+                # |w|): √(1 − (w·p)²/|w|²), w·p = ρ − p·h.
+                e = rk - ph
+                v2 = 1.0 - e * e / nw2
+                nw = sqrt(nw2)
+                wk = w * sqrt(v2 if v2 > 0.0 else 0.0) / (nw * om * om)
+                ck = ck0 / nw
+                ea = ck - lb  # d_k = ea r_b + eb g_b
+                eb = ck * df
+                tot += wk
+                s2 += wk / nw2  # |b_k|² / L²
+                wa = wk * ea
+                sa += wa * ea
+                sab += wa * eb
+                sbb += wk * eb * eb
+        fk = f0 - df
+        om = 1.0 - fk
+        if fk > 0.0 and om > 0.0:
+            ph = (pe - po) / nth  # p · h
+            rk = fk / om
+            nw2 = rk * rk + 1.0 - 2.0 * rk * ph
+            if nw2 > 0.0:
+                # |(I − a aᵀ) p| with a = w/|w| (the in-plane turn rate of the axis per unit ρ, times
+                # |w|): √(1 − (w·p)²/|w|²), w·p = ρ − p·h.
+                e = rk - ph
+                v2 = 1.0 - e * e / nw2
+                nw = sqrt(nw2)
+                wk = w * sqrt(v2 if v2 > 0.0 else 0.0) / (nw * om * om)
+                ck = ck0 / nw
+                ea = ck - lb  # d_k = ea r_b + eb g_b
+                eb = -ck * df
+                tot += wk
+                s2 += wk / nw2  # |b_k|² / L²
+                wa = wk * ea
+                sa += wa * ea
+                sab += wa * eb
+                sbb += wk * eb * eb
+    s2 *= length * length
     if not (tot > 0.0 and math.isfinite(tot + sa + sab + sbb)):
         return _linear_block(C)
-    r0, r1, r2 = rb
-    q0, q1, q2 = gb
     m00 = sa * r0 * r0 + 2.0 * sab * r0 * q0 + sbb * q0 * q0
     m01 = sa * r0 * r1 + sab * (r0 * q1 + q0 * r1) + sbb * q0 * q1
     m02 = sa * r0 * r2 + sab * (r0 * q2 + q0 * r2) + sbb * q0 * q2
@@ -703,6 +790,9 @@ def _tilt_marginal_covariance(
     if not math.isfinite(x00 + x01 + x02 + x11 + x12 + x22):
         return _linear_block(C)
     return (x00, x01, x02, x11, x12, x22)
+
+
+_ALL3 = (0, 1, 2)
 
 
 def solve_cylinder(
@@ -743,12 +833,23 @@ def solve_cylinder(
     pts, vis, R_wc, err = check_inputs(keypoints_px, visible, 3, "length", length, sigma_px, R_W_C)
     if err:
         return _fail(err, vis)
-    idx = [i for i in range(3) if vis[i]]
-    n = len(idx)
-    if n < (2 if R_wc is not None else 3):
-        return _fail(f"only {n} cylinder keypoints visible (need 3, or 2 with R_W_C)", vis)
-    obs: list[tuple[float, float]] = [pts[i] for i in idx]  # type: ignore[misc]
-    for a in range(n):
+    if None not in pts:  # the usual case: all three
+        idx, n, obs = _ALL3, 3, pts
+    else:
+        idx = [i for i in range(3) if vis[i]]
+        n = len(idx)
+        if n < (2 if R_wc is not None else 3):
+            return _fail(f"only {n} cylinder keypoints visible (need 3, or 2 with R_W_C)", vis)
+        obs = [pts[i] for i in idx]  # type: ignore[misc]
+    if n == 3:  # unrolled: all pairs far enough apart (squared distances), else the loop names them
+        (u0, v0), (u1, v1), (u2, v2) = obs
+        s2 = min_separation_px * min_separation_px
+        du, dv, dw = u0 - u1, u1 - u2, u0 - u2
+        ev, ew, ex = v0 - v1, v1 - v2, v0 - v2
+        far = du * du + ev * ev >= s2 and dv * dv + ew * ew >= s2 and dw * dw + ex * ex >= s2
+    else:
+        far = False
+    for a in range(0 if far else n):
         for b in range(a + 1, n):
             if math.hypot(obs[a][0] - obs[b][0], obs[a][1] - obs[b][1]) < min_separation_px:
                 return _fail(
@@ -757,7 +858,7 @@ def solve_cylinder(
                     vis,
                 )
     rays = _kernels.rays_near_circle(camera, obs, circle_margin_px)
-    for k, r in enumerate(rays):
+    for k, r in enumerate(rays if None in rays else ()):
         if r is None:
             u, v = obs[k]
             return _fail(
@@ -814,7 +915,16 @@ def solve_cylinder(
         method, dof = "collinear", 5
     px, py, pz = p
     ax, ay, az = ax_l
-    for i, (rx, ry, rz) in zip(idx, rays, strict=True):  # type: ignore[misc]
+    if n == 3:  # unrolled below for the usual case
+        (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = rays  # type: ignore[misc]
+        h = 0.5 * length
+        if (
+            (px + length * ax) * x0 + (py + length * ay) * y0 + (pz + length * az) * z0 <= 0
+            or (px + h * ax) * x1 + (py + h * ay) * y1 + (pz + h * az) * z1 <= 0
+            or px * x2 + py * y2 + pz * z2 <= 0
+        ):
+            return _fail("solution puts the pole behind the camera", vis)
+    for i, (rx, ry, rz) in zip(idx, rays if n != 3 else (), strict=False):  # type: ignore[misc]
         si = s_all[i]
         if (px + si * ax) * rx + (py + si * ay) * ry + (pz + si * az) * rz <= 0:
             return _fail("solution puts the pole behind the camera", vis)

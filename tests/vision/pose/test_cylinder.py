@@ -172,7 +172,7 @@ def test_collinear_fisheye_fast_path_matches_the_generic_camera_path(cam, rng):
         base = (v.p_C_base + rng.normal(0.0, 0.05, 3)).tolist()
         axis = v.R_W_C[2] + rng.normal(0.0, 0.05, 3)
         axis = (axis / np.linalg.norm(axis)).tolist()
-        fast = cyl._collinear_eval_kb4(cam, base, axis, 1.0, obs)
+        fast = cyl._collinear_eval_kb4(cyl._kb4_constants(cam), base, axis, 1.0, obs)
         slow = cyl._collinear_eval(cam, base, axis, (1.0, 0.5, 0.0), obs)
         assert fast is not None
         for a, b in zip(fast[:4], slow[:4], strict=True):
@@ -180,12 +180,11 @@ def test_collinear_fisheye_fast_path_matches_the_generic_camera_path(cam, rng):
         N = np.zeros((5, 5))
         N[np.triu_indices(5)] = fast[0]
         N = N + np.triu(N, 1).T
-        L = cyl._chol5(fast[0], 0.0)
-        d, dec = cyl._chol5_solve(L, fast[1])
+        L, d, dec = cyl._chol5_step(fast[0], 0.0, fast[1])
         np.testing.assert_allclose(d, np.linalg.solve(N, fast[1]), rtol=1e-8)
         assert dec == pytest.approx(float(np.dot(fast[1], d)), rel=1e-8)
         np.testing.assert_allclose(cyl._chol5_inverse(L, 2.0), 2.0 * np.linalg.inv(N), rtol=1e-7, atol=0)
-    assert cyl._chol5([1.0, 2.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0, 1.0, 0, 1.0], 0.0) is None  # not SPD
+    assert cyl._chol5_step([1.0, 2.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0, 1.0, 0, 1.0], 0.0, cyl._ZERO5) is None
 
 
 def test_collinear_solution_through_a_pinhole_camera(rng):
