@@ -292,17 +292,22 @@ def _collinear_eval_kb4(
     obs: list[tuple[float, float]],
 ) -> tuple[list[float], list[float], list[float], float, tuple] | None:
     """:func:`_collinear_eval` for a fisheye camera and all three keypoints (top at ``s = L``,
-    middle ``L/2``, bottom 0), unrolled, with the KB4 projection and its Jacobian ``A`` inlined
-    (the formulas of :func:`._kernels.project_jacobian`); None where a point lies on the optical
-    axis (left to the generic path). ``kc``: :func:`_kb4_constants` of the camera."""
+    middle ``L/2``, bottom 0), unrolled, with the KB4 projection and its Jacobian rows ``a``, ``b``
+    (of u and v) inlined (the formulas of :func:`._kernels.project_jacobian`); None where a point
+    lies on the optical axis (left to the generic path). ``kc``: :func:`_kb4_constants`.
+
+    A point at ``s`` has the Jacobian rows ``[a, (s/L) a·F, (s/L) a·G]`` (likewise ``b``) with
+    ``F, G = L·e1, L·e2``: so the top's and the middle's projections on ``F/1``, ``F/2`` are all the
+    axis blocks need.
+    """
     fx, fy, cx, cy, k1, k2, k3, k4, c1, c2, c3, c4 = kc
     sqrt, atan2 = math.sqrt, math.atan2
     p0, p1, p2 = base
     x0, x1, x2 = axis
-    (tu, tv), (mu, mv), (bu, bv) = obs
+    (ou_t, ov_t), (ou_m, ov_m), (ou_b, ov_b) = obs
     h = 0.5 * length
     X, Y, Z = p0 + length * x0, p1 + length * x1, p2 + length * x2
-    # top: residual, AᵀA (00 01 02 11 12 22), Aᵀr
+    # top: residuals tu tv, Jacobian rows ta tb
     rho2 = X * X + Y * Y
     if not (rho2 > 1e-18 * Z * Z and rho2 > 0.0):
         return None
@@ -314,20 +319,11 @@ def _collinear_eval_kb4(
     dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
     a = (dg * Z / r2 - s) / rho2
     sz = -dg / r2
-    tru = fx * s * X + cx - tu
-    trv = fy * s * Y + cy - tv
+    tu = fx * s * X + cx - ou_t
+    tv = fy * s * Y + cy - ov_t
     xya = X * Y * a
-    a0, a1, a2 = fx * (s + X * X * a), fx * xya, fx * X * sz
-    b0, b1, b2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
-    t00 = a0 * a0 + b0 * b0
-    t01 = a0 * a1 + b0 * b1
-    t02 = a0 * a2 + b0 * b2
-    t11 = a1 * a1 + b1 * b1
-    t12 = a1 * a2 + b1 * b2
-    t22 = a2 * a2 + b2 * b2
-    tg0 = a0 * tru + b0 * trv
-    tg1 = a1 * tru + b1 * trv
-    tg2 = a2 * tru + b2 * trv
+    ta0, ta1, ta2 = fx * (s + X * X * a), fx * xya, fx * X * sz
+    tb0, tb1, tb2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
     X, Y, Z = p0 + h * x0, p1 + h * x1, p2 + h * x2
     # middle
     rho2 = X * X + Y * Y
@@ -341,20 +337,11 @@ def _collinear_eval_kb4(
     dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
     a = (dg * Z / r2 - s) / rho2
     sz = -dg / r2
-    mru = fx * s * X + cx - mu
-    mrv = fy * s * Y + cy - mv
+    mu = fx * s * X + cx - ou_m
+    mv = fy * s * Y + cy - ov_m
     xya = X * Y * a
-    a0, a1, a2 = fx * (s + X * X * a), fx * xya, fx * X * sz
-    b0, b1, b2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
-    m00 = a0 * a0 + b0 * b0
-    m01 = a0 * a1 + b0 * b1
-    m02 = a0 * a2 + b0 * b2
-    m11 = a1 * a1 + b1 * b1
-    m12 = a1 * a2 + b1 * b2
-    m22 = a2 * a2 + b2 * b2
-    mg0 = a0 * mru + b0 * mrv
-    mg1 = a1 * mru + b1 * mrv
-    mg2 = a2 * mru + b2 * mrv
+    ma0, ma1, ma2 = fx * (s + X * X * a), fx * xya, fx * X * sz
+    mb0, mb1, mb2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
     # bottom
     rho2 = p0 * p0 + p1 * p1
     if not (rho2 > 1e-18 * p2 * p2 and rho2 > 0.0):
@@ -367,21 +354,11 @@ def _collinear_eval_kb4(
     dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
     a = (dg * p2 / r2 - s) / rho2
     sz = -dg / r2
-    bru = fx * s * p0 + cx - bu
-    brv = fy * s * p1 + cy - bv
+    bu = fx * s * p0 + cx - ou_b
+    bv = fy * s * p1 + cy - ov_b
     xya = p0 * p1 * a
-    a0, a1, a2 = fx * (s + p0 * p0 * a), fx * xya, fx * p0 * sz
-    b0, b1, b2 = fy * xya, fy * (s + p1 * p1 * a), fy * p1 * sz
-    b00 = a0 * a0 + b0 * b0
-    b01 = a0 * a1 + b0 * b1
-    b02 = a0 * a2 + b0 * b2
-    b11 = a1 * a1 + b1 * b1
-    b12 = a1 * a2 + b1 * b2
-    b22 = a2 * a2 + b2 * b2
-    bg0 = a0 * bru + b0 * brv
-    bg1 = a1 * bru + b1 * brv
-    bg2 = a2 * bru + b2 * brv
-    cost = tru * tru + trv * trv + mru * mru + mrv * mrv + bru * bru + brv * brv
+    ba0, ba1, ba2 = fx * (s + p0 * p0 * a), fx * xya, fx * p0 * sz
+    bb0, bb1, bb2 = fy * xya, fy * (s + p1 * p1 * a), fy * p1 * sz
     # The tangent basis of _tangent_basis, inlined.
     if abs(x0) < 0.9:  # e1 = ax × e_x
         f0, f1, f2 = 0.0, x2, -x1
@@ -391,51 +368,41 @@ def _collinear_eval_kb4(
     f0, f1, f2 = f0 / k, f1 / k, f2 / k
     g0, g1, g2 = x1 * f2 - x2 * f1, x2 * f0 - x0 * f2, x0 * f1 - x1 * f0
     E = ((f0, f1, f2), (g0, g1, g2))
-    # With F, G = L·e1, L·e2: Σ s AᵀA E = (A_t + A_m/2)[F G], Eᵀ(Σ s² AᵀA)E = [F G]ᵀ(A_t + A_m/4)[F G].
     F0, F1, F2, G0, G1, G2 = length * f0, length * f1, length * f2, length * g0, length * g1, length * g2
-    m00, m01, m02, m11, m12, m22 = 0.25 * m00, 0.25 * m01, 0.25 * m02, 0.25 * m11, 0.25 * m12, 0.25 * m22
-    u00, u01, u02, u11, u12, u22 = t00 + m00, t01 + m01, t02 + m02, t11 + m11, t12 + m12, t22 + m22
-    v00, v01, v02, v11, v12, v22 = u00 + m00, u01 + m01, u02 + m02, u11 + m11, u12 + m12, u22 + m22
-    w0 = u00 * F0 + u01 * F1 + u02 * F2
-    w1 = u01 * F0 + u11 * F1 + u12 * F2
-    w2 = u02 * F0 + u12 * F1 + u22 * F2
-    z0 = u00 * G0 + u01 * G1 + u02 * G2
-    z1 = u01 * G0 + u11 * G1 + u12 * G2
-    z2 = u02 * G0 + u12 * G1 + u22 * G2
-    k0, k1, k2 = tg0 + 0.5 * mg0, tg1 + 0.5 * mg1, tg2 + 0.5 * mg2
-    m00, m01, m02, m11, m12, m22 = (
-        4.0 * m00 + b00,
-        4.0 * m01 + b01,
-        4.0 * m02 + b02,
-        4.0 * m11 + b11,
-        4.0 * m12 + b12,
-        4.0 * m22 + b22,
-    )
+    taF = ta0 * F0 + ta1 * F1 + ta2 * F2
+    taG = ta0 * G0 + ta1 * G1 + ta2 * G2
+    tbF = tb0 * F0 + tb1 * F1 + tb2 * F2
+    tbG = tb0 * G0 + tb1 * G1 + tb2 * G2
+    maF = h * (ma0 * f0 + ma1 * f1 + ma2 * f2)
+    maG = h * (ma0 * g0 + ma1 * g1 + ma2 * g2)
+    mbF = h * (mb0 * f0 + mb1 * f1 + mb2 * f2)
+    mbG = h * (mb0 * g0 + mb1 * g1 + mb2 * g2)
     N = [
-        t00 + m00,
-        t01 + m01,
-        t02 + m02,
-        v00 * F0 + v01 * F1 + v02 * F2,
-        v00 * G0 + v01 * G1 + v02 * G2,
-        t11 + m11,
-        t12 + m12,
-        v01 * F0 + v11 * F1 + v12 * F2,
-        v01 * G0 + v11 * G1 + v12 * G2,
-        t22 + m22,
-        v02 * F0 + v12 * F1 + v22 * F2,
-        v02 * G0 + v12 * G1 + v22 * G2,
-        w0 * F0 + w1 * F1 + w2 * F2,
-        w0 * G0 + w1 * G1 + w2 * G2,
-        z0 * G0 + z1 * G1 + z2 * G2,
+        ta0 * ta0 + tb0 * tb0 + ma0 * ma0 + mb0 * mb0 + ba0 * ba0 + bb0 * bb0,
+        ta0 * ta1 + tb0 * tb1 + ma0 * ma1 + mb0 * mb1 + ba0 * ba1 + bb0 * bb1,
+        ta0 * ta2 + tb0 * tb2 + ma0 * ma2 + mb0 * mb2 + ba0 * ba2 + bb0 * bb2,
+        ta0 * taF + tb0 * tbF + ma0 * maF + mb0 * mbF,
+        ta0 * taG + tb0 * tbG + ma0 * maG + mb0 * mbG,
+        ta1 * ta1 + tb1 * tb1 + ma1 * ma1 + mb1 * mb1 + ba1 * ba1 + bb1 * bb1,
+        ta1 * ta2 + tb1 * tb2 + ma1 * ma2 + mb1 * mb2 + ba1 * ba2 + bb1 * bb2,
+        ta1 * taF + tb1 * tbF + ma1 * maF + mb1 * mbF,
+        ta1 * taG + tb1 * tbG + ma1 * maG + mb1 * mbG,
+        ta2 * ta2 + tb2 * tb2 + ma2 * ma2 + mb2 * mb2 + ba2 * ba2 + bb2 * bb2,
+        ta2 * taF + tb2 * tbF + ma2 * maF + mb2 * mbF,
+        ta2 * taG + tb2 * tbG + ma2 * maG + mb2 * mbG,
+        taF * taF + tbF * tbF + maF * maF + mbF * mbF,
+        taF * taG + tbF * tbG + maF * maG + mbF * mbG,
+        taG * taG + tbG * tbG + maG * maG + mbG * mbG,
     ]
     grad = [
-        tg0 + mg0 + bg0,
-        tg1 + mg1 + bg1,
-        tg2 + mg2 + bg2,
-        k0 * F0 + k1 * F1 + k2 * F2,
-        k0 * G0 + k1 * G1 + k2 * G2,
+        ta0 * tu + tb0 * tv + ma0 * mu + mb0 * mv + ba0 * bu + bb0 * bv,
+        ta1 * tu + tb1 * tv + ma1 * mu + mb1 * mv + ba1 * bu + bb1 * bv,
+        ta2 * tu + tb2 * tv + ma2 * mu + mb2 * mv + ba2 * bu + bb2 * bv,
+        taF * tu + tbF * tv + maF * mu + mbF * mv,
+        taG * tu + tbG * tv + maG * mu + mbG * mv,
     ]
-    return N, grad, [tru, trv, mru, mrv, bru, brv], cost if math.isfinite(cost) else math.inf, E
+    cost = tu * tu + tv * tv + mu * mu + mv * mv + bu * bu + bv * bv
+    return N, grad, [tu, tv, mu, mv, bu, bv], cost if math.isfinite(cost) else math.inf, E
 
 
 def _chol5_step(N: Sequence[float], damp: float, g: Sequence[float]) -> tuple | None:
@@ -499,7 +466,7 @@ def _chol5_step(N: Sequence[float], damp: float, g: Sequence[float]) -> tuple | 
 _ZERO5 = (0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-def _chol5_inverse(L: Sequence[float], scale: float) -> list[list[float]]:
+def _chol5_inverse(L: Sequence[float], scale: float) -> tuple[float, ...]:
     """``scale · N⁻¹`` (5×5 nested lists) from :func:`_chol5_step`'s factor: ``L⁻ᵀ L⁻¹``."""
     l10, l20, l21, l30, l31, l32, l40, l41, l42, l43, i0, i1, i2, i3, i4 = L
     # W = L⁻¹ (lower triangular), column by column.
@@ -529,13 +496,7 @@ def _chol5_inverse(L: Sequence[float], scale: float) -> list[list[float]]:
     c02 = s * (w20 * i2 + w30 * w32 + w40 * w42)
     c01 = s * (w10 * i1 + w20 * w21 + w30 * w31 + w40 * w41)
     c00 = s * (i0 * i0 + w10 * w10 + w20 * w20 + w30 * w30 + w40 * w40)
-    return [
-        [c00, c01, c02, c03, c04],
-        [c01, c11, c12, c13, c14],
-        [c02, c12, c22, c23, c24],
-        [c03, c13, c23, c33, c34],
-        [c04, c14, c24, c34, c44],
-    ]
+    return (c00, c01, c02, c03, c04, c11, c12, c13, c14, c22, c23, c24, c33, c34, c44)
 
 
 def _collinear_solve(
@@ -614,9 +575,10 @@ def _collinear_solve(
     return base, axis, L, E, res, cost, it
 
 
-def _linear_block(C: list[list[float]]) -> tuple[float, float, float, float, float, float]:
-    """The base-centre block of the linearised covariance (entries 00 01 02 11 12 22)."""
-    return (C[0][0], C[0][1], C[0][2], C[1][1], C[1][2], C[2][2])
+def _linear_block(C: Sequence[float]) -> tuple[float, float, float, float, float, float]:
+    """The base-centre block of the linearised covariance (entries 00 01 02 11 12 22) from the 15
+    upper-triangle entries of the 5×5 one."""
+    return (C[0], C[1], C[2], C[5], C[6], C[9])
 
 
 _TILT_NODES = 6
@@ -638,7 +600,7 @@ def _hermite_nodes(k: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
 
 
 def _tilt_marginal_covariance(
-    base: Sequence[float], axis: Sequence[float], C: list[list[float]], E: tuple, length: float
+    base: Sequence[float], axis: Sequence[float], C: Sequence[float], E: tuple, length: float
 ) -> tuple[float, float, float, float, float, float]:
     """Covariance (3×3) of the base centre of a collinear (attitude-free) solution, with the tilt
     of the pole towards the camera marginalised instead of linearised.
@@ -688,7 +650,12 @@ def _tilt_marginal_covariance(
     tf2 = c * (o2 / lb - q * r2)
     tf3 = cl * (o0 * e00 + o1 * e10 + o2 * e20)
     tf4 = cl * (o0 * e01 + o1 * e11 + o2 * e21)
-    ux, uy, uz, u3, u4 = [c0 * tf0 + c1 * tf1 + c2 * tf2 + c3 * tf3 + c4 * tf4 for c0, c1, c2, c3, c4 in C]
+    c00, c01, c02, c03, c04, c11, c12, c13, c14, c22, c23, c24, c33, c34, c44 = C
+    ux = c00 * tf0 + c01 * tf1 + c02 * tf2 + c03 * tf3 + c04 * tf4
+    uy = c01 * tf0 + c11 * tf1 + c12 * tf2 + c13 * tf3 + c14 * tf4
+    uz = c02 * tf0 + c12 * tf1 + c22 * tf2 + c23 * tf3 + c24 * tf4
+    u3 = c03 * tf0 + c13 * tf1 + c23 * tf2 + c33 * tf3 + c34 * tf4
+    u4 = c04 * tf0 + c14 * tf1 + c24 * tf2 + c34 * tf3 + c44 * tf4
     sf2 = ux * tf0 + uy * tf1 + uz * tf2 + u3 * tf3 + u4 * tf4  # Cov(θ, f) = u, Var f
     if not (sf2 > 0.0 and math.isfinite(sf2)):
         return _linear_block(C)
@@ -780,7 +747,6 @@ def _tilt_marginal_covariance(
     i = 1.0 / tot
     scale = s2 * i / (lb * lb)
     k = scale / sf2
-    (c00, c01, c02), (_, c11, c12), (_, _, c22) = (C[0][:3], C[1][:3], C[2][:3])
     x00 = m00 * i + scale * c00 - k * ux * ux
     x01 = m01 * i + scale * c01 - k * ux * uy
     x02 = m02 * i + scale * c02 - k * ux * uz
@@ -904,7 +870,7 @@ def solve_cylinder(
             return _fail("solution is not finite", vis)
         # E C[3:, 3:] Eᵀ: the axis covariance (rank 2).
         (f0, f1, f2), (g0, g1, g2) = E
-        s33, s34, s44 = C5[3][3], C5[3][4], C5[4][4]
+        s33, s34, s44 = C5[12], C5[13], C5[14]
         y0, y1, y2 = s33 * f0 + s34 * g0, s33 * f1 + s34 * g1, s33 * f2 + s34 * g2
         z0, z1, z2 = s34 * f0 + s44 * g0, s34 * f1 + s44 * g1, s34 * f2 + s44 * g2
         a01 = f0 * y1 + g0 * z1

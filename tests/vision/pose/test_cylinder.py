@@ -183,7 +183,8 @@ def test_collinear_fisheye_fast_path_matches_the_generic_camera_path(cam, rng):
         L, d, dec = cyl._chol5_step(fast[0], 0.0, fast[1])
         np.testing.assert_allclose(d, np.linalg.solve(N, fast[1]), rtol=1e-8)
         assert dec == pytest.approx(float(np.dot(fast[1], d)), rel=1e-8)
-        np.testing.assert_allclose(cyl._chol5_inverse(L, 2.0), 2.0 * np.linalg.inv(N), rtol=1e-7, atol=0)
+        Ci = 2.0 * np.linalg.inv(N)
+        np.testing.assert_allclose(cyl._chol5_inverse(L, 2.0), Ci[np.triu_indices(5)], rtol=1e-7, atol=0)
     assert cyl._chol5_step([1.0, 2.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0, 1.0, 0, 1.0], 0.0, cyl._ZERO5) is None
 
 
