@@ -109,6 +109,10 @@ def _fisheye_constants(cam: FisheyeCamera) -> tuple:
         inv_h,
         tab_th,
         tab_d,
+        3 * k1,
+        5 * k2,
+        7 * k3,
+        9 * k4,
     )
     if len(_FISHEYE_CONSTANTS) >= 64:
         _FISHEYE_CONSTANTS.clear()
@@ -117,7 +121,9 @@ def _fisheye_constants(cam: FisheyeCamera) -> tuple:
 
 
 def _unproject_fisheye(cam: FisheyeCamera, uv: Sequence[tuple[float, float]]) -> list[Vec3 | None]:
-    _, fx, fy, cx, cy, k1, k2, k3, k4, th_max, td_lim, inv_h, tab_th, tab_d = _fisheye_constants(cam)
+    _, fx, fy, cx, cy, k1, k2, k3, k4, th_max, td_lim, inv_h, tab_th, tab_d, c1, c2, c3, c4 = (
+        _fisheye_constants(cam)
+    )
     h = 1.0 / inv_h
     sqrt = math.sqrt
     out: list[Vec3 | None] = []
@@ -147,7 +153,7 @@ def _unproject_fisheye(cam: FisheyeCamera, uv: Sequence[tuple[float, float]]) ->
         for _ in range(50):
             t2 = th * th
             g = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-            dg = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+            dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
             step = (g - td) / dg
             th -= step
             if th < 0.0:

@@ -191,7 +191,8 @@ def _collinear_eval(
     obs: list[tuple[float, float]],
 ) -> tuple[list[float], list[float], list[float], float, tuple]:
     """Normal matrix ``JᵀJ`` (15 upper-triangle entries, row-major) and gradient ``Jᵀr`` (5) over
-    (δbase, δaxis in the tangent basis), residuals, cost, tangent basis.
+    (δbase, δaxis in the tangent basis), residuals, cost, tangent basis — for any camera model (the
+    fisheye takes the unrolled :func:`_collinear_eval_kb4`).
 
     Plain floats, by blocks: a point at ``s`` along the axis has the Jacobian ``[A, s·A·E]`` with
     ``A`` its 2×3 projection Jacobian, so ``JᵀJ = [[ΣAᵀA, Σ s AᵀA E], [·, Eᵀ(Σ s² AᵀA)E]]``.
@@ -628,6 +629,10 @@ def _tilt_marginal_covariance(
 
     The estimate itself is not changed: this is its mean squared error about it. Falls back to
     the linearised block when the quadrature has no valid node.
+
+    Inputs: ``C`` the linearised 5×5 covariance of (δbase, δaxis in the tangent basis ``E`` =
+    ``(e1, e2)``) as its 15 upper-triangle entries, row-major (:func:`_chol5_inverse`). Returns the
+    entries 00 01 02 11 12 22 of the 3×3 result.
     """
     # Plain floats: numpy's per-call overhead dominates at 3-vectors and a few nodes.
     sqrt = math.sqrt
