@@ -124,16 +124,24 @@ def _passage_heading(gate_yaw: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def _crossing(
-    p0: np.ndarray, p1: np.ndarray, c: np.ndarray, heading: np.ndarray, size: np.ndarray, margin: float
+    p0: np.ndarray,
+    p1: np.ndarray,
+    c: np.ndarray,
+    heading: np.ndarray,
+    size: np.ndarray,
+    margin: float,
+    c_prev: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``observation.gate_crossing`` over arrays: (crossed (N,), inside (N,))."""
+    c0 = c if c_prev is None else c_prev
     d = np.stack([np.cos(heading), np.sin(heading)], 1)
-    s0 = np.einsum("ij,ij->i", d, p0[:, :2] - c[:, :2])
+    s0 = np.einsum("ij,ij->i", d, p0[:, :2] - c0[:, :2])
     s1 = np.einsum("ij,ij->i", d, p1[:, :2] - c[:, :2])
     crossed = (s0 < 0.0) & (s1 >= 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         f = np.where(crossed, s0 / np.where(crossed, s0 - s1, 1.0), 0.0)
     p = p0 + f[:, None] * (p1 - p0)
+    c = c0 + f[:, None] * (c - c0)
     lat = -d[:, 1] * (p[:, 0] - c[:, 0]) + d[:, 0] * (p[:, 1] - c[:, 1])
     vert = p[:, 2] - c[:, 2]
     h = size / 2 - margin
@@ -246,6 +254,7 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
         self.seq_passed = np.zeros(n, bool)  # the observation's target sequencer
         self.seq_heading = np.full(n, np.nan)
         self.seq_p_prev = np.full((n, 3), np.nan)
+        self.seq_g_prev = np.full((n, 3), np.nan)
         self.prev_obj_p = np.full((n, m, 3), np.nan)
         self.d_goal = np.zeros(n)
         self.ep_return = np.zeros(n)
@@ -358,6 +367,7 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
         self.seq_passed[idx] = False
         self.seq_heading[idx] = np.nan
         self.seq_p_prev[idx] = np.nan
+        self.seq_g_prev[idx] = np.nan
         self.prev_obj_p[idx] = np.nan
         self.ep_return[idx] = 0.0
         self.d_goal[idx] = self._d_goal()[idx]
@@ -413,11 +423,13 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
         ref = np.where(np.isnan(sh), np.arctan2(g[:, 1] - p[:, 1], g[:, 0] - p[:, 0]), sh)
         sh = np.where(sp, sh, _passage_heading(self.gate_yaw[idx], ref))
         has_prev = ~np.isnan(spp[:, 0])
+        g_prev = np.where(np.isnan(self.seq_g_prev[idx]), g, self.seq_g_prev[idx])
         _, inside = _crossing(
-            np.where(has_prev[:, None], spp, p), p, g, np.nan_to_num(sh), self.size[idx, 0], 0.0
+            np.where(has_prev[:, None], spp, p), p, g, np.nan_to_num(sh), self.size[idx, 0], 0.0, g_prev
         )
         sp = sp | (has_prev & inside)
         self.seq_passed[idx], self.seq_heading[idx], self.seq_p_prev[idx] = sp, sh, p
+        self.seq_g_prev[idx] = g
         # observation
         n = len(idx)
         obs = np.zeros((n, OBS_SIZE))

@@ -257,29 +257,35 @@ def gate_crossing(
     heading: float,
     size: float,
     margin: float = 0.0,
+    centre_prev: np.ndarray | None = None,
 ) -> GateCrossing | None:
-    """Did the segment ``p_prev → p_now`` cross the gate plane in the passage direction?
+    """Did the drone cross the gate plane in the passage direction between two instants?
 
     Args:
         p_prev, p_now: (3,) drone positions in W.
-        centre: (3,) gate centre in W.
+        centre: (3,) gate centre in W now; ``centre_prev`` at the previous instant (default: the
+            same). With both, the crossing is relative: a gate estimate that jumps past the drone
+            (a range correction of a tracked gate) counts as crossed, as it was.
         heading: passage heading (rad), see :func:`passage_heading`.
         size: opening side (m); ``margin`` shrinks it on every side (e.g. the drone radius).
 
     Returns:
-        A :class:`GateCrossing` when the plane was crossed from behind (negative side) to the front
-        in the passage direction, else None.
+        A :class:`GateCrossing` when the drone went from behind the plane (negative side) to its
+        front in the passage direction, else None.
     """
     d = np.array([np.cos(heading), np.sin(heading), 0.0])
-    s0 = float(d @ (np.asarray(p_prev, float) - centre))
-    s1 = float(d @ (np.asarray(p_now, float) - centre))
+    c1 = np.asarray(centre, float)
+    c0 = c1 if centre_prev is None else np.asarray(centre_prev, float)
+    s0 = float(d @ (np.asarray(p_prev, float) - c0))
+    s1 = float(d @ (np.asarray(p_now, float) - c1))
     if not (s0 < 0.0 <= s1):
         return None
     f = s0 / (s0 - s1)
     p = np.asarray(p_prev, float) + f * (np.asarray(p_now, float) - np.asarray(p_prev, float))
+    c = c0 + f * (c1 - c0)
     lat_dir = np.array([-d[1], d[0], 0.0])
-    lat = float(lat_dir @ (p - centre))
-    vert = float(p[2] - centre[2])
+    lat = float(lat_dir @ (p - c))
+    vert = float(p[2] - c[2])
     h = size / 2 - margin
     return GateCrossing(p, lat, vert, bool(abs(lat) <= h and abs(vert) <= h))
 
@@ -383,6 +389,7 @@ class TargetSequencer:
         self.missed: list[GateCrossing] = []
         self.heading: float | None = None
         self._p_prev: np.ndarray | None = None
+        self._g_prev: np.ndarray | None = None
 
     @property
     def phase(self) -> str:
@@ -417,14 +424,18 @@ class TargetSequencer:
                 rel = gate.position - p
                 ref = float(np.arctan2(rel[1], rel[0]))
             self.heading = passage_heading(gate.yaw, ref)
-            if self._p_prev is not None and np.all(np.isfinite(gate.position)):
-                c = gate_crossing(self._p_prev, p, gate.position, self.heading, gate.size, self.margin)
+            finite = bool(np.all(np.isfinite(gate.position)))
+            if self._p_prev is not None and finite:
+                c = gate_crossing(
+                    self._p_prev, p, gate.position, self.heading, gate.size, self.margin, self._g_prev
+                )
                 if c is not None:
                     if c.inside:
                         self.passed = c
                     else:
                         self.missed.append(c)
             self._p_prev = p
+            self._g_prev = gate.position.copy() if finite else None
             if self.passed is None:
                 return gate
         self._p_prev = p

@@ -317,6 +317,12 @@ class DetectorPerception(_TrackedPerception):
         rate_hz: camera rate (15 Hz by default: rendering and detection dominate the run time).
         mono: render 8-bit grey frames as the T265 (the detector converts channels as it needs).
         sigma_px: keypoint noise assumed by the pose covariances.
+        min_gate_range: gate measurements closer than this (m, camera to gate centre) get their
+            covariance multiplied by ``close_gate_inflation``: closer, the shipped detector's corners
+            drift (measured in case2: the gate centre came out 0.2–0.3 m too far and too high from
+            1.8 m on, and the track's velocity then led the drone away from the gate), so they keep
+            the track alive while its estimate coasts. Dropping them instead lets the tracker
+            delete the gate in front of the drone.
     """
 
     def __init__(
@@ -327,6 +333,8 @@ class DetectorPerception(_TrackedPerception):
         rate_hz: float = 15.0,
         mono: bool = True,
         sigma_px: float = 1.5,
+        min_gate_range: float = 2.0,
+        close_gate_inflation: float = 25.0,
     ) -> None:
         from agilesight.calib.camera import FisheyeCamera
 
@@ -343,6 +351,8 @@ class DetectorPerception(_TrackedPerception):
         self.scene = scene.PyBulletScene()
         self.mono = mono
         self.sigma_px = sigma_px
+        self.min_gate_range = float(min_gate_range)
+        self.close_gate_inflation = float(close_gate_inflation)
         self._app_seed = int(rng.integers(0, 2**31 - 1))
 
     def close(self) -> None:
@@ -358,16 +368,27 @@ class DetectorPerception(_TrackedPerception):
         )
         img = cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY) if self.mono else frame.image[..., ::-1].copy()
         sizes = {o.cls: o for o in self.world.objects}
+        # The course description says how many objects of each class exist: keep only that many
+        # detections per class, best score first (a pole next to the gate, taken for a second gate,
+        # would otherwise become a gate track the sequencer may pick).
+        left = {c: sum(o.cls == c for o in self.world.objects) for c in sizes}
         ms = []
-        for k, obj in enumerate(self.detector.detect(img)):
+        dets = sorted(self.detector.detect(img), key=lambda d: -float(d.score))
+        for k, obj in enumerate(dets):
             cls = "gate" if obj.class_id == 0 else "cylinder"
             spec_o = sizes.get(cls)
-            if spec_o is None:
+            if spec_o is None or left[cls] <= 0:
                 continue
+            left[cls] -= 1
             kp = np.asarray(obj.keypoints, float)
             m = self._solve(cls, kp, spec_o.size, spec_o.length, T_W_C, t, f"detection_{k}", self.sigma_px)
-            if m is not None:
-                ms.append(m)
+            if m is None:
+                continue
+            if cls == "gate" and np.linalg.norm(m.z[:3] - T_W_C[:3, 3]) < self.min_gate_range:
+                from dataclasses import replace
+
+                m = replace(m, R=m.R * self.close_gate_inflation)
+            ms.append(m)
         return ms
 
 

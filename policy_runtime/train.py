@@ -389,6 +389,7 @@ def train(opts: TrainOptions) -> TrainResult:
     t0 = time.perf_counter()
     if not opts.resume and opts.bc_steps > 0:
         bc = behaviour_clone(model, opts)
+        bc["wall_s"] = round(time.perf_counter() - t0, 1)
         atomic_write_text(out / "bc.json", json.dumps(bc, indent=2) + "\n")
     start_steps = int(model.num_timesteps)
     remaining = opts.steps - start_steps

@@ -188,3 +188,18 @@ def test_layout_slices_cover_every_field_once() -> None:
         _field(obs, "drone_angular_velocity"), np.array([0.1, 0.2, 0.3]) / (2 * np.pi), atol=1e-6
     )
     assert _field(obs, "obstacle_present")[0] == 1.0 and _field(obs, "target_is_gate")[0] == 1.0
+
+
+def test_sequencer_counts_a_gate_estimate_that_jumps_past_the_drone() -> None:
+    """A tracked gate whose range estimate is corrected backwards past the drone was passed: the
+    crossing is relative (drone vs gate at both instants), not against the newest plane only."""
+    from agilesight.policy_runtime.observation import ObjectEstimate, TargetSequencer, gate_crossing
+
+    seq = TargetSequencer("g", np.array([8.0, 0.0, 1.5]))
+    gate = ObjectEstimate("g", "gate", np.array([4.0, 0.0, 1.5]), 0.0, 1.5)
+    assert seq.update(np.array([3.5, 0.1, 1.5]), [gate]).cls == "gate"
+    jumped = ObjectEstimate("g", "gate", np.array([3.4, 0.0, 1.5]), 0.0, 1.5)  # now behind the drone
+    assert seq.update(np.array([3.6, 0.1, 1.5]), [jumped]).cls == "target"
+    assert seq.passed is not None and abs(seq.passed.lateral - 0.1) < 1e-9
+    # against the newest plane only, the drone (3.5 → 3.6) never crossed x = 3.4
+    assert gate_crossing(np.array([3.5, 0, 1.5]), np.array([3.6, 0, 1.5]), jumped.position, 0.0, 1.5) is None
