@@ -227,7 +227,8 @@ class _TrackedPerception:
     ) -> Any:
         R_W_C = T_W_C[:3, :3]
         if cls == "gate":
-            r = self.pose.solve_gate(uv, self.camera, size=size, R_W_C=R_W_C, sigma_px=sigma_px)
+            # upright: the gate's 4 DoF (x, y, z, yaw) with the camera attitude, as `agilesight track`
+            r = self.pose.solve_gate(uv, self.camera, size=size, R_W_C=R_W_C, sigma_px=sigma_px, upright=True)
         else:
             r = self.pose.solve_cylinder(uv, self.camera, length=length, R_W_C=R_W_C, sigma_px=sigma_px)
         if not r.ok:
@@ -240,6 +241,12 @@ class _TrackedPerception:
         tracks = self.tracker.update(t, ms)
         self._stamp = t
         est = []
+        # The gate to fly through is the gate track updated most recently (then: with most hits):
+        # a track that lost its measurements to a newer one coasts on a stale velocity.
+        gates = [tr for tr in tracks if getattr(tr, "class_name", "") == "gate" and tr.is_confirmed]
+        best = max(gates, key=lambda tr: (tr.last_update, tr.hits), default=None)
+        if best is not None:
+            tracks = [best] + [tr for tr in tracks if tr is not best]
         for e in estimates_from_tracks(tracks):
             spec = next((o for o in self.world.objects if o.cls == e.cls), None)
             size = spec.size if spec is not None else e.size
@@ -248,7 +255,8 @@ class _TrackedPerception:
         self._est = self._rename_gate(est)
 
     def _rename_gate(self, est: Sequence[ObjectEstimate]) -> list[ObjectEstimate]:
-        """The sequencer looks for the scenario's gate name: give it to the (first) gate track."""
+        """The sequencer looks for the scenario's gate name: give it to the first gate track (the
+        best one, see :meth:`_track`)."""
         out = []
         renamed = False
         for e in est:
@@ -256,6 +264,8 @@ class _TrackedPerception:
                 g = ObjectEstimate(self.world.gate_name, "gate", e.position, e.yaw, e.size, e.velocity)
                 out.append(g)
                 renamed = True
+            elif e.name == self.world.gate_name:  # another track the tracker happened to call so
+                out.append(ObjectEstimate(f"{e.name}_other", e.cls, e.position, e.yaw, e.size, e.velocity))
             else:
                 out.append(e)
         return out
@@ -323,6 +333,9 @@ class DetectorPerception(_TrackedPerception):
             1.8 m on, and the track's velocity then led the drone away from the gate), so they keep
             the track alive while its estimate coasts. Dropping them instead lets the tracker
             delete the gate in front of the drone.
+        min_score: detection confidence thresholds (gate, cylinder): the shipped detector scores
+            true poles low (0.05–0.25 where gates score 0.4–0.8), and the tracker's M-of-N
+            confirmation filters the odd false one.
     """
 
     def __init__(
@@ -335,6 +348,7 @@ class DetectorPerception(_TrackedPerception):
         sigma_px: float = 1.5,
         min_gate_range: float = 2.0,
         close_gate_inflation: float = 25.0,
+        min_score: tuple[float, float] = (0.25, 0.08),
     ) -> None:
         from agilesight.calib.camera import FisheyeCamera
 
@@ -353,6 +367,8 @@ class DetectorPerception(_TrackedPerception):
         self.sigma_px = sigma_px
         self.min_gate_range = float(min_gate_range)
         self.close_gate_inflation = float(close_gate_inflation)
+        self.min_score = (float(min_score[0]), float(min_score[1]))
+        self.detector.conf = min(self.min_score)
         self._app_seed = int(rng.integers(0, 2**31 - 1))
 
     def close(self) -> None:
@@ -373,7 +389,10 @@ class DetectorPerception(_TrackedPerception):
         # would otherwise become a gate track the sequencer may pick).
         left = {c: sum(o.cls == c for o in self.world.objects) for c in sizes}
         ms = []
-        dets = sorted(self.detector.detect(img), key=lambda d: -float(d.score))
+        dets = sorted(
+            (d for d in self.detector.detect(img) if d.score >= self.min_score[min(int(d.class_id), 1)]),
+            key=lambda d: -float(d.score),
+        )
         for k, obj in enumerate(dets):
             cls = "gate" if obj.class_id == 0 else "cylinder"
             spec_o = sizes.get(cls)
