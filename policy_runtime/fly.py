@@ -40,7 +40,7 @@ PAPER_SUCCESS_DRL: dict[str, float] = {"case1": 1.0, "case2": 1.0, "case3": 0.9,
 PAPER_TIME: dict[str, float] = {"policy": 5.0, "apf": 15.0}
 #: Log time of the episode start (s): a zero stamp would read as "unset" in a flight log.
 LOG_T0_S: float = 1.0
-#: Where a shipped policy would live inside the package (none ships yet: issue 10 trains it).
+#: The PPO policy shipped inside the package (``agilesight policy train``; see models/POLICY_CARD.md).
 SHIPPED_POLICY: Path = Path(__file__).resolve().parent / "models" / "policy.zip"
 
 
@@ -111,7 +111,7 @@ def make_planner(spec: str) -> Any:
     if spec == "policy":
         if not SHIPPED_POLICY.is_file():
             raise PolicyError(
-                "--planner policy: no policy ships with this install yet "
+                "--planner policy: no policy ships with this install "
                 f"({SHIPPED_POLICY.name} not found in agilesight/policy_runtime/models); "
                 "pass a trained one as --planner policy:PATH"
             )

@@ -28,9 +28,40 @@ def test_unknown_scenario_exits_2(capsys) -> None:
     assert "unknown scenario 'case9'" in _err(capsys)
 
 
-def test_shipped_policy_missing_says_so(capsys) -> None:
+def test_shipped_policy_flies(capsys) -> None:
+    from agilesight.policy_runtime.fly import SHIPPED_POLICY
+
+    assert SHIPPED_POLICY.is_file() and SHIPPED_POLICY.stat().st_size <= 5e6
+    assert (
+        main(
+            [
+                "fly",
+                "--scenario",
+                "case2",
+                "--planner",
+                "policy",
+                "--episodes",
+                "2",
+                "--seed",
+                "100",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    import json
+
+    res = json.loads(capsys.readouterr().out)
+    assert res["cases"]["case2"]["success_rate"] == 1.0
+    assert res["cases"]["case2"]["time_mean"] < 5.0
+
+
+def test_shipped_policy_missing_says_so(capsys, monkeypatch, tmp_path) -> None:
+    import agilesight.policy_runtime.fly as fly
+
+    monkeypatch.setattr(fly, "SHIPPED_POLICY", tmp_path / "policy.zip")
     assert main(["fly", "--scenario", "case1", "--planner", "policy"]) == 2
-    assert "no policy ships with this install yet" in _err(capsys)
+    assert "no policy ships with this install" in _err(capsys)
 
 
 def test_wrong_policy_file_exits_2(tmp_path, capsys) -> None:
