@@ -161,26 +161,37 @@ def _write_rows(path: Path, rows: list[dict[str, Any]]) -> None:
     atomic_write_text(path, s.getvalue())
 
 
-def plot_curves(rows: list[dict[str, Any]], out: Path, title: str = "") -> None:
-    """Mean episode reward and mean episode length against steps (two panels) → PNG ``out``."""
+def plot_curves(
+    rows: list[dict[str, Any]],
+    out: Path,
+    title: str = "",
+    label: str = "",
+    others: dict[str, list[dict[str, Any]]] | None = None,
+) -> None:
+    """Mean episode reward and mean episode length against steps (two panels) → PNG ``out``;
+    ``others`` adds more runs (label → rows) to the same axes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    def col(k: str) -> np.ndarray:
-        return np.array([float(r[k]) if r.get(k) not in (None, "", "nan") else np.nan for r in rows])
+    def col(rs: list[dict[str, Any]], k: str) -> np.ndarray:
+        return np.array([float(r[k]) if r.get(k) not in (None, "", "nan") else np.nan for r in rs])
 
-    x = col("timesteps") / 1e6
+    runs = {label: rows, **(others or {})}
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, k, lab in (
+    panels = (
         (axes[0], "mean_reward", "mean episode reward"),
         (axes[1], "mean_length", "mean episode length (steps)"),
-    ):
-        ax.plot(x, col(k), lw=1.2)
+    )
+    for ax, k, lab in panels:
+        for name, rs in runs.items():
+            ax.plot(col(rs, "timesteps") / 1e6, col(rs, k), lw=1.2, label=name or None)
         ax.set_xlabel("environment steps (millions)")
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
+    if len(runs) > 1:
+        axes[0].legend(fontsize=8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
