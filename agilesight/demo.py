@@ -7,8 +7,8 @@ Stages and the files they leave in the output folder:
    extrinsics, mocap truth at 100 Hz, true keypoints.
 2. ``tracks.mcap`` — the shipped detector → IPPE pose → EKF tracker over every image
    (``agilesight track``), with the policy runtime in the same loop: at each frame the planner
-   (potential field until a trained policy ships) turns the confirmed tracks and the drone's
-   state into a velocity command, written to ``/cmd_vel`` beside ``/estimates/<track>`` and
+   (the shipped PPO policy; ``--planner apf`` for the potential field) turns the confirmed
+   tracks and the drone's state into a velocity command, written to ``/cmd_vel`` beside ``/estimates/<track>`` and
    ``/detections``.
 3. ``report.md`` + ``*.png`` — pose error per object against the mocap truth, beside the paper's
    figures (``agilesight eval``).
@@ -50,7 +50,7 @@ class DemoConfig:
     seconds: float | None = 10.0
     model: str | None = None
     oracle_noise: float | None = None
-    planner: str = "apf"
+    planner: str = "policy"
     image_stride: int = 1
 
 
@@ -78,7 +78,7 @@ class PolicyReplay:
     differences).
     """
 
-    def __init__(self, flight: Any, planner: str = "apf") -> None:
+    def __init__(self, flight: Any, planner: str = "policy") -> None:
         from agilesight.policy_runtime.loop import ControlLoop
         from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
 

@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "demo",
         help="the main job: render a flight, detect → pose → track → plan, evaluate, record",
         description="Render a synthetic flight, run the shipped detector → IPPE pose → EKF tracker → "
-        "potential-field planner over it, evaluate against the mocap truth, and write flight.mcap, "
+        "PPO planner over it, evaluate against the mocap truth, and write flight.mcap, "
         "tracks.mcap, report.md (+ plots) and demo.rrd into --out; print the error table.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -38,7 +38,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="PX",
         help="use the true keypoints plus PX pixels of noise instead of the detector",
     )
-    p.add_argument("--planner", default="apf", help="apf (default) or policy:PATH")
+    p.add_argument(
+        "--planner",
+        default="policy",
+        help="policy (default: the shipped PPO policy), policy:PATH or apf (the potential-field baseline)",
+    )
     p.add_argument("--image-stride", type=int, default=1, help="log every N-th image into demo.rrd")
     add_json_arg(p)
     p.set_defaults(func=run)

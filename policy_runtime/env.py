@@ -47,6 +47,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from agilesight.policy_runtime.action import MAX_VXY, MAX_VZ, SPEED_LIMIT
@@ -216,8 +217,6 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
         mix: Mapping[str, float] | None = None,
         task_fn: Callable[[np.random.Generator], Task] | None = None,
     ) -> None:
-        import gymnasium as gym
-
         obs_space = gym.spaces.Box(-OBS_CLIP, OBS_CLIP, (OBS_SIZE,), np.float32)
         act_space = gym.spaces.Box(-1.0, 1.0, (ACT_SIZE,), np.float32)
         self.render_mode = None
@@ -461,7 +460,7 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
 # -- the exact single environment ----------------------------------------------------------------------
 
 
-class FlightEnv:
+class FlightEnv(gym.Env):
     """One episode at a time through the runtime's own code (``sim.Episode``, ``ObservationBuilder``,
     ``action_to_command``, ``DroneModel.step``): a ``gymnasium.Env`` (``reset(seed)`` / ``step``).
 
@@ -478,8 +477,7 @@ class FlightEnv:
         mix: Mapping[str, float] | None = None,
         task_fn: Callable[[np.random.Generator], Task] | None = None,
     ) -> None:
-        import gymnasium as gym
-
+        super().__init__()
         self.observation_space = gym.spaces.Box(-OBS_CLIP, OBS_CLIP, (OBS_SIZE,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACT_SIZE,), np.float32)
         self.config = config
@@ -492,6 +490,7 @@ class FlightEnv:
         from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
         from agilesight.policy_runtime.sim import Episode, SimConfig
 
+        super().reset(seed=seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         cfg = self.config

@@ -72,3 +72,13 @@ def test_reward_rewards_progress_and_penalises_failure() -> None:
     assert closer[0] > farther[0]
     crash = reward(cfg, np.array([5.0]), np.array([5.0]), np.array([0.0]), z, f, f, ~f)
     assert crash[0] < -cfg.c_penal + 0.2
+
+
+def test_flight_env_passes_the_gymnasium_checker() -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    env = FlightEnv(EnvConfig(time_limit=2.0))
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=3)
+    obs2, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(obs, obs2)
