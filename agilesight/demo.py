@@ -8,8 +8,8 @@ Stages and the files they leave in the output folder:
 2. ``tracks.mcap`` — the shipped detector → IPPE pose → EKF tracker over every image
    (``agilesight track``), with the policy runtime in the same loop: at each frame the planner
    (the shipped PPO policy; ``--planner apf`` for the potential field) turns the confirmed
-   tracks and the drone's state into a velocity command, written to ``/cmd_vel`` beside ``/estimates/<track>`` and
-   ``/detections``.
+   tracks and the drone's state into a velocity command, written to ``/cmd_vel`` beside
+   ``/estimates/<track>`` and ``/detections``.
 3. ``report.md`` + ``*.png`` — pose error per object against the mocap truth, beside the paper's
    figures (``agilesight eval``).
 4. ``demo.rrd`` — the rerun recording of all of it (``agilesight view``).
