@@ -9,8 +9,11 @@ Public API::
     policy = load_policy("ppo.zip")          # SB3 PPO .zip, torch .pt/.pth or .onnx
     action = policy.act(obs)                 # (4,) raw [vx, vy, vz, vmax]
 
-A trainer's environment reuses the runtime's pieces unchanged (``sim.Episode`` flies the
-``datasets.synth`` scenarios with the same collision / gate / target rules as ``agilesight fly``)::
+Training (``agilesight policy train``, :mod:`~agilesight.policy_runtime.train`) runs on
+``env.BatchFlightEnv`` (the task of :mod:`~agilesight.policy_runtime.tasks` flown by many drones in
+numpy) and is tested step by step against ``env.FlightEnv``, a ``gymnasium.Env`` over the runtime's
+own pieces (``sim.Episode`` flies the ``datasets.synth`` scenarios with the same collision / gate /
+target rules as ``agilesight fly``)::
 
     from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
     from agilesight.policy_runtime.action import action_to_command
