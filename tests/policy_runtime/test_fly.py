@@ -148,3 +148,14 @@ def test_same_seed_same_flights() -> None:
     assert result_json(ra) == result_json(rb)
     e0, e1 = ra.episodes["case4"]
     assert e0.min_obstacle_distance != e1.min_obstacle_distance  # the two episodes are different draws
+
+
+def test_shipped_policy_flies_through_the_shipped_detector(capsys) -> None:
+    """Composition: rendered frames → shipped detector → upright pose → tracker → shipped policy
+    complete case2 (seed 100, episode 0: a pole beside the gate is also detected as a gate there)."""
+    import json
+
+    args = ["fly", "--scenario", "case2", "--planner", "policy", "--perception", "detector"]
+    assert main([*args, "--episodes", "1", "--seed", "100", "--json"]) == 0
+    case = json.loads(capsys.readouterr().out)["cases"]["case2"]
+    assert case["outcomes"] == {"success": 1} and case["time_mean"] < 5.0
