@@ -62,3 +62,15 @@ def test_non_editable_install_imports_every_subpackage(tmp_path: Path) -> None:
     )
     subprocess.run([sys.executable, "-c", code, str(target)], check=True, cwd=tmp_path)
     assert not (target / "calib").exists() and not (target / "datasets").exists()
+    # the shipped detector and policy travel with the package and load from there
+    shipped = (
+        "import sys; sys.path.insert(0, sys.argv[1]);"
+        "from agilesight.vision.detect import shipped_model_path; p = shipped_model_path();"
+        "assert sys.argv[1] in str(p), p;"
+        "from agilesight.policy_runtime.fly import SHIPPED_POLICY;"
+        "from agilesight.policy_runtime.policy import load_policy;"
+        "assert sys.argv[1] in str(SHIPPED_POLICY); load_policy(SHIPPED_POLICY)"
+    )
+    subprocess.run([sys.executable, "-c", shipped, str(target)], check=True, cwd=tmp_path)
+    for rel in ("vision/weights/MODEL_CARD.md", "policy_runtime/models/POLICY_CARD.md"):
+        assert (target / "agilesight" / rel).is_file(), rel
