@@ -259,7 +259,6 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
         self.ep_return = np.zeros(n)
         self._actions = np.zeros((n, ACT_SIZE))
         self._scales = ObsScales()
-        self.episodes_done = 0
 
     # -- VecEnv API --
 
@@ -315,7 +314,6 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
                 "TimeLimit.truncated": bool(truncated[i]),
             }
         if len(done_idx):
-            self.episodes_done += len(done_idx)
             self._reset_envs(done_idx)
             obs[done_idx] = self._observe(done_idx)
         return obs, rew.astype(np.float32), done, infos
@@ -512,7 +510,6 @@ class FlightEnv(gym.Env):
         self.episode = Episode(self.world, dyn, sim_cfg)
         self.builder = ObservationBuilder(TargetSequencer(self.world.gate_name, self.task.target))
         self._d_goal = self._goal_distance()
-        self._return = 0.0
         return self._observe(), {}
 
     def _observe(self) -> np.ndarray:
@@ -555,7 +552,6 @@ class FlightEnv(gym.Env):
             np.array([outcome.startswith("collision") or outcome == "missed_gate"]),
         )[0]
         self._d_goal = d_goal
-        self._return += float(r)
         terminated = outcome in ("success", "missed_gate") or outcome.startswith("collision")
         truncated = outcome.startswith("timeout")
         info = {"outcome": outcome} if outcome else {}

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -404,8 +405,6 @@ class DetectorPerception(_TrackedPerception):
             if m is None:
                 continue
             if cls == "gate" and np.linalg.norm(m.z[:3] - T_W_C[:3, 3]) < self.min_gate_range:
-                from dataclasses import replace
-
                 m = replace(m, R=m.R * self.close_gate_inflation)
             ms.append(m)
         return ms

@@ -27,7 +27,7 @@ import json
 import os
 import time
 import zipfile
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,7 @@ import numpy as np
 
 from agilesight.errors import PolicyError, UsageError
 from agilesight.fileio import atomic_write_bytes, atomic_write_text
-from agilesight.policy_runtime.env import EnvConfig, RewardConfig
+from agilesight.policy_runtime.env import EnvConfig
 
 __all__ = ["TrainOptions", "TrainResult", "plot_curves", "slim_policy_zip", "train"]
 
@@ -417,11 +417,3 @@ def train(opts: TrainOptions) -> TrainResult:
     meta = {"timesteps": int(model.num_timesteps), "wall_s": t_offset + wall, "policy_bytes": size}
     atomic_write_text(out / "summary.json", json.dumps(meta, indent=2) + "\n")
     return TrainResult(out, int(model.num_timesteps), t_offset + wall, sps, out / "policy.zip")
-
-
-def options_with_env(opts: TrainOptions, **env_kw: Any) -> TrainOptions:
-    """``opts`` with some :class:`EnvConfig` fields (or ``reward=RewardConfig(...)``) replaced."""
-    return replace(opts, env=replace(opts.env, **env_kw))
-
-
-__all__ += ["options_with_env", "RewardConfig"]
