@@ -75,6 +75,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_train)
 
     p = g.add_parser(
+        "train-refiner",
+        help="train the second-stage refiner (re-scores, re-boxes and re-locates keypoints per object)",
+        formatter_class=_RAW,
+        epilog="example:\n"
+        "  agilesight vision train-refiner --data runs/ds/data.yaml --out runs/ref --epochs 16",
+    )
+    p.add_argument("--data", required=True, help="data.yaml (or its folder) of a YOLO-pose dataset")
+    p.add_argument("--out", required=True, help="run folder (last.pt, refiner.pt, results.csv)")
+    p.add_argument(
+        "--detector", default=None, help="one-stage model giving the candidates (default: shipped)"
+    )
+    p.add_argument("--epochs", type=int, default=16)
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--width", type=int, default=16, help="channels of the first stage (×2, ×4, ×6 after)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--max-train-images", type=int, default=0, help="use at most N training images (0 = all)")
+    add_json_arg(p)
+    p.set_defaults(func=_run_train_refiner)
+
+    p = g.add_parser(
         "val",
         help="box/keypoint mAP, pixel errors, PCK and per-class precision/recall on a split",
         formatter_class=_RAW,
@@ -86,6 +109,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", default="val")
     p.add_argument("--conf", type=float, default=0.25, help="threshold for precision/recall/pixel errors")
     p.add_argument("--backend", choices=("onnx", "torch"), default=None)
+    _refiner_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_val)
 
@@ -115,6 +139,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="folder for annotated images and detections.json")
     p.add_argument("--refine", action="store_true", help="sub-pixel refinement of gate corners on the image")
     p.add_argument("--profile", default=None, help="log profile YAML for other people's MCAP logs")
+    _refiner_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_detect)
 
@@ -130,6 +155,62 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sigmas", type=_sigmas, default=None, help="per-keypoint sigmas (default 1/K each)")
     add_json_arg(p)
     p.set_defaults(func=_run_eval_kpts)
+
+
+def _refiner_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--refiner",
+        default="auto",
+        help="second-stage refiner (.onnx/.pt); 'none' = one stage; default: the shipped refiner "
+        "with the shipped detector",
+    )
+
+
+def refiner_option(value: str):
+    """``--refiner`` value → what :meth:`Detector.load` takes."""
+    return None if value in ("none", "") else value
+
+
+def _run_train_refiner(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from agilesight.cliutil import emit_json, require_file
+    from agilesight.datasets.yolo import find_data_yaml
+    from agilesight.errors import UsageError
+    from agilesight.vision.refiner_train import RefinerTrainArgs, train_refiner
+
+    if args.epochs < 1 or args.batch < 1 or args.width < 4:
+        raise UsageError("--epochs and --batch must be at least 1, --width at least 4")
+    if args.lr <= 0:
+        raise UsageError(f"--lr {args.lr}: must be positive")
+    require_file(find_data_yaml(args.data), "data.yaml")
+    if args.detector is not None:
+        require_file(args.detector, "detector")
+    last = Path(args.out) / "last.pt"
+    if args.resume and not last.is_file():
+        raise UsageError(f"{last}: nothing to resume (no last.pt)")
+    if not args.resume and last.is_file():
+        raise UsageError(f"{args.out}: holds a refiner run already (use --resume or another --out)")
+    ra = RefinerTrainArgs(
+        data=str(args.data),
+        out=str(args.out),
+        detector=args.detector,
+        epochs=args.epochs,
+        batch=args.batch,
+        lr=args.lr,
+        width=args.width,
+        seed=args.seed,
+        threads=args.threads,
+        resume=args.resume,
+        max_images=args.max_train_images,
+    )
+    res = train_refiner(ra)
+    if not emit_json(args, res):
+        print(
+            f"refiner: {Path(args.out) / 'refiner.pt'}  epoch {res['epoch']}  train keypoint error "
+            f"{res['kpt_px']:.3f} crop px  {res['crops_per_s']:.0f} crops/s"
+        )
+    return 0
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -201,12 +282,13 @@ def _run_val(args: argparse.Namespace) -> int:
     from agilesight.vision.detect import Detector
     from agilesight.vision.val import validate
 
-    det = Detector.load(args.model, backend=args.backend)
+    det = Detector.load(args.model, backend=args.backend, refiner=refiner_option(args.refiner))
     ds, ims = load_split(args.data, args.split)
     check_kpt_shape(ds, det.config.kpt_shape, str(args.data))
     PoseDataset(ims, det.config.imgsz, det.config.in_channels, det.config.kpt_shape[0])  # size checks
     m = validate(det, ims, conf=args.conf)
     m["model"] = str(args.model or "shipped")
+    m["refiner"] = str(args.refiner) if det.refiner is not None else None
     m["n_images"] = len(ims)
     if not emit_json(args, m):
         print(_summary(m))

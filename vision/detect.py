@@ -20,7 +20,7 @@ import numpy as np
 from agilesight.detection import KeypointObject
 from agilesight.errors import VisionError
 
-__all__ = ["Detector", "shipped_model_path"]
+__all__ = ["Detector", "shipped_model_path", "shipped_refiner_path"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -45,6 +45,9 @@ class Detector:
         conf: float = 0.25,
         iou: float = 0.6,
         refine: bool = False,
+        refiner=None,
+        candidate_conf: float = 0.01,
+        max_candidates: int = 12,
     ) -> None:
         self.config = config
         self._run = run
@@ -52,6 +55,9 @@ class Detector:
         self.conf = conf
         self.iou = iou
         self.refine = refine
+        self.refiner = refiner
+        self.candidate_conf = candidate_conf
+        self.max_candidates = max_candidates
 
     @staticmethod
     def load(
@@ -61,11 +67,27 @@ class Detector:
         iou: float = 0.6,
         refine: bool = False,
         threads: int = 2,
+        refiner: str | Path | None = "auto",
     ) -> Detector:
         """Load a checkpoint (.pt) or an ONNX export; ``None`` = the shipped model.
 
         ``backend`` "onnx" (ONNX Runtime) or "torch"; default: onnx for .onnx files, torch for .pt.
+        ``refiner``: a second-stage :mod:`agilesight.vision.refiner` file, ``"auto"`` = the shipped
+        refiner with the shipped detector (none with other detectors), ``None`` = one stage only.
         """
+        ref = None
+        if refiner == "auto":
+            refiner = shipped_refiner_path() if path is None else None
+        if refiner is not None:
+            from agilesight.vision.refiner import load_refiner
+
+            ref = load_refiner(refiner, threads, backend)
+        det = Detector._load_stage1(path, backend, conf, iou, refine, threads)
+        det.refiner = ref
+        return det
+
+    @staticmethod
+    def _load_stage1(path, backend, conf, iou, refine, threads) -> Detector:
         p = shipped_model_path() if path is None else Path(path)
         if not p.is_file():
             raise VisionError(f"{p}: model file not found")
@@ -127,7 +149,10 @@ class Detector:
         x, lb = self.preprocess(image)
         out = self._run(x)[0]
         nk = self.config.kpt_shape[0]
-        rows = postprocess(out, self.config.nc, nk, self.conf, self.iou)
+        first_conf = min(self.conf, self.candidate_conf) if self.refiner is not None else self.conf
+        rows = postprocess(out, self.config.nc, nk, first_conf, self.iou)
+        if self.refiner is not None:
+            rows = rows[: self.max_candidates]
         objs = []
         for r in rows:
             cls = int(r[5])
@@ -140,11 +165,19 @@ class Detector:
             objs.append(
                 KeypointObject(cls, box, kp[:n], score=float(r[4]), meta={"kpt_conf": kconf[:n].tolist()})
             )
+        if self.refiner is not None:
+            objs = self.refiner.apply(image, objs, self.conf, self.iou)
         if self.refine:
             from agilesight.vision.refine import refine_gate_corners
 
             objs = [refine_gate_corners(image, o) if o.class_id == 0 else o for o in objs]
         return objs
+
+
+def shipped_refiner_path() -> Path | None:
+    """The shipped second-stage refiner (ONNX), or None when the package has none."""
+    p = WEIGHTS_DIR / "refiner.onnx"
+    return p if p.is_file() else None
 
 
 def _onnx_session(model: str | bytes, threads: int, where: str):

@@ -105,7 +105,16 @@ def run_detect(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.conf <= 1.0:
         raise UsageError(f"--conf {args.conf}: must be in [0, 1]")
-    det = Detector.load(args.model, backend=args.backend, conf=args.conf, iou=args.iou, refine=args.refine)
+    from agilesight.vision.cli import refiner_option
+
+    det = Detector.load(
+        args.model,
+        backend=args.backend,
+        conf=args.conf,
+        iou=args.iou,
+        refine=args.refine,
+        refiner=refiner_option(getattr(args, "refiner", "auto")),
+    )
     out = Path(args.out) if args.out else None
     results = []
     n = 0

@@ -1,6 +1,9 @@
 """Export a checkpoint to ONNX (with the model config as metadata) or TorchScript.
 
-The exported graph takes ``images`` (1, C, H, W) float32 in [0, 1] at the model's ``imgsz`` and
+A refiner checkpoint (:mod:`agilesight.vision.refiner`) exports to ONNX with a dynamic batch of
+crops and its config in the ``agilesight_refiner`` metadata.
+
+The exported detector graph takes ``images`` (1, C, H, W) float32 in [0, 1] at the model's ``imgsz`` and
 returns ``output`` (1, 4 + nc + 3K, A): the decoded boxes, class probabilities and keypoints of
 :func:`agilesight.vision.model.decode_outputs` (input pixels).
 """
@@ -47,10 +50,12 @@ def export_model(model_path: str | Path, fmt: str, out: str | Path) -> Path:
     import torch
 
     from agilesight.fileio import atomic_write_bytes
-    from agilesight.vision.checkpoint import load_model
+    from agilesight.vision.checkpoint import load_checkpoint, load_model
 
-    model, _ = load_model(model_path)
     out = Path(out)
+    if load_checkpoint(model_path).get("kind") == "refiner":
+        return _export_refiner(model_path, fmt, out)
+    model, _ = load_model(model_path)
     if fmt == "onnx":
         atomic_write_bytes(out, export_onnx_bytes(model))
     elif fmt == "torchscript":
@@ -63,4 +68,16 @@ def export_model(model_path: str | Path, fmt: str, out: str | Path) -> Path:
         atomic_write_bytes(out, buf.getvalue())
     else:
         raise VisionError(f"unknown export format {fmt!r} (onnx or torchscript)")
+    return out
+
+
+def _export_refiner(model_path: str | Path, fmt: str, out: Path) -> Path:
+    """A refiner checkpoint (:mod:`agilesight.vision.refiner`) → ONNX (dynamic batch of crops)."""
+    from agilesight.fileio import atomic_write_bytes
+    from agilesight.vision.refiner import export_refiner_onnx_bytes, load_refiner_checkpoint
+
+    if fmt != "onnx":
+        raise VisionError(f"{model_path}: a refiner exports to onnx only (not {fmt})")
+    model, cfg = load_refiner_checkpoint(model_path)
+    atomic_write_bytes(out, export_refiner_onnx_bytes(model, cfg))
     return out

@@ -1,0 +1,155 @@
+"""The second-stage refiner: crop geometry, training, resume, export, detection, bad inputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from agilesight.cli import main
+from agilesight.vision.detect import Detector
+from agilesight.vision.refiner import (
+    crop_image,
+    crop_window,
+    from_crop,
+    load_refiner,
+    pyramid,
+    to_crop,
+)
+
+from .synthetic import make_dataset
+
+TINY = ["--epochs", "2", "--batch", "16", "--width", "4", "--threads", "1"]
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+def _blob(h: int, w: int, x: float, y: float, sigma: float) -> np.ndarray:
+    yy, xx = np.mgrid[0:h, 0:w]
+    return np.clip(250 * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * sigma**2)), 0, 255).astype(np.uint8)
+
+
+def _centroid(img: np.ndarray) -> np.ndarray:
+    f = img.astype(float)
+    f = np.where(f > 0.05 * f.max(), f, 0)
+    yy, xx = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
+    return np.array([(f * xx).sum() / f.sum(), (f * yy).sum() / f.sum()])
+
+
+@pytest.mark.parametrize(("side", "sigma"), [(60.0, 2.0), (96.0, 3.0), (330.0, 9.0)])
+def test_a_point_lands_where_to_crop_says_at_every_pyramid_level(side, sigma):
+    x, y = 211.3, 187.8
+    img = _blob(400, 424, x, y, sigma)
+    win = (x - side * 0.37, y - side * 0.61, side)
+    crop = crop_image(pyramid(img), win, 96)
+    uv = to_crop([x, y], win, 96)
+    np.testing.assert_allclose(_centroid(crop), uv, atol=0.08 * max(1.0, 96 / side))
+    np.testing.assert_allclose(from_crop(uv, win, 96), [x, y], atol=1e-9)
+
+
+def test_crop_window_is_square_centred_and_at_least_min_side():
+    x0, y0, s = crop_window(np.array([10.0, 20.0, 14.0, 120.0]), expand=1.5, min_side=24)
+    assert s == pytest.approx(150.0) and (x0 + s / 2, y0 + s / 2) == pytest.approx((12.0, 70.0))
+    assert crop_window(np.array([5.0, 5.0, 7.0, 8.0]), 1.5, 24)[2] == 24
+
+
+@pytest.fixture(scope="module")
+def refiner_run(tmp_path_factory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("refiner")
+    data = make_dataset(root / "ds", 24, 4, (96, 96), seed=3)
+    rc = main(["vision", "train-refiner", "--data", str(data), "--out", str(root / "run"), *TINY])
+    assert rc == 0
+    return data, root / "run"
+
+
+def test_training_writes_checkpoints_and_learns(refiner_run, tmp_path):
+    data, run = refiner_run
+    for f in ("last.pt", "refiner.pt", "results.csv", "candidates.npz"):
+        assert (run / f).is_file()
+    rows = (run / "results.csv").read_text().strip().splitlines()
+    head = rows[0].split(",")
+    kp = [float(r.split(",")[head.index("kpt_px")]) for r in rows[1:]]
+    assert len(kp) == 2 and kp[1] < kp[0]
+    # resume continues the same run to a later epoch
+    import shutil
+
+    run2 = tmp_path / "run"
+    shutil.copytree(run, run2)
+    args = ["vision", "train-refiner", "--data", str(data), "--out", str(run2), "--resume"]
+    assert main([*args, *TINY[:1], "3", *TINY[2:]]) == 0
+    epochs = [r.split(",")[0] for r in (run2 / "results.csv").read_text().strip().splitlines()[1:]]
+    assert epochs == ["1", "2", "3"]
+
+
+def test_onnx_export_matches_torch_and_detector_uses_it(refiner_run, tmp_path, capsys):
+    data, run = refiner_run
+    out = tmp_path / "refiner.onnx"
+    assert (
+        main(["vision", "export", "--model", str(run / "refiner.pt"), "--format", "onnx", "--out", str(out)])
+        == 0
+    )
+    rt = load_refiner(run / "refiner.pt", threads=1)
+    ro = load_refiner(out, threads=1)
+    rng = np.random.default_rng(0)
+    x = rng.random((3, 1, 96, 96)).astype(np.float32)
+    np.testing.assert_allclose(ro._run(x), rt._run(x), atol=2e-4)
+    img = cv2.imread(str(next((data.parent / "images" / "val").glob("*.png"))), cv2.IMREAD_GRAYSCALE)
+    det = Detector.load(refiner=out, threads=1)
+    det.conf = 0.0
+    objs = det.detect(img)
+    assert len(objs) <= det.max_candidates
+    for o in objs:
+        assert "stage1_score" in o.meta and o.keypoints.shape == ((4, 3) if o.class_id == 0 else (3, 3))
+        assert np.all(o.box_xyxy[2:] >= o.box_xyxy[:2])
+    assert main(["vision", "val", "--data", str(data), "--refiner", str(out), "--json"]) == 0
+    assert '"refiner"' in capsys.readouterr().out
+
+
+def test_shipped_detector_brings_its_refiner_and_other_detectors_do_not():
+    from agilesight.vision.detect import shipped_refiner_path
+
+    det = Detector.load(threads=1)
+    assert (det.refiner is not None) == (shipped_refiner_path() is not None)
+    assert Detector.load(refiner=None, threads=1).refiner is None
+
+
+def test_bad_refiner_files_are_one_line_errors(refiner_run, tmp_path, capsys):
+    data, _ = refiner_run
+    missing = tmp_path / "nope.onnx"
+    assert main(["vision", "val", "--data", str(data), "--refiner", str(missing)]) == 2
+    assert "nope.onnx: refiner file not found" in _one_line_error(capsys)
+    from agilesight.vision.detect import shipped_model_path
+
+    det_onnx = shipped_model_path()
+    assert main(["vision", "val", "--data", str(data), "--refiner", str(det_onnx)]) == 2
+    assert "lacks the agilesight_refiner metadata" in _one_line_error(capsys)
+    det_pt = det_onnx.with_suffix(".pt")
+    assert main(["vision", "val", "--data", str(data), "--refiner", str(det_pt)]) == 2
+    assert "not a refiner checkpoint" in _one_line_error(capsys)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00garbage" * 10)
+    assert main(["vision", "val", "--data", str(data), "--refiner", str(bad)]) == 2
+    assert "bad.pt: not a readable agilesight checkpoint" in _one_line_error(capsys)
+
+
+def test_train_refiner_bad_options_are_one_line_errors(refiner_run, tmp_path, capsys):
+    data, run = refiner_run
+    args = ["vision", "train-refiner", "--data", str(data)]
+    assert main([*args, "--out", str(run), *TINY]) == 2
+    assert "holds a refiner run already" in _one_line_error(capsys)
+    assert main([*args, "--out", str(tmp_path / "r"), "--epochs", "0"]) == 2
+    assert "--epochs and --batch must be at least 1" in _one_line_error(capsys)
+    assert main([*args, "--out", str(tmp_path / "r2"), "--resume"]) == 2
+    assert "nothing to resume" in _one_line_error(capsys)
+    empty = make_dataset(tmp_path / "empty", 0, 0)
+    assert main(["vision", "train-refiner", "--data", str(empty), "--out", str(tmp_path / "r3")]) == 2
+    assert "has no images" in _one_line_error(capsys)
+    assert not (tmp_path / "r3").exists()
+    assert main([*args, "--out", str(run), "--resume", "--epochs", "2"]) == 2
+    assert "the run is complete" in _one_line_error(capsys)

@@ -1,0 +1,353 @@
+"""A second, top-down stage: re-scores each detection and re-locates its box and keypoints.
+
+The one-stage network (:mod:`agilesight.vision.model`) sees the whole frame at 256 px, so a gate
+400 px tall is regressed from anchors tens of cells away and a 4 px pole is a fraction of a cell.
+The refiner sees one object at a time: a square crop around each candidate box, taken from the
+full-resolution frame and resampled to ``CROP``×``CROP`` (from an image pyramid when the crop is
+shrunk, so large gates are not aliased). From that crop it predicts
+
+- the class of the object the crop is centred on, or background (a new score: this is what removes
+  a pole taken for a gate or a gate bar taken for a pole),
+- the object's box as offsets from the candidate box, in units of the crop side,
+- one heatmap per keypoint type (gate TL TR BR BL, cylinder top middle bottom) at stride 2, read
+  out by a spatial soft-argmax (integral regression, DSNT), so keypoints are sub-pixel in the crop,
+- per-keypoint visibility.
+
+It runs twice: the second pass crops around the box of the first, so a candidate that covered only
+part of its object (one bar of a near gate) still ends with the whole object in view. Refined
+detections are de-duplicated by class-aware NMS.
+
+Convention: image pixel-centre coordinates (as everywhere in agilesight); a crop window
+``(x0, y0, s)`` maps image ``x`` to crop ``u = (x - x0) * CROP / s - 0.5``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "CROP",
+    "KPT_OFFSET",
+    "Refiner",
+    "RefinerConfig",
+    "crop_window",
+    "crop_image",
+    "build_refiner",
+    "export_refiner_onnx_bytes",
+    "load_refiner",
+    "load_refiner_checkpoint",
+]
+
+#: crop side in pixels (network input), heatmap stride
+CROP = 96
+HM_STRIDE = 2
+#: first heatmap channel of each class (gate 4 channels, cylinder 3)
+KPT_OFFSET = (0, 4)
+N_KPT_CHANNELS = 7
+
+
+@dataclass
+class RefinerConfig:
+    """What a refiner checkpoint records: crop size, expansion of the box, widths."""
+
+    crop: int = CROP
+    expand: float = 1.5
+    min_side: float = 24.0
+    width: int = 16
+    nc: int = 2
+    class_kpts: tuple[int, ...] = (4, 3)
+
+    def to_dict(self) -> dict:
+        return {
+            "crop": self.crop,
+            "expand": self.expand,
+            "min_side": self.min_side,
+            "width": self.width,
+            "nc": self.nc,
+            "class_kpts": list(self.class_kpts),
+        }
+
+    @staticmethod
+    def from_dict(d: dict) -> RefinerConfig:
+        return RefinerConfig(
+            int(d["crop"]),
+            float(d["expand"]),
+            float(d["min_side"]),
+            int(d["width"]),
+            int(d["nc"]),
+            tuple(int(x) for x in d["class_kpts"]),
+        )
+
+
+def crop_window(box: np.ndarray, expand: float = 1.5, min_side: float = 24.0) -> tuple[float, float, float]:
+    """Square window ``(x0, y0, side)`` centred on ``box`` (x1 y1 x2 y2): its longer side × expand."""
+    x1, y1, x2, y2 = (float(v) for v in box)
+    s = max(max(x2 - x1, y2 - y1) * expand, min_side)
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    return cx - s / 2, cy - s / 2, s
+
+
+def pyramid(gray: np.ndarray, levels: int = 4) -> list[np.ndarray]:
+    """``gray`` and its ``cv2.pyrDown`` halvings (level L pixel j sits at level-0 coordinate j·2^L)."""
+    import cv2
+
+    out = [gray]
+    for _ in range(levels - 1):
+        if min(out[-1].shape[:2]) < 16:
+            break
+        out.append(cv2.pyrDown(out[-1]))
+    return out
+
+
+def crop_image(pyr: list[np.ndarray], win: tuple[float, float, float], size: int = CROP) -> np.ndarray:
+    """The ``size``×``size`` uint8 crop of window ``win`` (bilinear, from the pyramid level that
+    shrinks it least below 1.4×; outside the image is 0, like the fisheye's black surround)."""
+    import cv2
+
+    x0, y0, s = win
+    a = size / s
+    level = int(np.clip(math.floor(math.log2(max(1.0 / a, 1e-9)) + 0.5), 0, len(pyr) - 1)) if a < 1 else 0
+    aL = a * (2**level)
+    # image x = xL * 2^L; u = (x - x0) * a - 0.5
+    M = np.array([[aL, 0.0, -x0 * a - 0.5], [0.0, aL, -y0 * a - 0.5]], dtype=np.float64)
+    return cv2.warpAffine(
+        pyr[level], M, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
+
+
+def to_crop(xy: np.ndarray, win: tuple[float, float, float], size: int = CROP) -> np.ndarray:
+    x0, y0, s = win
+    return (np.asarray(xy, dtype=float) - np.array([x0, y0])) * (size / s) - 0.5
+
+
+def from_crop(uv: np.ndarray, win: tuple[float, float, float], size: int = CROP) -> np.ndarray:
+    x0, y0, s = win
+    return (np.asarray(uv, dtype=float) + 0.5) * (s / size) + np.array([x0, y0])
+
+
+def build_refiner(cfg: RefinerConfig):
+    """The refiner network (torch) for ``cfg``."""
+    import torch
+    from torch import nn
+
+    from agilesight.vision.model import C2f, Conv
+
+    w = cfg.width
+    c1, c2, c3, c4 = w, 2 * w, 4 * w, 6 * w
+    nk = N_KPT_CHANNELS
+    hm_size = cfg.crop // HM_STRIDE
+
+    class RefinerNet(nn.Module):
+        """Crop (B, 1, S, S) in [0, 1] → (B, 1 + nc + 4 + 3·7): class probabilities (background
+        first), box offsets, keypoint u v (crop pixels) and visibility probability per channel."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.s1 = Conv(1, c1, 3, 2)
+            self.s2 = nn.Sequential(Conv(c1, c2, 3, 2), C2f(c2, c2))
+            self.s3 = nn.Sequential(Conv(c2, c3, 3, 2), C2f(c3, c3))
+            self.s4 = nn.Sequential(Conv(c3, c4, 3, 2), C2f(c4, c4))
+            self.up = nn.Upsample(scale_factor=2, mode="nearest")
+            self.l3 = Conv(c4 + c3, c3, 3)
+            self.l2 = Conv(c3 + c2, c2, 3)
+            self.l1 = Conv(c2 + c1, c2, 3)
+            self.hm = nn.Conv2d(c2, nk, 1)
+            self.fc = nn.Sequential(nn.Linear(c4, 128), nn.SiLU())
+            self.cls = nn.Linear(128, 1 + cfg.nc)
+            self.box = nn.Linear(128, 4)
+            self.vis = nn.Linear(128, nk)
+            g = (torch.arange(hm_size, dtype=torch.float32) + 0.5) * HM_STRIDE - 0.5
+            self.register_buffer("grid", g, persistent=False)
+
+        def heads(self, x: torch.Tensor):
+            f1 = self.s1(x)
+            f2 = self.s2(f1)
+            f3 = self.s3(f2)
+            f4 = self.s4(f3)
+            p3 = self.l3(torch.cat([self.up(f4), f3], 1))
+            p2 = self.l2(torch.cat([self.up(p3), f2], 1))
+            p1 = self.l1(torch.cat([self.up(p2), f1], 1))
+            hm = self.hm(p1)  # (B, 7, h, w) logits
+            g = self.fc(f4.mean((2, 3)))
+            return hm, self.cls(g), self.box(g), self.vis(g)
+
+        def soft_argmax(self, hm: torch.Tensor):
+            b, k, h, wd = hm.shape
+            p = torch.softmax(hm.reshape(b, k, h * wd), -1).reshape(b, k, h, wd)
+            u = (p.sum(2) * self.grid[:wd]).sum(-1)
+            v = (p.sum(3) * self.grid[:h]).sum(-1)
+            return torch.stack([u, v], -1), p
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            hm, cls, box, vis = self.heads(x)
+            uv, _ = self.soft_argmax(hm)
+            kp = torch.cat([uv, torch.sigmoid(vis)[..., None]], -1).flatten(1)
+            return torch.cat([torch.softmax(cls, -1), box, kp], 1)
+
+    return RefinerNet()
+
+
+class Refiner:
+    """A loaded refiner (ONNX Runtime or torch) applied to a frame's candidate detections."""
+
+    def __init__(self, cfg: RefinerConfig, run, passes: int = 2, iou: float = 0.5) -> None:
+        self.cfg = cfg
+        self._run = run
+        self.passes = passes
+        self.iou = iou
+
+    def predict(self, pyr: list[np.ndarray], boxes: np.ndarray):
+        """Raw outputs for candidate boxes (N, 4) → (windows, (N, no) array)."""
+        S = self.cfg.crop
+        wins = [crop_window(b, self.cfg.expand, self.cfg.min_side) for b in boxes]
+        x = np.stack([crop_image(pyr, w, S) for w in wins])[:, None].astype(np.float32) / 255.0
+        return wins, self._run(x)
+
+    def decode(self, win, row: np.ndarray):
+        """One output row → (class_id, class prob, background prob, box (4,), keypoints (7, 3))."""
+        nc = self.cfg.nc
+        probs = row[: 1 + nc]
+        cls = int(np.argmax(probs[1:]))
+        x0, y0, s = win
+        box_c = row[1 + nc : 5 + nc]
+        kp = row[5 + nc :].reshape(N_KPT_CHANNELS, 3).astype(float)
+        kp[:, :2] = from_crop(kp[:, :2], win, self.cfg.crop)
+        return cls, float(probs[1 + cls]), float(probs[0]), box_c, kp
+
+    def refine_boxes(self, pyr, boxes: np.ndarray):
+        """Candidate boxes → per box (class, score, bg, refined box, keypoints 7×3), ``passes`` times."""
+        cur = np.asarray(boxes, dtype=float).reshape(-1, 4)
+        out = None
+        for _ in range(self.passes):
+            wins, raw = self.predict(pyr, cur)
+            out = []
+            for b, w, r in zip(cur, wins, raw, strict=True):
+                cls, p, bg, d, kp = self.decode(w, r)
+                nb = b + d.astype(float) * w[2]
+                nb = np.r_[np.minimum(nb[:2], nb[2:]), np.maximum(nb[:2], nb[2:])]
+                out.append((cls, p, bg, nb, kp))
+            cur = np.array([o[3] for o in out]) if out else cur
+        return out or []
+
+    def apply(self, image: np.ndarray, candidates: list, conf: float, iou: float, max_det: int = 100) -> list:
+        """Refined :class:`KeypointObject` list (score ≥ ``conf``, class-aware NMS at ``iou``, best first)."""
+        from agilesight.detection import KeypointObject
+        from agilesight.vision.nms import nms
+
+        if not candidates:
+            return []
+        gray = image if image.ndim == 2 else _to_gray(image)
+        pyr = pyramid(gray)
+        res = self.refine_boxes(pyr, np.array([c.box_xyxy for c in candidates]))
+        objs = []
+        for c, (cls, p, _bg, box, kp) in zip(candidates, res, strict=True):
+            if p < conf:
+                continue
+            k0 = KPT_OFFSET[cls]
+            k = self.cfg.class_kpts[cls]
+            kpc = kp[k0 : k0 + k].copy()
+            kconf = kpc[:, 2].copy()
+            kpc[:, 2] = np.where(kconf >= 0.5, 2.0, 1.0)
+            meta = {**c.meta, "kpt_conf": kconf.tolist(), "stage1_score": c.score, "stage1_class": c.class_id}
+            objs.append(KeypointObject(cls, box, kpc, score=p, name=c.name, meta=meta))
+        if not objs:
+            return []
+        boxes = np.array([o.box_xyxy for o in objs]) + np.array([o.class_id for o in objs])[:, None] * 10000.0
+        keep = nms(boxes, np.array([o.score for o in objs]), iou)[:max_det]
+        return [objs[i] for i in keep]
+
+
+def _to_gray(image: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def export_refiner_onnx_bytes(model, cfg: RefinerConfig, opset: int = 17) -> bytes:
+    """ONNX bytes of a refiner (input ``crops`` (N, 1, S, S), dynamic N; config in the metadata)."""
+    import io
+    import json
+
+    import onnx
+    import torch
+
+    model = model.eval()
+    x = torch.zeros(2, 1, cfg.crop, cfg.crop)
+    buf = io.BytesIO()
+    with torch.no_grad():
+        torch.onnx.export(
+            model,
+            (x,),
+            buf,
+            input_names=["crops"],
+            output_names=["output"],
+            dynamic_axes={"crops": {0: "n"}, "output": {0: "n"}},
+            opset_version=opset,
+            dynamo=False,
+        )
+    m = onnx.load_from_string(buf.getvalue())
+    meta = m.metadata_props.add()
+    meta.key = "agilesight_refiner"
+    meta.value = json.dumps(cfg.to_dict())
+    return m.SerializeToString()
+
+
+def load_refiner_checkpoint(path):
+    """(torch model in eval mode, RefinerConfig) from a refiner checkpoint; VisionError otherwise."""
+    from agilesight.errors import VisionError
+    from agilesight.vision.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(path)
+    if ck.get("kind") != "refiner":
+        raise VisionError(
+            f"{path}: not a refiner checkpoint (field kind is {ck.get('kind')!r}, needs 'refiner')"
+        )
+    try:
+        cfg = RefinerConfig.from_dict(ck["config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise VisionError(f"{path}: field config is invalid ({e})") from None
+    model = build_refiner(cfg)
+    try:
+        model.load_state_dict(ck["model"])
+    except RuntimeError as e:
+        raise VisionError(
+            f"{path}: weights do not fit the refiner config ({str(e).splitlines()[0][:120]})"
+        ) from None
+    return model.eval(), cfg
+
+
+def load_refiner(path, threads: int = 2, backend: str | None = None, passes: int = 2) -> Refiner:
+    """A :class:`Refiner` from an ONNX export or a checkpoint (.pt)."""
+    import json
+    from pathlib import Path
+
+    from agilesight.errors import VisionError
+    from agilesight.vision.detect import _onnx_session
+
+    p = Path(path)
+    if not p.is_file():
+        raise VisionError(f"{p}: refiner file not found")
+    if p.suffix.lower() == ".onnx":
+        run, sess = _onnx_session(str(p), threads, str(p))
+        meta = sess.get_modelmeta().custom_metadata_map
+        if "agilesight_refiner" not in meta:
+            raise VisionError(f"{p}: ONNX file lacks the agilesight_refiner metadata (not a refiner export)")
+        try:
+            cfg = RefinerConfig.from_dict(json.loads(meta["agilesight_refiner"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise VisionError(f"{p}: agilesight_refiner metadata is invalid ({e})") from None
+        return Refiner(cfg, run, passes)
+    model, cfg = load_refiner_checkpoint(p)
+    if backend == "onnx":
+        run, _ = _onnx_session(export_refiner_onnx_bytes(model, cfg), threads, str(p))
+        return Refiner(cfg, run, passes)
+    import torch
+
+    def run(x: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return model(torch.from_numpy(x)).numpy()
+
+    return Refiner(cfg, run, passes)

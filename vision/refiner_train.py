@@ -1,0 +1,351 @@
+"""Training of the refiner (:mod:`agilesight.vision.refiner`) on a keypoint dataset.
+
+Samples are crops around (a) the one-stage detector's own candidates on the training images (what
+the refiner will see at run time, false positives included), (b) the labelled boxes, jittered in
+centre, scale and aspect, and (c) random boxes (background). Each sample's target is the labelled
+object with the highest IoU with the sample's box (any class) when that IoU is ≥ ``pos_iou``, else
+background. Augmentation: horizontal flip (gate corners TL↔TR, BR↔BL), gain, offset, noise, blur.
+
+Loss: class cross-entropy; smooth-L1 box offsets (crop-side units); L1 keypoint distance in crop
+pixels from the soft-argmax plus a cross-entropy of the heatmap to a Gaussian at the label (σ one
+heatmap cell; DSNT's regulariser); visibility BCE.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agilesight.errors import VisionError
+from agilesight.vision.refiner import (
+    HM_STRIDE,
+    KPT_OFFSET,
+    N_KPT_CHANNELS,
+    RefinerConfig,
+    build_refiner,
+    crop_image,
+    crop_window,
+    pyramid,
+    to_crop,
+)
+
+__all__ = ["RefinerTrainArgs", "train_refiner", "box_iou_matrix"]
+
+GATE_FLIP = np.array([1, 0, 3, 2, 4, 5, 6])
+
+
+@dataclass
+class RefinerTrainArgs:
+    data: str
+    out: str
+    detector: str | None = None  # one-stage model giving the candidates (None: the shipped one)
+    epochs: int = 20
+    batch: int = 64
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    width: int = 16
+    seed: int = 0
+    threads: int = 2
+    pos_iou: float = 0.15
+    jitters: int = 2
+    max_candidates: int = 12
+    max_images: int = 0
+    init: str | None = None
+    resume: bool = False
+
+
+def box_iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) IoU of xyxy boxes."""
+    a = np.asarray(a, float).reshape(-1, 4)
+    b = np.asarray(b, float).reshape(-1, 4)
+    iw = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    ih = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = iw * ih
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    return inter / (area_a[:, None] + area_b[None, :] - inter + 1e-9)
+
+
+def _jitter(box: np.ndarray, rng: np.random.Generator, n: int) -> np.ndarray:
+    x1, y1, x2, y2 = box
+    w, h = max(x2 - x1, 2.0), max(y2 - y1, 2.0)
+    size = max(w, h)
+    out = []
+    for _ in range(n):
+        cx = (x1 + x2) / 2 + rng.normal(0, 0.12) * size
+        cy = (y1 + y2) / 2 + rng.normal(0, 0.12) * size
+        sw = w * math.exp(rng.normal(0, 0.25))
+        sh = h * math.exp(rng.normal(0, 0.25))
+        out.append([cx - sw / 2, cy - sh / 2, cx + sw / 2, cy + sh / 2])
+    return np.array(out).reshape(-1, 4)
+
+
+def _random_boxes(rng: np.random.Generator, hw: tuple[int, int], n: int) -> np.ndarray:
+    h, w = hw
+    out = []
+    for _ in range(n):
+        if rng.random() < 0.5:  # pole-like
+            bh = rng.uniform(10, 120)
+            bw = bh * rng.uniform(0.05, 0.25)
+        else:
+            bh = rng.uniform(15, 250)
+            bw = bh * rng.uniform(0.2, 1.5)
+        cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+        out.append([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2])
+    return np.array(out).reshape(-1, 4)
+
+
+class _Samples:
+    """Images in memory (pyramids), their labels and candidate boxes."""
+
+    def __init__(self, images, candidates: list[np.ndarray]) -> None:
+        from agilesight.vision.data import read_image
+
+        self.pyr = [pyramid(read_image(im.image_path, 1)) for im in images]
+        self.objs = [list(im.objects) for im in images]
+        self.cands = candidates
+        self.gt_boxes = [np.array([o.box_xyxy for o in ob]).reshape(-1, 4) for ob in self.objs]
+
+    def epoch(self, rng: np.random.Generator, a: RefinerTrainArgs) -> list[tuple[int, np.ndarray]]:
+        items: list[tuple[int, np.ndarray]] = []
+        for i in range(len(self.pyr)):
+            boxes = [self.cands[i][: a.max_candidates]]
+            for b in self.gt_boxes[i]:
+                boxes.append(_jitter(b, rng, a.jitters))
+            boxes.append(_random_boxes(rng, self.pyr[i][0].shape[:2], 1))
+            for b in np.concatenate(boxes):
+                if b[2] - b[0] >= 1 and b[3] - b[1] >= 1:
+                    items.append((i, b))
+        rng.shuffle(items)
+        return items
+
+    def target(self, i: int, box: np.ndarray, pos_iou: float):
+        """(class 0 = background else 1 + class id, object or None)."""
+        g = self.gt_boxes[i]
+        if not len(g):
+            return 0, None
+        iou = box_iou_matrix(box, g)[0]
+        j = int(np.argmax(iou))
+        if iou[j] < pos_iou:
+            return 0, None
+        o = self.objs[i][j]
+        return 1 + o.class_id, o
+
+
+def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfig, rng: np.random.Generator):
+    S = cfg.crop
+    B = len(items)
+    x = np.zeros((B, 1, S, S), np.float32)
+    cls_t = np.zeros(B, np.int64)
+    box_t = np.zeros((B, 4), np.float32)
+    kp_t = np.zeros((B, N_KPT_CHANNELS, 2), np.float32)
+    kp_w = np.zeros((B, N_KPT_CHANNELS), np.float32)
+    vis_t = np.zeros((B, N_KPT_CHANNELS), np.float32)
+    vis_w = np.zeros((B, N_KPT_CHANNELS), np.float32)
+    for n, (i, box) in enumerate(items):
+        win = crop_window(box, cfg.expand, cfg.min_side)
+        img = crop_image(samples.pyr[i], win, S).astype(np.float32)
+        c, o = samples.target(i, box, a.pos_iou)
+        cls_t[n] = c
+        if o is not None:
+            box_t[n] = (o.box_xyxy - box) / win[2]
+            k0 = KPT_OFFSET[o.class_id]
+            k = len(o.keypoints)
+            uv = to_crop(o.keypoints[:, :2], win, S)
+            v = o.keypoints[:, 2]
+            inside = np.all((uv > -0.5) & (uv < S - 0.5), axis=1)
+            kp_t[n, k0 : k0 + k] = uv
+            kp_w[n, k0 : k0 + k] = np.where(v == 2, 1.0, np.where(v == 1, 0.3, 0.0)) * inside
+            vis_t[n, k0 : k0 + k] = v == 2
+            vis_w[n, k0 : k0 + k] = 1.0
+        if rng.random() < 0.5:  # horizontal flip
+            img = img[:, ::-1]
+            kp_t[n, :, 0] = S - 1 - kp_t[n, :, 0]
+            kp_t[n] = kp_t[n, GATE_FLIP]
+            kp_w[n] = kp_w[n, GATE_FLIP]
+            vis_t[n] = vis_t[n, GATE_FLIP]
+            vis_w[n] = vis_w[n, GATE_FLIP]
+            box_t[n] = [-box_t[n, 2], box_t[n, 1], -box_t[n, 0], box_t[n, 3]]
+        img = img * rng.uniform(0.6, 1.5) + rng.uniform(-20, 20)
+        if rng.random() < 0.5:
+            img = img + rng.normal(0, rng.uniform(1, 6), img.shape)
+        if rng.random() < 0.2:
+            import cv2
+
+            img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.2))
+        x[n, 0] = np.clip(img, 0, 255) / 255.0
+    return x, cls_t, box_t, kp_t, kp_w, vis_t, vis_w
+
+
+def _loss(model, batch, cfg: RefinerConfig):
+    import torch
+    import torch.nn.functional as F
+
+    x, cls_t, box_t, kp_t, kp_w, vis_t, vis_w = (torch.from_numpy(np.ascontiguousarray(b)) for b in batch)
+    hm, cls, box, vis = model.heads(x)
+    uv, p = model.soft_argmax(hm)
+    l_cls = F.cross_entropy(cls, cls_t)
+    pos = (cls_t > 0).float()
+    npos = pos.sum().clamp(min=1)
+    l_box = (F.smooth_l1_loss(box, box_t, beta=0.02, reduction="none").sum(1) * pos).sum() / npos
+    d = (uv - kp_t).abs().sum(-1)
+    nk = kp_w.sum().clamp(min=1)
+    l_kp = (d * kp_w).sum() / nk
+    # heatmap CE to a Gaussian of one cell at the label
+    h, w = hm.shape[2:]
+    g = (torch.arange(w, dtype=torch.float32) + 0.5) * HM_STRIDE - 0.5
+    gu = torch.exp(-0.5 * ((g[None, None, :] - kp_t[..., 0:1]) / HM_STRIDE) ** 2)
+    gv = torch.exp(-0.5 * ((g[None, None, :] - kp_t[..., 1:2]) / HM_STRIDE) ** 2)
+    tgt = gv[..., :, None] * gu[..., None, :]
+    tgt = tgt / tgt.sum((-1, -2), keepdim=True).clamp(min=1e-12)
+    logp = torch.log_softmax(hm.flatten(2), -1).reshape_as(hm)
+    ce = -(tgt * logp).sum((-1, -2))
+    l_hm = (ce * (kp_w > 0)).sum() / nk
+    l_vis = (
+        F.binary_cross_entropy_with_logits(vis, vis_t, reduction="none") * vis_w
+    ).sum() / vis_w.sum().clamp(min=1)
+    total = l_cls + 5.0 * l_box + 0.25 * l_kp + 0.2 * l_hm + 0.5 * l_vis
+    parts = {
+        "cls": l_cls.item(),
+        "box": l_box.item(),
+        "kpt_px": ((d * kp_w).sum() / nk / 2).item(),
+        "hm": l_hm.item(),
+        "vis": l_vis.item(),
+    }
+    return total, parts
+
+
+def candidates_for(
+    detector, images, max_candidates: int, progress_desc: str | None = None
+) -> list[np.ndarray]:
+    """The detector's candidate boxes (conf ≥ 0.01, NMS'd, best first) on each image."""
+    from agilesight.cliutil import progress
+    from agilesight.vision.data import read_image
+
+    old = detector.conf
+    detector.conf = 0.01
+    out = []
+    try:
+        for im in progress(
+            images, progress_desc or "candidates", total=len(images), disable=None if progress_desc else True
+        ):
+            objs = detector.detect(read_image(im.image_path, detector.config.in_channels))
+            out.append(np.array([o.box_xyxy for o in objs[:max_candidates]]).reshape(-1, 4))
+    finally:
+        detector.conf = old
+    return out
+
+
+def train_refiner(a: RefinerTrainArgs) -> dict:
+    """Train; writes ``last.pt`` each epoch, ``refiner.pt`` at the end, ``results.csv``."""
+    import torch
+
+    from agilesight.cliutil import progress
+    from agilesight.vision.checkpoint import save_checkpoint
+    from agilesight.vision.data import load_split
+    from agilesight.vision.detect import Detector
+
+    torch.manual_seed(a.seed)
+    torch.set_num_threads(a.threads)
+    out = Path(a.out)
+    _, ims = load_split(a.data, "train")
+    if a.max_images:
+        ims = ims[: a.max_images]
+    out.mkdir(parents=True, exist_ok=True)
+    det = Detector.load(a.detector, threads=a.threads)
+    cache = out / "candidates.npz"
+    if cache.is_file():
+        z = np.load(cache)
+        cands = [z[f"c{i}"] for i in range(len(ims))]
+    else:
+        cands = candidates_for(det, ims, a.max_candidates, "candidates")
+        np.savez(cache, **{f"c{i}": c for i, c in enumerate(cands)})
+    samples = _Samples(ims, cands)
+    cfg = RefinerConfig(width=a.width, nc=det.config.nc, class_kpts=tuple(det.config.class_kpts))
+    resumed = None
+    if a.resume:
+        from agilesight.vision.checkpoint import load_checkpoint
+
+        resumed = load_checkpoint(out / "last.pt")
+        cfg = RefinerConfig.from_dict(resumed["config"])  # the run's own widths, not the options'
+    model = build_refiner(cfg)
+    if a.init:
+        from agilesight.vision.checkpoint import load_checkpoint
+
+        model.load_state_dict(load_checkpoint(a.init)["model"])
+    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=a.weight_decay)
+    n_per_epoch = len(samples.epoch(np.random.default_rng(0), a))
+    per_epoch = math.ceil(n_per_epoch / a.batch)
+    steps = a.epochs * per_epoch
+    history: list[dict] = []
+    start = 0
+    if resumed is not None:
+        model.load_state_dict(resumed["model"])
+        opt.load_state_dict(resumed["optimizer"])
+        start = int(resumed["epoch"])
+        history = _read_history(out / "results.csv")[:start]
+        if start >= a.epochs:
+            raise VisionError(f"{out / 'last.pt'}: the run is complete ({start} of {a.epochs} epochs)")
+    step = start * per_epoch
+
+    def lr_at(i: int) -> float:  # 5 % linear warm-up, cosine to 1 %
+        w = max(1, int(0.05 * steps))
+        if i < w:
+            return a.lr * (i + 1) / w
+        t = (i - w) / max(1, steps - w)
+        return a.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
+
+    for ep in range(start, a.epochs):
+        model.train()
+        rng = np.random.default_rng([a.seed, ep])
+        items = samples.epoch(rng, a)
+        sums: dict[str, float] = {}
+        nb = 0
+        t0 = time.time()
+        bar = progress(
+            range(0, len(items), a.batch),
+            f"refiner {ep + 1}/{a.epochs}",
+            total=math.ceil(len(items) / a.batch),
+        )
+        for s in bar:
+            batch = _make_batch(samples, items[s : s + a.batch], a, cfg, rng)
+            loss, parts = _loss(model, batch, cfg)
+            for gr in opt.param_groups:
+                gr["lr"] = lr_at(step)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            step += 1
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+            nb += 1
+        row = {
+            "epoch": ep + 1,
+            **{k: v / nb for k, v in sums.items()},
+            "crops_per_s": len(items) / (time.time() - t0),
+        }
+        history.append(row)
+        print(
+            " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+            flush=True,
+        )
+        ck = {"kind": "refiner", "config": cfg.to_dict(), "model": model.state_dict(), "epoch": ep + 1}
+        save_checkpoint(out / "last.pt", {**ck, "optimizer": opt.state_dict()})
+        with open(out / "results.csv", "w", newline="") as f:
+            wr = csv.DictWriter(f, fieldnames=list(history[0]))
+            wr.writeheader()
+            wr.writerows(history)
+    save_checkpoint(out / "refiner.pt", ck)
+    return history[-1]
+
+
+def _read_history(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [{k: float(v) if k != "epoch" else int(v) for k, v in r.items()} for r in csv.DictReader(f)]
