@@ -7,7 +7,10 @@ this torch build), so YOLOv8n-pose is rebuilt from its model yaml with agilesigh
 Ultralytics' head widths, 3-channel input, 2 classes, 4 keypoints) at 448×416 (the rectangular
 letterbox of a 424×400 frame). Random weights: only timing matters.
 
-    .venv/bin/python benchmarks/bench_detector.py [--model M] [--iters 30] [--threads 2]
+Timed on rendered frames (seed 2): one stage, and with the second-stage refiner (its cost grows
+with the number of candidates per frame).
+
+    .venv/bin/python benchmarks/bench_detector.py [--model M] [--refiner R|none] [--iters 30] [--threads 2]
 """
 
 from __future__ import annotations
@@ -39,15 +42,25 @@ def _ort_latency(onnx_bytes_or_path, x: np.ndarray, threads: int, iters: int) ->
     return statistics.median(ts)
 
 
-def _pipeline_latency(det, frame: np.ndarray, iters: int) -> float:
-    for _ in range(3):
-        det.detect(frame)
+def _pipeline_latency(det, frames: list[np.ndarray], iters: int) -> float:
+    for f in frames[:3]:
+        det.detect(f)
     ts = []
-    for _ in range(iters):
+    for i in range(iters):
+        f = frames[i % len(frames)]
         t0 = time.perf_counter()
-        det.detect(frame)
+        det.detect(f)
         ts.append(time.perf_counter() - t0)
     return statistics.median(ts)
+
+
+def _frames(n: int) -> list[np.ndarray]:
+    """``n`` rendered mono 424×400 frames of gates and cylinders (the refiner's cost depends on the
+    number of candidates, so timing on noise would flatter it)."""
+    from agilesight.datasets.synth.sampler import SampleRenderer, SamplerConfig
+
+    with SampleRenderer(SamplerConfig(seed=2, mono=True)) as sr:
+        return [sr.render(i).image for i in range(n)]
 
 
 def _train_images_per_s(cfg, batch: int, steps: int) -> float:
@@ -83,7 +96,7 @@ def _train_images_per_s(cfg, batch: int, steps: int) -> float:
 def main() -> None:
     import torch
 
-    from agilesight.vision.detect import Detector, shipped_model_path
+    from agilesight.vision.detect import Detector, shipped_model_path, shipped_refiner_path
     from agilesight.vision.export import export_onnx_bytes
     from agilesight.vision.model import ModelConfig, build_model, yolov8n_pose_anchor_config
 
@@ -92,22 +105,32 @@ def main() -> None:
     ap.add_argument("--iters", type=int, default=30)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--train-steps", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=10, help="rendered frames to cycle through")
+    ap.add_argument("--refiner", default="auto", help="refiner file, 'none', or auto (the shipped one)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     torch.set_num_threads(1)
 
     path = args.model or shipped_model_path()
-    det = Detector.load(path, backend="onnx", threads=args.threads)
+    det = Detector.load(path, backend="onnx", threads=args.threads, refiner=None)
     cfg = det.config
-    frame = np.random.default_rng(0).integers(0, 255, (400, 424), dtype=np.uint8)
-    x, _ = det.preprocess(frame)
+    frames = _frames(args.frames)
+    x, _ = det.preprocess(frames[0])
     ours_net = _ort_latency(
         str(path) if str(path).endswith(".onnx") else export_onnx_bytes(_load(path)),
         x,
         args.threads,
         args.iters,
     )
-    ours_pipe = _pipeline_latency(det, frame, args.iters)
+    ours_pipe = _pipeline_latency(det, frames, args.iters)
+    two = None
+    ref_path = args.refiner if args.refiner != "auto" else shipped_refiner_path()
+    if ref_path is not None and args.refiner != "none":
+        det2 = Detector.load(path, backend="onnx", threads=args.threads, refiner=ref_path)
+        two = _pipeline_latency(det2, frames, args.iters)
+        n_cand = statistics.mean(
+            len(det2._candidates(f)) for f in frames  # noqa: SLF001 - what the refiner is given
+        )
 
     anchor_cfg = yolov8n_pose_anchor_config(in_channels=3)
     anchor = build_model(anchor_cfg).eval()
@@ -126,6 +149,10 @@ def main() -> None:
     print(f"  network (ONNX Runtime)      {anchor_net * 1e3:8.2f} ms")
     print(f"speed-up, network:            {anchor_net / ours_net:8.2f}x  (goal >= 3x)")
     print(f"speed-up, detect() vs network {anchor_net / ours_pipe:8.2f}x")
+    if two is not None:
+        print(f"two-stage detect() (+ refiner {ref_path}, {n_cand:.1f} candidates/frame, 2 passes):")
+        print(f"  detect()                    {two * 1e3:8.2f} ms")
+        print(f"speed-up, two-stage detect() vs network {anchor_net / two:6.2f}x  (goal >= 3x)")
     ips = _train_images_per_s(ModelConfig.from_dict(cfg.to_dict()), batch=8, steps=args.train_steps)
     print(f"training (torch CPU, 1 thread, batch 8, {w}x{h}): {ips:.2f} images/s")
 

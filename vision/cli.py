@@ -90,6 +90,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--width", type=int, default=16, help="channels of the first stage (×2, ×4, ×6 after)")
+    p.add_argument(
+        "--role",
+        choices=("object", "corners"),
+        default="object",
+        help="object: the refiner (64 px crops of each candidate); corners: its keypoint-crop model "
+        "(32 px crops around each gate corner and cylinder end)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
@@ -164,6 +171,12 @@ def _refiner_arg(p: argparse.ArgumentParser) -> None:
         help="second-stage refiner (.onnx/.pt); 'none' = one stage; default: the shipped refiner "
         "with the shipped detector",
     )
+    p.add_argument(
+        "--corners",
+        default="auto",
+        help="the refiner's keypoint-crop model (.onnx/.pt); 'none' = without; default: the shipped "
+        "one with the shipped refiner",
+    )
 
 
 def refiner_option(value: str):
@@ -203,11 +216,14 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
         threads=args.threads,
         resume=args.resume,
         max_images=args.max_train_images,
+        role=args.role,
+        crop=64 if args.role == "object" else 32,
+        hm_stride=4 if args.role == "object" else 2,
     )
     res = train_refiner(ra)
     if not emit_json(args, res):
         print(
-            f"refiner: {Path(args.out) / 'refiner.pt'}  epoch {res['epoch']}  train keypoint error "
+            f"{args.role} model: {Path(args.out) / 'refiner.pt'}  epoch {res['epoch']}  train keypoint error "
             f"{res['kpt_px']:.3f} crop px  {res['crops_per_s']:.0f} crops/s"
         )
     return 0
@@ -282,13 +298,19 @@ def _run_val(args: argparse.Namespace) -> int:
     from agilesight.vision.detect import Detector
     from agilesight.vision.val import validate
 
-    det = Detector.load(args.model, backend=args.backend, refiner=refiner_option(args.refiner))
+    det = Detector.load(
+        args.model,
+        backend=args.backend,
+        refiner=refiner_option(args.refiner),
+        corners=refiner_option(args.corners),
+    )
     ds, ims = load_split(args.data, args.split)
     check_kpt_shape(ds, det.config.kpt_shape, str(args.data))
     PoseDataset(ims, det.config.imgsz, det.config.in_channels, det.config.kpt_shape[0])  # size checks
     m = validate(det, ims, conf=args.conf)
     m["model"] = str(args.model or "shipped")
     m["refiner"] = str(args.refiner) if det.refiner is not None else None
+    m["corners"] = str(args.corners) if det.refiner is not None and det.refiner.corners is not None else None
     m["n_images"] = len(ims)
     if not emit_json(args, m):
         print(_summary(m))

@@ -68,20 +68,26 @@ class Detector:
         refine: bool = False,
         threads: int = 2,
         refiner: str | Path | None = "auto",
+        corners: str | Path | None = "auto",
     ) -> Detector:
         """Load a checkpoint (.pt) or an ONNX export; ``None`` = the shipped model.
 
         ``backend`` "onnx" (ONNX Runtime) or "torch"; default: onnx for .onnx files, torch for .pt.
         ``refiner``: a second-stage :mod:`agilesight.vision.refiner` file, ``"auto"`` = the shipped
         refiner with the shipped detector (none with other detectors), ``None`` = one stage only.
+        ``corners``: the refiner's keypoint-crop model, ``"auto"`` = the shipped one with the
+        shipped detector and refiner.
         """
         ref = None
-        if refiner == "auto":
+        auto = refiner == "auto"
+        if auto:
             refiner = shipped_refiner_path() if path is None else None
+        if corners == "auto":
+            corners = shipped_refiner_path("corners") if auto and refiner is not None else None
         if refiner is not None:
             from agilesight.vision.refiner import load_refiner
 
-            ref = load_refiner(refiner, threads, backend)
+            ref = load_refiner(refiner, threads, backend, corners=corners)
         det = Detector._load_stage1(path, backend, conf, iou, refine, threads)
         det.refiner = ref
         return det
@@ -144,6 +150,18 @@ class Detector:
 
     def detect(self, image: np.ndarray) -> list[KeypointObject]:
         """Detections in image pixels, best first (see the module docstring for conventions)."""
+        objs = self._candidates(image)
+        if self.refiner is not None:
+            objs = self.refiner.apply(image, objs, self.conf, self.iou)
+        if self.refine:
+            from agilesight.vision.refine import refine_gate_corners
+
+            objs = [refine_gate_corners(image, o) if o.class_id == 0 else o for o in objs]
+        return objs
+
+    def _candidates(self, image: np.ndarray) -> list[KeypointObject]:
+        """The one-stage network's detections; with a refiner, its candidates (conf ≥
+        ``candidate_conf``, at most ``max_candidates``)."""
         from agilesight.vision.nms import postprocess
 
         x, lb = self.preprocess(image)
@@ -165,18 +183,13 @@ class Detector:
             objs.append(
                 KeypointObject(cls, box, kp[:n], score=float(r[4]), meta={"kpt_conf": kconf[:n].tolist()})
             )
-        if self.refiner is not None:
-            objs = self.refiner.apply(image, objs, self.conf, self.iou)
-        if self.refine:
-            from agilesight.vision.refine import refine_gate_corners
-
-            objs = [refine_gate_corners(image, o) if o.class_id == 0 else o for o in objs]
         return objs
 
 
-def shipped_refiner_path() -> Path | None:
-    """The shipped second-stage refiner (ONNX), or None when the package has none."""
-    p = WEIGHTS_DIR / "refiner.onnx"
+def shipped_refiner_path(role: str = "refiner") -> Path | None:
+    """The shipped second-stage refiner (``refiner.onnx``) or its corner model (``corners.onnx``),
+    or None when the package has none."""
+    p = WEIGHTS_DIR / f"{role}.onnx"
     return p if p.is_file() else None
 
 

@@ -114,6 +114,7 @@ def run_detect(args: argparse.Namespace) -> int:
         iou=args.iou,
         refine=args.refine,
         refiner=refiner_option(getattr(args, "refiner", "auto")),
+        corners=refiner_option(getattr(args, "corners", "auto")),
     )
     out = Path(args.out) if args.out else None
     results = []

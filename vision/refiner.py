@@ -42,11 +42,22 @@ __all__ = [
 ]
 
 #: crop side in pixels (network input), heatmap stride
-CROP = 96
-HM_STRIDE = 2
+CROP = 64
+HM_STRIDE = 4
 #: first heatmap channel of each class (gate 4 channels, cylinder 3)
 KPT_OFFSET = (0, 4)
 N_KPT_CHANNELS = 7
+#: objects at least this tall (px) are also refined in zoom crops around each keypoint
+ZOOM_MIN_HEIGHT = 48.0
+#: with a corner model: objects at least this tall, window side in units of its crop
+CORNER_MIN_HEIGHT = 12.0
+CORNER_ZOOM_SIDE = 1.0
+
+
+def zoom_keypoints(class_id: int) -> tuple[int, ...]:
+    """Keypoints that a zoom crop can place: every gate corner; a cylinder's top and bottom (its
+    middle looks like any other point of the pole)."""
+    return (0, 1, 2, 3) if class_id == 0 else (0, 2)
 
 
 @dataclass
@@ -59,9 +70,15 @@ class RefinerConfig:
     width: int = 16
     nc: int = 2
     class_kpts: tuple[int, ...] = (4, 3)
+    hm_stride: int = HM_STRIDE
+    quality: bool = True
+    role: str = "object"
 
     def to_dict(self) -> dict:
         return {
+            "role": self.role,
+            "quality": self.quality,
+            "hm_stride": self.hm_stride,
             "crop": self.crop,
             "expand": self.expand,
             "min_side": self.min_side,
@@ -79,7 +96,15 @@ class RefinerConfig:
             int(d["width"]),
             int(d["nc"]),
             tuple(int(x) for x in d["class_kpts"]),
+            int(d.get("hm_stride", HM_STRIDE)),
+            bool(d.get("quality", False)),
+            str(d.get("role", "object")),
         )
+
+    @property
+    def n_head(self) -> int:
+        """Leading outputs before the keypoints: class probabilities, quality, box offsets."""
+        return 1 + self.nc + int(self.quality) + 4
 
 
 def crop_window(box: np.ndarray, expand: float = 1.5, min_side: float = 24.0) -> tuple[float, float, float]:
@@ -138,11 +163,14 @@ def build_refiner(cfg: RefinerConfig):
     w = cfg.width
     c1, c2, c3, c4 = w, 2 * w, 4 * w, 6 * w
     nk = N_KPT_CHANNELS
-    hm_size = cfg.crop // HM_STRIDE
+    if cfg.hm_stride not in (2, 4):
+        raise ValueError(f"hm_stride {cfg.hm_stride}: 2 or 4")
+    hm_size = cfg.crop // cfg.hm_stride
 
     class RefinerNet(nn.Module):
-        """Crop (B, 1, S, S) in [0, 1] → (B, 1 + nc + 4 + 3·7): class probabilities (background
-        first), box offsets, keypoint u v (crop pixels) and visibility probability per channel."""
+        """Crop (B, 1, S, S) in [0, 1] → (B, 1 + nc [+ 1] + 4 + 3·7): class probabilities
+        (background first), [the predicted IoU of the crop's box with its object's,] box offsets,
+        keypoint u v (crop pixels) and visibility probability per channel."""
 
         def __init__(self) -> None:
             super().__init__()
@@ -153,13 +181,14 @@ def build_refiner(cfg: RefinerConfig):
             self.up = nn.Upsample(scale_factor=2, mode="nearest")
             self.l3 = Conv(c4 + c3, c3, 3)
             self.l2 = Conv(c3 + c2, c2, 3)
-            self.l1 = Conv(c2 + c1, c2, 3)
+            self.l1 = Conv(c2 + c1, c2, 3) if cfg.hm_stride == 2 else None
             self.hm = nn.Conv2d(c2, nk, 1)
             self.fc = nn.Sequential(nn.Linear(c4, 128), nn.SiLU())
             self.cls = nn.Linear(128, 1 + cfg.nc)
             self.box = nn.Linear(128, 4)
             self.vis = nn.Linear(128, nk)
-            g = (torch.arange(hm_size, dtype=torch.float32) + 0.5) * HM_STRIDE - 0.5
+            self.quality = nn.Linear(128, 1) if cfg.quality else None
+            g = (torch.arange(hm_size, dtype=torch.float32) + 0.5) * cfg.hm_stride - 0.5
             self.register_buffer("grid", g, persistent=False)
 
         def heads(self, x: torch.Tensor):
@@ -169,10 +198,11 @@ def build_refiner(cfg: RefinerConfig):
             f4 = self.s4(f3)
             p3 = self.l3(torch.cat([self.up(f4), f3], 1))
             p2 = self.l2(torch.cat([self.up(p3), f2], 1))
-            p1 = self.l1(torch.cat([self.up(p2), f1], 1))
+            p1 = self.l1(torch.cat([self.up(p2), f1], 1)) if self.l1 is not None else p2
             hm = self.hm(p1)  # (B, 7, h, w) logits
             g = self.fc(f4.mean((2, 3)))
-            return hm, self.cls(g), self.box(g), self.vis(g)
+            q = self.quality(g) if self.quality is not None else None
+            return hm, self.cls(g), self.box(g), self.vis(g), q
 
         def soft_argmax(self, hm: torch.Tensor):
             b, k, h, wd = hm.shape
@@ -182,10 +212,11 @@ def build_refiner(cfg: RefinerConfig):
             return torch.stack([u, v], -1), p
 
         def forward(self, x: torch.Tensor) -> torch.Tensor:
-            hm, cls, box, vis = self.heads(x)
+            hm, cls, box, vis, q = self.heads(x)
             uv, _ = self.soft_argmax(hm)
             kp = torch.cat([uv, torch.sigmoid(vis)[..., None]], -1).flatten(1)
-            return torch.cat([torch.softmax(cls, -1), box, kp], 1)
+            head = [torch.softmax(cls, -1)] + ([torch.sigmoid(q)] if q is not None else [])
+            return torch.cat([*head, box, kp], 1)
 
     return RefinerNet()
 
@@ -193,11 +224,20 @@ def build_refiner(cfg: RefinerConfig):
 class Refiner:
     """A loaded refiner (ONNX Runtime or torch) applied to a frame's candidate detections."""
 
-    def __init__(self, cfg: RefinerConfig, run, passes: int = 2, iou: float = 0.5) -> None:
+    def __init__(
+        self,
+        cfg: RefinerConfig,
+        run,
+        passes: int = 2,
+        zoom_side: float = 0.75,
+        corners: Refiner | None = None,
+    ) -> None:
         self.cfg = cfg
         self._run = run
         self.passes = passes
-        self.iou = iou
+        self.zoom_side = zoom_side
+        self.corners = corners
+        self.corner_iters = 2
 
     def predict(self, pyr: list[np.ndarray], boxes: np.ndarray):
         """Raw outputs for candidate boxes (N, 4) → (windows, (N, no) array)."""
@@ -207,15 +247,20 @@ class Refiner:
         return wins, self._run(x)
 
     def decode(self, win, row: np.ndarray):
-        """One output row → (class_id, class prob, background prob, box (4,), keypoints (7, 3))."""
+        """One output row → (class_id, score, background prob, box offsets (4,), keypoints (7, 3)).
+
+        The score is the class probability, times the predicted IoU when the refiner has one."""
         nc = self.cfg.nc
         probs = row[: 1 + nc]
         cls = int(np.argmax(probs[1:]))
-        x0, y0, s = win
-        box_c = row[1 + nc : 5 + nc]
-        kp = row[5 + nc :].reshape(N_KPT_CHANNELS, 3).astype(float)
+        score = float(probs[1 + cls])
+        if self.cfg.quality:
+            score *= float(row[1 + nc])
+        n = self.cfg.n_head
+        box_c = row[n - 4 : n]
+        kp = row[n:].reshape(N_KPT_CHANNELS, 3).astype(float)
         kp[:, :2] = from_crop(kp[:, :2], win, self.cfg.crop)
-        return cls, float(probs[1 + cls]), float(probs[0]), box_c, kp
+        return cls, score, float(probs[0]), box_c, kp
 
     def refine_boxes(self, pyr, boxes: np.ndarray):
         """Candidate boxes → per box (class, score, bg, refined box, keypoints 7×3), ``passes`` times."""
@@ -257,7 +302,62 @@ class Refiner:
             return []
         boxes = np.array([o.box_xyxy for o in objs]) + np.array([o.class_id for o in objs])[:, None] * 10000.0
         keep = nms(boxes, np.array([o.score for o in objs]), iou)[:max_det]
-        return [objs[i] for i in keep]
+        return self.zoom(pyr, [objs[i] for i in keep])
+
+    def zoom(self, pyr: list[np.ndarray], objs: list) -> list:
+        """Re-locate keypoints in crops centred on each (gate corners, cylinder ends).
+
+        With a corner model (``self.corners``): every object ≥ CORNER_MIN_HEIGHT px, its crop
+        ``CORNER_ZOOM_SIDE`` × its input size, ``corner_iters`` times. Without: objects ≥
+        ZOOM_MIN_HEIGHT px that their object crop shrinks, by this refiner, ``zoom_side`` × crop."""
+        if self.corners is not None:
+            c = self.corners
+            side = CORNER_ZOOM_SIDE * c.cfg.crop
+            for _ in range(self.corner_iters):
+                objs = _zoom(c.cfg, c._run, pyr, objs, side, lambda o: _height(o) >= CORNER_MIN_HEIGHT)
+            return objs
+        S = self.cfg.crop
+
+        def large(o) -> bool:
+            return (
+                _height(o) >= ZOOM_MIN_HEIGHT
+                and crop_window(o.box_xyxy, self.cfg.expand, self.cfg.min_side)[2] > S
+            )
+
+        return _zoom(self.cfg, self._run, pyr, objs, self.zoom_side * S, large)
+
+
+def _height(o) -> float:
+    return float(o.box_xyxy[3] - o.box_xyxy[1])
+
+
+def _zoom(cfg: RefinerConfig, run, pyr: list[np.ndarray], objs: list, side: float, which) -> list:
+    """One zoom pass of model ``run`` over the placeable keypoints of the objects ``which`` picks."""
+    from agilesight.detection import KeypointObject
+
+    S = cfg.crop
+    jobs = []
+    for n, o in enumerate(objs):
+        if not which(o):
+            continue
+        for k in zoom_keypoints(o.class_id):
+            x, y = o.keypoints[k, :2]
+            jobs.append((n, k, (x - side / 2, y - side / 2, side)))
+    if not jobs:
+        return objs
+    crops = np.stack([crop_image(pyr, w, S) for _, _, w in jobs])[:, None].astype(np.float32) / 255.0
+    raw = run(crops)
+    kps = {n: objs[n].keypoints.copy() for n, _, _ in jobs}
+    base = cfg.n_head
+    for (n, k, w), r in zip(jobs, raw, strict=True):
+        ch = KPT_OFFSET[objs[n].class_id] + k
+        kps[n][k, :2] = from_crop(r[base + 3 * ch : base + 3 * ch + 2], w, S)
+    return [
+        KeypointObject(o.class_id, o.box_xyxy, kps[n], o.score, o.name, {**o.meta, "zoomed": True})
+        if n in kps
+        else o
+        for n, o in enumerate(objs)
+    ]
 
 
 def _to_gray(image: np.ndarray) -> np.ndarray:
@@ -319,8 +419,29 @@ def load_refiner_checkpoint(path):
     return model.eval(), cfg
 
 
-def load_refiner(path, threads: int = 2, backend: str | None = None, passes: int = 2) -> Refiner:
-    """A :class:`Refiner` from an ONNX export or a checkpoint (.pt)."""
+def load_refiner(
+    path, threads: int = 2, backend: str | None = None, passes: int = 2, corners=None
+) -> Refiner:
+    """A :class:`Refiner` from an ONNX export or a checkpoint (.pt); ``corners``: the file of a
+    keypoint-crop model (role "corners") to use for its zoom pass."""
+    ref = _load_one(path, threads, backend, passes)
+    if ref.cfg.role != "object":
+        raise _vision_error(f"{path}: a {ref.cfg.role!r} model, not an object refiner")
+    if corners is not None:
+        c = _load_one(corners, threads, backend, passes)
+        if c.cfg.role != "corners":
+            raise _vision_error(f"{corners}: an {c.cfg.role!r} refiner, not a corner model")
+        ref.corners = c
+    return ref
+
+
+def _vision_error(msg: str):
+    from agilesight.errors import VisionError
+
+    return VisionError(msg)
+
+
+def _load_one(path, threads: int, backend: str | None, passes: int) -> Refiner:
     import json
     from pathlib import Path
 

@@ -23,15 +23,18 @@ import numpy as np
 
 from agilesight.errors import VisionError
 from agilesight.vision.refiner import (
-    HM_STRIDE,
+    CORNER_MIN_HEIGHT,
+    CORNER_ZOOM_SIDE,
     KPT_OFFSET,
     N_KPT_CHANNELS,
+    ZOOM_MIN_HEIGHT,
     RefinerConfig,
     build_refiner,
     crop_image,
     crop_window,
     pyramid,
     to_crop,
+    zoom_keypoints,
 )
 
 __all__ = ["RefinerTrainArgs", "train_refiner", "box_iou_matrix"]
@@ -53,6 +56,10 @@ class RefinerTrainArgs:
     threads: int = 2
     pos_iou: float = 0.15
     jitters: int = 2
+    zooms: int = 2
+    crop: int = 64
+    hm_stride: int = 4
+    role: str = "object"  # or "corners": a keypoint-crop model (see refiner.Refiner.zoom)
     max_candidates: int = 12
     max_images: int = 0
     init: str | None = None
@@ -111,8 +118,12 @@ class _Samples:
         self.cands = candidates
         self.gt_boxes = [np.array([o.box_xyxy for o in ob]).reshape(-1, 4) for ob in self.objs]
 
-    def epoch(self, rng: np.random.Generator, a: RefinerTrainArgs) -> list[tuple[int, np.ndarray]]:
-        items: list[tuple[int, np.ndarray]] = []
+    def epoch(self, rng: np.random.Generator, a: RefinerTrainArgs, cfg: RefinerConfig) -> list[tuple]:
+        """Shuffled ``(image, box, window, zoom object)`` samples: object crops (zoom object -1)
+        and zoom crops around one keypoint of a large object (box None)."""
+        items: list[tuple] = []
+        if cfg.role == "corners":
+            return self._corner_epoch(rng, a, cfg)
         for i in range(len(self.pyr)):
             boxes = [self.cands[i][: a.max_candidates]]
             for b in self.gt_boxes[i]:
@@ -120,7 +131,34 @@ class _Samples:
             boxes.append(_random_boxes(rng, self.pyr[i][0].shape[:2], 1))
             for b in np.concatenate(boxes):
                 if b[2] - b[0] >= 1 and b[3] - b[1] >= 1:
-                    items.append((i, b))
+                    items.append((i, b, crop_window(b, cfg.expand, cfg.min_side), -1))
+            for j, o in enumerate(self.objs[i]):
+                if o.box_xyxy[3] - o.box_xyxy[1] < ZOOM_MIN_HEIGHT:
+                    continue
+                ks = [k for k in zoom_keypoints(o.class_id) if o.keypoints[k, 2] == 2]
+                for k in rng.permutation(ks)[: a.zooms]:
+                    side = cfg.crop * rng.uniform(0.5, 1.0)
+                    c = o.keypoints[k, :2] + rng.normal(0, 0.12 * side, 2)
+                    items.append((i, None, (c[0] - side / 2, c[1] - side / 2, side), j))
+        rng.shuffle(items)
+        return items
+
+    def _corner_epoch(self, rng: np.random.Generator, a: RefinerTrainArgs, cfg: RefinerConfig) -> list[tuple]:
+        """Keypoint crops only: ``a.zooms`` per placeable visible keypoint of every object, the
+        window ``zoom_side`` × crop px (± 25 %), centred within a few pixels of the keypoint."""
+        items: list[tuple] = []
+        for i in range(len(self.pyr)):
+            for j, o in enumerate(self.objs[i]):
+                if o.box_xyxy[3] - o.box_xyxy[1] < CORNER_MIN_HEIGHT:
+                    continue
+                for k in zoom_keypoints(o.class_id):
+                    if o.keypoints[k, 2] != 2:
+                        continue
+                    for _ in range(a.zooms):
+                        side = cfg.crop * CORNER_ZOOM_SIDE * rng.uniform(0.75, 1.25)
+                        off = rng.normal(0, rng.uniform(0.5, 4.0), 2).clip(-0.35 * side, 0.35 * side)
+                        c = o.keypoints[k, :2] + off
+                        items.append((i, None, (c[0] - side / 2, c[1] - side / 2, side), j))
         rng.shuffle(items)
         return items
 
@@ -143,17 +181,24 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
     x = np.zeros((B, 1, S, S), np.float32)
     cls_t = np.zeros(B, np.int64)
     box_t = np.zeros((B, 4), np.float32)
+    q_t = np.zeros(B, np.float32)
     kp_t = np.zeros((B, N_KPT_CHANNELS, 2), np.float32)
     kp_w = np.zeros((B, N_KPT_CHANNELS), np.float32)
     vis_t = np.zeros((B, N_KPT_CHANNELS), np.float32)
     vis_w = np.zeros((B, N_KPT_CHANNELS), np.float32)
-    for n, (i, box) in enumerate(items):
-        win = crop_window(box, cfg.expand, cfg.min_side)
+    cls_w = np.ones(B, np.float32)
+    for n, (i, box, win, zoom) in enumerate(items):
         img = crop_image(samples.pyr[i], win, S).astype(np.float32)
-        c, o = samples.target(i, box, a.pos_iou)
+        if zoom >= 0:  # keypoint heatmaps only
+            c, o = 0, samples.objs[i][zoom]
+            cls_w[n] = 0.0
+        else:
+            c, o = samples.target(i, box, a.pos_iou)
         cls_t[n] = c
         if o is not None:
-            box_t[n] = (o.box_xyxy - box) / win[2]
+            if zoom < 0:
+                box_t[n] = (o.box_xyxy - box) / win[2]
+                q_t[n] = box_iou_matrix(box, o.box_xyxy)[0, 0]
             k0 = KPT_OFFSET[o.class_id]
             k = len(o.keypoints)
             uv = to_crop(o.keypoints[:, :2], win, S)
@@ -161,8 +206,13 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
             inside = np.all((uv > -0.5) & (uv < S - 0.5), axis=1)
             kp_t[n, k0 : k0 + k] = uv
             kp_w[n, k0 : k0 + k] = np.where(v == 2, 1.0, np.where(v == 1, 0.3, 0.0)) * inside
-            vis_t[n, k0 : k0 + k] = v == 2
-            vis_w[n, k0 : k0 + k] = 1.0
+            if zoom >= 0:
+                keep = np.zeros(k, bool)
+                keep[list(zoom_keypoints(o.class_id))] = True
+                kp_w[n, k0 : k0 + k] *= keep
+            else:
+                vis_t[n, k0 : k0 + k] = v == 2
+                vis_w[n, k0 : k0 + k] = 1.0
         if rng.random() < 0.5:  # horizontal flip
             img = img[:, ::-1]
             kp_t[n, :, 0] = S - 1 - kp_t[n, :, 0]
@@ -179,17 +229,19 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
 
             img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.2))
         x[n, 0] = np.clip(img, 0, 255) / 255.0
-    return x, cls_t, box_t, kp_t, kp_w, vis_t, vis_w
+    return x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w
 
 
 def _loss(model, batch, cfg: RefinerConfig):
     import torch
     import torch.nn.functional as F
 
-    x, cls_t, box_t, kp_t, kp_w, vis_t, vis_w = (torch.from_numpy(np.ascontiguousarray(b)) for b in batch)
-    hm, cls, box, vis = model.heads(x)
+    x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w = (
+        torch.from_numpy(np.ascontiguousarray(b)) for b in batch
+    )
+    hm, cls, box, vis, q = model.heads(x)
     uv, p = model.soft_argmax(hm)
-    l_cls = F.cross_entropy(cls, cls_t)
+    l_cls = (F.cross_entropy(cls, cls_t, reduction="none") * cls_w).sum() / cls_w.sum().clamp(min=1)
     pos = (cls_t > 0).float()
     npos = pos.sum().clamp(min=1)
     l_box = (F.smooth_l1_loss(box, box_t, beta=0.02, reduction="none").sum(1) * pos).sum() / npos
@@ -198,9 +250,10 @@ def _loss(model, batch, cfg: RefinerConfig):
     l_kp = (d * kp_w).sum() / nk
     # heatmap CE to a Gaussian of one cell at the label
     h, w = hm.shape[2:]
-    g = (torch.arange(w, dtype=torch.float32) + 0.5) * HM_STRIDE - 0.5
-    gu = torch.exp(-0.5 * ((g[None, None, :] - kp_t[..., 0:1]) / HM_STRIDE) ** 2)
-    gv = torch.exp(-0.5 * ((g[None, None, :] - kp_t[..., 1:2]) / HM_STRIDE) ** 2)
+    st = cfg.hm_stride
+    g = (torch.arange(w, dtype=torch.float32) + 0.5) * st - 0.5
+    gu = torch.exp(-0.5 * ((g[None, None, :] - kp_t[..., 0:1]) / st) ** 2)
+    gv = torch.exp(-0.5 * ((g[None, None, :] - kp_t[..., 1:2]) / st) ** 2)
     tgt = gv[..., :, None] * gu[..., None, :]
     tgt = tgt / tgt.sum((-1, -2), keepdim=True).clamp(min=1e-12)
     logp = torch.log_softmax(hm.flatten(2), -1).reshape_as(hm)
@@ -210,12 +263,19 @@ def _loss(model, batch, cfg: RefinerConfig):
         F.binary_cross_entropy_with_logits(vis, vis_t, reduction="none") * vis_w
     ).sum() / vis_w.sum().clamp(min=1)
     total = l_cls + 5.0 * l_box + 0.25 * l_kp + 0.2 * l_hm + 0.5 * l_vis
+    l_q = torch.zeros(())
+    if q is not None:  # predicted IoU of the crop's box with its object's box (0 for background)
+        l_q = (
+            F.binary_cross_entropy_with_logits(q[:, 0], q_t, reduction="none") * cls_w
+        ).sum() / cls_w.sum().clamp(min=1)
+        total = total + l_q
     parts = {
         "cls": l_cls.item(),
         "box": l_box.item(),
         "kpt_px": ((d * kp_w).sum() / nk / 2).item(),
         "hm": l_hm.item(),
         "vis": l_vis.item(),
+        "quality": l_q.item(),
     }
     return total, parts
 
@@ -257,16 +317,26 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     if a.max_images:
         ims = ims[: a.max_images]
     out.mkdir(parents=True, exist_ok=True)
-    det = Detector.load(a.detector, threads=a.threads)
+    det = Detector.load(a.detector, threads=a.threads, refiner=None)  # candidates: one stage only
     cache = out / "candidates.npz"
-    if cache.is_file():
+    if a.role == "corners":  # keypoint crops only: no candidates
+        cands = [np.zeros((0, 4)) for _ in ims]
+    elif cache.is_file():
         z = np.load(cache)
         cands = [z[f"c{i}"] for i in range(len(ims))]
     else:
         cands = candidates_for(det, ims, a.max_candidates, "candidates")
         np.savez(cache, **{f"c{i}": c for i, c in enumerate(cands)})
     samples = _Samples(ims, cands)
-    cfg = RefinerConfig(width=a.width, nc=det.config.nc, class_kpts=tuple(det.config.class_kpts))
+    cfg = RefinerConfig(
+        crop=a.crop,
+        width=a.width,
+        nc=det.config.nc,
+        class_kpts=tuple(det.config.class_kpts),
+        hm_stride=a.hm_stride,
+        quality=a.role == "object",
+        role=a.role,
+    )
     resumed = None
     if a.resume:
         from agilesight.vision.checkpoint import load_checkpoint
@@ -279,7 +349,7 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
 
         model.load_state_dict(load_checkpoint(a.init)["model"])
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=a.weight_decay)
-    n_per_epoch = len(samples.epoch(np.random.default_rng(0), a))
+    n_per_epoch = len(samples.epoch(np.random.default_rng(0), a, cfg))
     per_epoch = math.ceil(n_per_epoch / a.batch)
     steps = a.epochs * per_epoch
     history: list[dict] = []
@@ -303,7 +373,7 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     for ep in range(start, a.epochs):
         model.train()
         rng = np.random.default_rng([a.seed, ep])
-        items = samples.epoch(rng, a)
+        items = samples.epoch(rng, a, cfg)
         sums: dict[str, float] = {}
         nb = 0
         t0 = time.time()

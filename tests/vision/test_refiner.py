@@ -11,6 +11,7 @@ import pytest
 from agilesight.cli import main
 from agilesight.vision.detect import Detector
 from agilesight.vision.refiner import (
+    CROP,
     crop_image,
     crop_window,
     from_crop,
@@ -97,7 +98,7 @@ def test_onnx_export_matches_torch_and_detector_uses_it(refiner_run, tmp_path, c
     rt = load_refiner(run / "refiner.pt", threads=1)
     ro = load_refiner(out, threads=1)
     rng = np.random.default_rng(0)
-    x = rng.random((3, 1, 96, 96)).astype(np.float32)
+    x = rng.random((3, 1, CROP, CROP)).astype(np.float32)
     np.testing.assert_allclose(ro._run(x), rt._run(x), atol=2e-4)
     img = cv2.imread(str(next((data.parent / "images" / "val").glob("*.png"))), cv2.IMREAD_GRAYSCALE)
     det = Detector.load(refiner=out, threads=1)
@@ -109,6 +110,24 @@ def test_onnx_export_matches_torch_and_detector_uses_it(refiner_run, tmp_path, c
         assert np.all(o.box_xyxy[2:] >= o.box_xyxy[:2])
     assert main(["vision", "val", "--data", str(data), "--refiner", str(out), "--json"]) == 0
     assert '"refiner"' in capsys.readouterr().out
+
+
+def test_zoom_refines_only_large_objects_within_their_zoom_crop(refiner_run):
+    from agilesight.detection import KeypointObject
+
+    _, run = refiner_run
+    ref = load_refiner(run / "refiner.pt", threads=1)
+    corners = np.array([[40.0, 40, 2], [160, 42, 2], [158, 150, 2], [41, 148, 2]])
+    big = KeypointObject(0, [20, 20, 180, 170], corners)
+    small = KeypointObject(0, [20, 20, 44, 44], np.c_[corners[:, :2] * 0.2 + 22, corners[:, 2]])
+    img = np.full((200, 220), 60, np.uint8)
+    cv2.rectangle(img, (20, 20), (180, 170), 200, -1)
+    cv2.rectangle(img, (40, 40), (160, 150), 30, -1)
+    zb, zs = ref.zoom(pyramid(img), [big, small])
+    assert zb.meta.get("zoomed") and "zoomed" not in zs.meta
+    np.testing.assert_array_equal(zs.keypoints, small.keypoints)
+    d = np.abs(zb.keypoints[:, :2] - big.keypoints[:, :2])
+    assert np.isfinite(d).all() and d.max() <= ref.zoom_side * CROP / 2 + 1
 
 
 def test_shipped_detector_brings_its_refiner_and_other_detectors_do_not():
@@ -153,3 +172,37 @@ def test_train_refiner_bad_options_are_one_line_errors(refiner_run, tmp_path, ca
     assert not (tmp_path / "r3").exists()
     assert main([*args, "--out", str(run), "--resume", "--epochs", "2"]) == 2
     assert "the run is complete" in _one_line_error(capsys)
+
+
+@pytest.fixture(scope="module")
+def corner_run(refiner_run, tmp_path_factory) -> Path:
+    data, _ = refiner_run
+    out = tmp_path_factory.mktemp("corners") / "run"
+    assert (
+        main(["vision", "train-refiner", "--data", str(data), "--out", str(out), "--role", "corners", *TINY])
+        == 0
+    )
+    return out
+
+
+def test_corner_model_zooms_every_object_and_roles_are_checked(refiner_run, corner_run, tmp_path, capsys):
+    from agilesight.detection import KeypointObject
+
+    data, run = refiner_run
+    cm = corner_run / "refiner.pt"
+    assert not (corner_run / "candidates.npz").exists()  # keypoint crops need no candidates
+    ref = load_refiner(run / "refiner.pt", threads=1, corners=cm)
+    assert ref.corners is not None and ref.corners.cfg.crop == 32 and ref.corners.cfg.role == "corners"
+    small = KeypointObject(
+        0, [20, 20, 44, 44], np.array([[24.0, 24, 2], [40, 24, 2], [40, 40, 2], [24, 40, 2]])
+    )
+    img = np.full((64, 64), 60, np.uint8)
+    (z,) = ref.zoom(pyramid(img), [small])
+    assert z.meta.get("zoomed") and np.isfinite(z.keypoints).all()
+    assert main(["vision", "val", "--data", str(data), "--refiner", str(cm)]) == 2
+    assert "a 'corners' model, not an object refiner" in _one_line_error(capsys)
+    args = ["vision", "val", "--data", str(data), "--refiner", str(run / "refiner.pt")]
+    assert main([*args, "--corners", str(run / "refiner.pt")]) == 2
+    assert "not a corner model" in _one_line_error(capsys)
+    assert main([*args, "--corners", str(cm), "--json"]) == 0
+    assert '"corners"' in capsys.readouterr().out
