@@ -58,6 +58,9 @@ class Detector:
         self.refiner = refiner
         self.candidate_conf = candidate_conf
         self.max_candidates = max_candidates
+        #: NMS IoU among refined detections: duplicates of one object (from candidates on its
+        #: parts) overlap less than stage-1 duplicates; 0.3 chosen on the training set's val split
+        self.refined_iou = 0.3
 
     @staticmethod
     def load(
@@ -152,7 +155,7 @@ class Detector:
         """Detections in image pixels, best first (see the module docstring for conventions)."""
         objs = self._candidates(image)
         if self.refiner is not None:
-            objs = self.refiner.apply(image, objs, self.conf, self.iou)
+            objs = self.refiner.apply(image, objs, self.conf, self.refined_iou)
         if self.refine:
             from agilesight.vision.refine import refine_gate_corners
 

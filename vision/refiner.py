@@ -213,10 +213,14 @@ def build_refiner(cfg: RefinerConfig):
 
         def forward(self, x: torch.Tensor) -> torch.Tensor:
             hm, cls, box, vis, q = self.heads(x)
-            uv, _ = self.soft_argmax(hm)
+            uv, p = self.soft_argmax(hm)
             kp = torch.cat([uv, torch.sigmoid(vis)[..., None]], -1).flatten(1)
             head = [torch.softmax(cls, -1)] + ([torch.sigmoid(q)] if q is not None else [])
-            return torch.cat([*head, box, kp], 1)
+            # spread of each heatmap (crop px): sqrt of the variance of the soft-argmax distribution
+            eu2 = (p.sum(2) * self.grid[: p.shape[3]] ** 2).sum(-1)
+            ev2 = (p.sum(3) * self.grid[: p.shape[2]] ** 2).sum(-1)
+            var = (eu2 - uv[..., 0] ** 2) + (ev2 - uv[..., 1] ** 2)
+            return torch.cat([*head, box, kp, torch.sqrt(var.clamp(min=1e-6))], 1)
 
     return RefinerNet()
 
@@ -238,6 +242,9 @@ class Refiner:
         self.zoom_side = zoom_side
         self.corners = corners
         self.corner_iters = 2
+        self.self_zoom = True
+        #: candidates scoring less after a pass are not refined again (unless ``conf`` is lower)
+        self.min_score = 0.05
 
     def predict(self, pyr: list[np.ndarray], boxes: np.ndarray):
         """Raw outputs for candidate boxes (N, 4) → (windows, (N, no) array)."""
@@ -247,7 +254,8 @@ class Refiner:
         return wins, self._run(x)
 
     def decode(self, win, row: np.ndarray):
-        """One output row → (class_id, score, background prob, box offsets (4,), keypoints (7, 3)).
+        """One output row → (class_id, score, background prob, box offsets (4,), keypoints (7, 3),
+        heatmap spreads (7,) in image pixels).
 
         The score is the class probability, times the predicted IoU when the refiner has one."""
         nc = self.cfg.nc
@@ -258,24 +266,31 @@ class Refiner:
             score *= float(row[1 + nc])
         n = self.cfg.n_head
         box_c = row[n - 4 : n]
-        kp = row[n:].reshape(N_KPT_CHANNELS, 3).astype(float)
+        kp = row[n : n + 3 * N_KPT_CHANNELS].reshape(N_KPT_CHANNELS, 3).astype(float)
         kp[:, :2] = from_crop(kp[:, :2], win, self.cfg.crop)
-        return cls, score, float(probs[0]), box_c, kp
+        spread = row[n + 3 * N_KPT_CHANNELS :].astype(float) * (win[2] / self.cfg.crop)  # image px
+        return cls, score, float(probs[0]), box_c, kp, spread
 
-    def refine_boxes(self, pyr, boxes: np.ndarray):
-        """Candidate boxes → per box (class, score, bg, refined box, keypoints 7×3), ``passes`` times."""
+    def refine_boxes(self, pyr, boxes: np.ndarray, min_score: float = 0.0):
+        """Candidate boxes → per box (class, score, bg, refined box, keypoints 7×3, spreads 7).
+
+        ``passes`` passes, each cropping around the previous pass's box; a box whose score falls
+        below ``min_score`` keeps its last result and is not cropped again."""
         cur = np.asarray(boxes, dtype=float).reshape(-1, 4)
-        out = None
+        out: list = [None] * len(cur)
+        todo = np.arange(len(cur))
         for _ in range(self.passes):
-            wins, raw = self.predict(pyr, cur)
-            out = []
-            for b, w, r in zip(cur, wins, raw, strict=True):
-                cls, p, bg, d, kp = self.decode(w, r)
-                nb = b + d.astype(float) * w[2]
+            if not todo.size:
+                break
+            wins, raw = self.predict(pyr, cur[todo])
+            for i, w, r in zip(todo, wins, raw, strict=True):
+                cls, p, bg, d, kp, spread = self.decode(w, r)
+                nb = cur[i] + d.astype(float) * w[2]
                 nb = np.r_[np.minimum(nb[:2], nb[2:]), np.maximum(nb[:2], nb[2:])]
-                out.append((cls, p, bg, nb, kp))
-            cur = np.array([o[3] for o in out]) if out else cur
-        return out or []
+                out[i] = (cls, p, bg, nb, kp, spread)
+                cur[i] = nb
+            todo = np.array([i for i in todo if out[i][1] >= min_score], dtype=int)
+        return out
 
     def apply(self, image: np.ndarray, candidates: list, conf: float, iou: float, max_det: int = 100) -> list:
         """Refined :class:`KeypointObject` list (score ≥ ``conf``, class-aware NMS at ``iou``, best first)."""
@@ -286,9 +301,9 @@ class Refiner:
             return []
         gray = image if image.ndim == 2 else _to_gray(image)
         pyr = pyramid(gray)
-        res = self.refine_boxes(pyr, np.array([c.box_xyxy for c in candidates]))
+        res = self.refine_boxes(pyr, np.array([c.box_xyxy for c in candidates]), min(conf, self.min_score))
         objs = []
-        for c, (cls, p, _bg, box, kp) in zip(candidates, res, strict=True):
+        for c, (cls, p, _bg, box, kp, spread) in zip(candidates, res, strict=True):
             if p < conf:
                 continue
             k0 = KPT_OFFSET[cls]
@@ -296,7 +311,13 @@ class Refiner:
             kpc = kp[k0 : k0 + k].copy()
             kconf = kpc[:, 2].copy()
             kpc[:, 2] = np.where(kconf >= 0.5, 2.0, 1.0)
-            meta = {**c.meta, "kpt_conf": kconf.tolist(), "stage1_score": c.score, "stage1_class": c.class_id}
+            meta = {
+                **c.meta,
+                "kpt_conf": kconf.tolist(),
+                "kpt_spread": spread[k0 : k0 + k].tolist(),
+                "stage1_score": c.score,
+                "stage1_class": c.class_id,
+            }
             objs.append(KeypointObject(cls, box, kpc, score=p, name=c.name, meta=meta))
         if not objs:
             return []
@@ -307,15 +328,10 @@ class Refiner:
     def zoom(self, pyr: list[np.ndarray], objs: list) -> list:
         """Re-locate keypoints in crops centred on each (gate corners, cylinder ends).
 
-        With a corner model (``self.corners``): every object ≥ CORNER_MIN_HEIGHT px, its crop
-        ``CORNER_ZOOM_SIDE`` × its input size, ``corner_iters`` times. Without: objects ≥
-        ZOOM_MIN_HEIGHT px that their object crop shrinks, by this refiner, ``zoom_side`` × crop."""
-        if self.corners is not None:
-            c = self.corners
-            side = CORNER_ZOOM_SIDE * c.cfg.crop
-            for _ in range(self.corner_iters):
-                objs = _zoom(c.cfg, c._run, pyr, objs, side, lambda o: _height(o) >= CORNER_MIN_HEIGHT)
-            return objs
+        First objects ≥ ZOOM_MIN_HEIGHT px that their object crop shrinks, by this refiner, in
+        crops of ``zoom_side`` × crop image pixels (``self_zoom``); then, with a corner model
+        (``self.corners``), every object ≥ CORNER_MIN_HEIGHT px in crops of ``CORNER_ZOOM_SIDE`` ×
+        its input size, ``corner_iters`` times."""
         S = self.cfg.crop
 
         def large(o) -> bool:
@@ -324,22 +340,31 @@ class Refiner:
                 and crop_window(o.box_xyxy, self.cfg.expand, self.cfg.min_side)[2] > S
             )
 
-        return _zoom(self.cfg, self._run, pyr, objs, self.zoom_side * S, large)
+        if self.self_zoom or self.corners is None:
+            sides = {n: self.zoom_side * S for n, o in enumerate(objs) if large(o)}
+            objs = _zoom(self.cfg, self._run, pyr, objs, sides)
+        if self.corners is not None:
+            c = self.corners
+            side = CORNER_ZOOM_SIDE * c.cfg.crop
+            for _ in range(self.corner_iters):
+                sides = {n: side for n, o in enumerate(objs) if _height(o) >= CORNER_MIN_HEIGHT}
+                objs = _zoom(c.cfg, c._run, pyr, objs, sides)
+        return objs
 
 
 def _height(o) -> float:
     return float(o.box_xyxy[3] - o.box_xyxy[1])
 
 
-def _zoom(cfg: RefinerConfig, run, pyr: list[np.ndarray], objs: list, side: float, which) -> list:
-    """One zoom pass of model ``run`` over the placeable keypoints of the objects ``which`` picks."""
+def _zoom(cfg: RefinerConfig, run, pyr: list[np.ndarray], objs: list, sides: dict[int, float]) -> list:
+    """One zoom pass of model ``run``: object ``n`` in ``sides`` gets its placeable keypoints
+    re-located in windows of ``sides[n]`` image pixels centred on each."""
     from agilesight.detection import KeypointObject
 
     S = cfg.crop
     jobs = []
-    for n, o in enumerate(objs):
-        if not which(o):
-            continue
+    for n, side in sides.items():
+        o = objs[n]
         for k in zoom_keypoints(o.class_id):
             x, y = o.keypoints[k, :2]
             jobs.append((n, k, (x - side / 2, y - side / 2, side)))
@@ -348,12 +373,27 @@ def _zoom(cfg: RefinerConfig, run, pyr: list[np.ndarray], objs: list, side: floa
     crops = np.stack([crop_image(pyr, w, S) for _, _, w in jobs])[:, None].astype(np.float32) / 255.0
     raw = run(crops)
     kps = {n: objs[n].keypoints.copy() for n, _, _ in jobs}
+    spreads = {n: np.asarray(objs[n].meta.get("kpt_spread", [np.inf] * len(kps[n])), float) for n in kps}
     base = cfg.n_head
     for (n, k, w), r in zip(jobs, raw, strict=True):
         ch = KPT_OFFSET[objs[n].class_id] + k
-        kps[n][k, :2] = from_crop(r[base + 3 * ch : base + 3 * ch + 2], w, S)
+        xy = from_crop(r[base + 3 * ch : base + 3 * ch + 2], w, S)
+        sz = max(float(r[base + 3 * N_KPT_CHANNELS + ch]) * w[2] / S, 1e-3)  # image px
+        sc = spreads[n][k]
+        # inverse-variance fusion with the previous estimate (by the spreads of their heatmaps): a
+        # zoom crop that sees no clear corner does not drag a good estimate away
+        wz, wc = 1.0 / sz**2, (1.0 / sc**2 if np.isfinite(sc) else 0.0)
+        kps[n][k, :2] = (xy * wz + kps[n][k, :2] * wc) / (wz + wc)
+        spreads[n][k] = (wz + wc) ** -0.5
     return [
-        KeypointObject(o.class_id, o.box_xyxy, kps[n], o.score, o.name, {**o.meta, "zoomed": True})
+        KeypointObject(
+            o.class_id,
+            o.box_xyxy,
+            kps[n],
+            o.score,
+            o.name,
+            {**o.meta, "zoomed": True, "kpt_spread": spreads[n].tolist()},
+        )
         if n in kps
         else o
         for n, o in enumerate(objs)

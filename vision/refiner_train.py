@@ -57,6 +57,8 @@ class RefinerTrainArgs:
     pos_iou: float = 0.15
     jitters: int = 2
     zooms: int = 2
+    #: zoom-crop sides in units of the crop (0.5–1: native to 2× up; larger: the cascade's steps)
+    zoom_range: tuple[float, float] = (0.5, 4.0)
     crop: int = 64
     hm_stride: int = 4
     role: str = "object"  # or "corners": a keypoint-crop model (see refiner.Refiner.zoom)
@@ -136,8 +138,11 @@ class _Samples:
                 if o.box_xyxy[3] - o.box_xyxy[1] < ZOOM_MIN_HEIGHT:
                     continue
                 ks = [k for k in zoom_keypoints(o.class_id) if o.keypoints[k, 2] == 2]
+                obj_side = crop_window(o.box_xyxy, cfg.expand, cfg.min_side)[2]
                 for k in rng.permutation(ks)[: a.zooms]:
-                    side = cfg.crop * rng.uniform(0.5, 1.0)
+                    lo, hi = a.zoom_range
+                    hi = max(lo, min(hi, 0.75 * obj_side / cfg.crop))  # zooming in, not out
+                    side = cfg.crop * math.exp(rng.uniform(math.log(lo), math.log(hi)))
                     c = o.keypoints[k, :2] + rng.normal(0, 0.12 * side, 2)
                     items.append((i, None, (c[0] - side / 2, c[1] - side / 2, side), j))
         rng.shuffle(items)

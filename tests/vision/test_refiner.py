@@ -128,6 +128,12 @@ def test_zoom_refines_only_large_objects_within_their_zoom_crop(refiner_run):
     np.testing.assert_array_equal(zs.keypoints, small.keypoints)
     d = np.abs(zb.keypoints[:, :2] - big.keypoints[:, :2])
     assert np.isfinite(d).all() and d.max() <= ref.zoom_side * CROP / 2 + 1
+    assert len(zb.meta["kpt_spread"]) == 4 and all(0 < v < np.inf for v in zb.meta["kpt_spread"])
+    # a zoom is fused with the estimate it starts from by their heatmap spreads: an estimate
+    # far sharper than any zoom crop stays where it is
+    sure = KeypointObject(0, big.box_xyxy, corners, meta={"kpt_spread": [1e-4] * 4})
+    (zk,) = ref.zoom(pyramid(img), [sure])
+    np.testing.assert_allclose(zk.keypoints[:, :2], corners[:, :2], atol=1e-3)
 
 
 def test_shipped_detector_brings_its_refiner_and_other_detectors_do_not():
