@@ -57,7 +57,7 @@ def _pipeline_latency(det, frames: list[np.ndarray], iters: int) -> float:
 def _frames(n: int) -> list[np.ndarray]:
     """``n`` rendered mono 424×400 frames of gates and cylinders (the refiner's cost depends on the
     number of candidates, so timing on noise would flatter it)."""
-    from agilesight.datasets.synth.sampler import SampleRenderer, SamplerConfig
+    from agilesight.datasets.synth.sampler import SamplerConfig, SampleRenderer
 
     with SampleRenderer(SamplerConfig(seed=2, mono=True)) as sr:
         return [sr.render(i).image for i in range(n)]
@@ -107,6 +107,7 @@ def main() -> None:
     ap.add_argument("--train-steps", type=int, default=3)
     ap.add_argument("--frames", type=int, default=10, help="rendered frames to cycle through")
     ap.add_argument("--refiner", default="auto", help="refiner file, 'none', or auto (the shipped one)")
+    ap.add_argument("--corners", default="auto", help="corner model file, 'none', or auto (the shipped one)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     torch.set_num_threads(1)
@@ -125,11 +126,14 @@ def main() -> None:
     ours_pipe = _pipeline_latency(det, frames, args.iters)
     two = None
     ref_path = args.refiner if args.refiner != "auto" else shipped_refiner_path()
+    corners = args.corners if args.corners != "auto" else shipped_refiner_path("corners")
+    corners = None if args.corners == "none" else corners
     if ref_path is not None and args.refiner != "none":
-        det2 = Detector.load(path, backend="onnx", threads=args.threads, refiner=ref_path)
+        det2 = Detector.load(path, backend="onnx", threads=args.threads, refiner=ref_path, corners=corners)
         two = _pipeline_latency(det2, frames, args.iters)
         n_cand = statistics.mean(
-            len(det2._candidates(f)) for f in frames  # noqa: SLF001 - what the refiner is given
+            len(det2._candidates(f))
+            for f in frames  # noqa: SLF001 - what the refiner is given
         )
 
     anchor_cfg = yolov8n_pose_anchor_config(in_channels=3)
@@ -150,7 +154,7 @@ def main() -> None:
     print(f"speed-up, network:            {anchor_net / ours_net:8.2f}x  (goal >= 3x)")
     print(f"speed-up, detect() vs network {anchor_net / ours_pipe:8.2f}x")
     if two is not None:
-        print(f"two-stage detect() (+ refiner {ref_path}, {n_cand:.1f} candidates/frame, 2 passes):")
+        print(f"two-stage detect() (+ refiner {ref_path}, corners {corners}; {n_cand:.1f} candidates/frame):")
         print(f"  detect()                    {two * 1e3:8.2f} ms")
         print(f"speed-up, two-stage detect() vs network {anchor_net / two:6.2f}x  (goal >= 3x)")
     ips = _train_images_per_s(ModelConfig.from_dict(cfg.to_dict()), batch=8, steps=args.train_steps)

@@ -37,6 +37,16 @@ def _sigmas(s: str) -> list[float]:
     return v
 
 
+def _range(s: str) -> tuple[float, float]:
+    try:
+        v = [float(x) for x in s.replace(",", " ").split()]
+    except ValueError:
+        v = []
+    if len(v) != 2 or not 0 < v[0] <= v[1]:
+        raise argparse.ArgumentTypeError(f"{s!r}: expected LO,HI with 0 < LO <= HI, e.g. 0.5,4")
+    return v[0], v[1]
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     g = add_group(sub, "vision", "keypoint detector: train, validate, export, detect, COCO keypoint AP")
 
@@ -100,6 +110,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--init", default=None, help="start from the weights of this refiner checkpoint")
+    p.add_argument(
+        "--zoom-range",
+        type=_range,
+        default=None,
+        help="LO,HI: sides of the keypoint zoom crops in crop units (default 0.5,4 for object models)",
+    )
     p.add_argument("--max-train-images", type=int, default=0, help="use at most N training images (0 = all)")
     add_json_arg(p)
     p.set_defaults(func=_run_train_refiner)
@@ -199,6 +216,9 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
     require_file(find_data_yaml(args.data), "data.yaml")
     if args.detector is not None:
         require_file(args.detector, "detector")
+    if args.init is not None:
+        require_file(args.init, "init")
+    zr = args.zoom_range or (0.5, 4.0)
     last = Path(args.out) / "last.pt"
     if args.resume and not last.is_file():
         raise UsageError(f"{last}: nothing to resume (no last.pt)")
@@ -217,6 +237,8 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
         resume=args.resume,
         max_images=args.max_train_images,
         role=args.role,
+        init=args.init,
+        zoom_range=zr,
         crop=64 if args.role == "object" else 32,
         hm_stride=4 if args.role == "object" else 2,
     )

@@ -47,7 +47,7 @@ class Detector:
         refine: bool = False,
         refiner=None,
         candidate_conf: float = 0.01,
-        max_candidates: int = 12,
+        max_candidates: int = 8,
     ) -> None:
         self.config = config
         self._run = run

@@ -241,7 +241,7 @@ class Refiner:
         self.passes = passes
         self.zoom_side = zoom_side
         self.corners = corners
-        self.corner_iters = 2
+        self.corner_iters = 1
         self.self_zoom = True
         #: candidates scoring less after a pass are not refined again (unless ``conf`` is lower)
         self.min_score = 0.05

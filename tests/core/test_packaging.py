@@ -62,11 +62,14 @@ def test_non_editable_install_imports_every_subpackage(tmp_path: Path) -> None:
     )
     subprocess.run([sys.executable, "-c", code, str(target)], check=True, cwd=tmp_path)
     assert not (target / "calib").exists() and not (target / "datasets").exists()
-    # the shipped detector and policy travel with the package and load from there
+    # the shipped detector (both stages) and policy travel with the package and load from there
     shipped = (
         "import sys; sys.path.insert(0, sys.argv[1]);"
         "from agilesight.vision.detect import shipped_model_path; p = shipped_model_path();"
         "assert sys.argv[1] in str(p), p;"
+        "from agilesight.vision.detect import shipped_refiner_path as r;"
+        "assert all(sys.argv[1] in str(r(x)) for x in ('refiner', 'corners')), (r(), r('corners'));"
+        "from agilesight.vision.refiner import load_refiner; load_refiner(r(), corners=r('corners'));"
         "from agilesight.policy_runtime.fly import SHIPPED_POLICY;"
         "from agilesight.policy_runtime.policy import load_policy;"
         "assert sys.argv[1] in str(SHIPPED_POLICY); load_policy(SHIPPED_POLICY)"

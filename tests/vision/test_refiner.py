@@ -86,6 +86,21 @@ def test_training_writes_checkpoints_and_learns(refiner_run, tmp_path):
     assert main([*args, *TINY[:1], "3", *TINY[2:]]) == 0
     epochs = [r.split(",")[0] for r in (run2 / "results.csv").read_text().strip().splitlines()[1:]]
     assert epochs == ["1", "2", "3"]
+    # --init starts from trained weights: its first epoch beats the fresh run's first
+    ft = tmp_path / "ft"
+    args = [
+        "vision",
+        "train-refiner",
+        "--data",
+        str(data),
+        "--out",
+        str(ft),
+        "--init",
+        str(run / "refiner.pt"),
+    ]
+    assert main([*args, *TINY[:1], "1", *TINY[2:]]) == 0
+    rows = (ft / "results.csv").read_text().strip().splitlines()
+    assert float(rows[1].split(",")[rows[0].split(",").index("kpt_px")]) < kp[0]
 
 
 def test_onnx_export_matches_torch_and_detector_uses_it(refiner_run, tmp_path, capsys):
@@ -172,6 +187,11 @@ def test_train_refiner_bad_options_are_one_line_errors(refiner_run, tmp_path, ca
     assert "--epochs and --batch must be at least 1" in _one_line_error(capsys)
     assert main([*args, "--out", str(tmp_path / "r2"), "--resume"]) == 2
     assert "nothing to resume" in _one_line_error(capsys)
+    assert main([*args, "--out", str(tmp_path / "r4"), "--init", str(tmp_path / "none.pt")]) == 2
+    assert "none.pt" in _one_line_error(capsys)
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--out", str(tmp_path / "r5"), "--zoom-range", "4,0.5"])
+    assert e.value.code == 2 and "expected LO,HI" in capsys.readouterr().err
     empty = make_dataset(tmp_path / "empty", 0, 0)
     assert main(["vision", "train-refiner", "--data", str(empty), "--out", str(tmp_path / "r3")]) == 2
     assert "has no images" in _one_line_error(capsys)
