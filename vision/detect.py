@@ -47,7 +47,7 @@ class Detector:
         refine: bool = False,
         refiner=None,
         candidate_conf: float = 0.01,
-        max_candidates: int = 8,
+        max_candidates: int = 4,
     ) -> None:
         self.config = config
         self._run = run
@@ -164,7 +164,8 @@ class Detector:
 
     def _candidates(self, image: np.ndarray) -> list[KeypointObject]:
         """The one-stage network's detections; with a refiner, its candidates (conf ≥
-        ``candidate_conf``, at most ``max_candidates``)."""
+        ``candidate_conf``, at most ``max_candidates`` per class: a frame full of gate fragments must
+        not crowd out the poles, which the first stage scores low)."""
         from agilesight.vision.nms import postprocess
 
         x, lb = self.preprocess(image)
@@ -173,7 +174,9 @@ class Detector:
         first_conf = min(self.conf, self.candidate_conf) if self.refiner is not None else self.conf
         rows = postprocess(out, self.config.nc, nk, first_conf, self.iou)
         if self.refiner is not None:
-            rows = rows[: self.max_candidates]
+            cls = rows[:, 5].astype(int)
+            rank = np.array([(cls[:i] == c).sum() for i, c in enumerate(cls)], dtype=int)
+            rows = rows[rank < self.max_candidates]
         objs = []
         for r in rows:
             cls = int(r[5])

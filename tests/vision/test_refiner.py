@@ -119,7 +119,9 @@ def test_onnx_export_matches_torch_and_detector_uses_it(refiner_run, tmp_path, c
     det = Detector.load(refiner=out, threads=1)
     det.conf = 0.0
     objs = det.detect(img)
-    assert len(objs) <= det.max_candidates
+    assert len(objs) <= det.max_candidates * 2
+    cand = det._candidates(img)  # noqa: SLF001 - the candidates the refiner is given: capped per class
+    assert all(sum(c.class_id == k for c in cand) <= det.max_candidates for k in (0, 1))
     for o in objs:
         assert "stage1_score" in o.meta and o.keypoints.shape == ((4, 3) if o.class_id == 0 else (3, 3))
         assert np.all(o.box_xyxy[2:] >= o.box_xyxy[:2])
