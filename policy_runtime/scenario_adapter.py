@@ -334,9 +334,10 @@ class DetectorPerception(_TrackedPerception):
             1.8 m on, and the track's velocity then led the drone away from the gate), so they keep
             the track alive while its estimate coasts. Dropping them instead lets the tracker
             delete the gate in front of the drone.
-        min_score: detection confidence thresholds (gate, cylinder): the shipped detector scores
-            true poles low (0.05–0.25 where gates score 0.4–0.8), and the tracker's M-of-N
-            confirmation filters the odd false one.
+        min_score: detection confidence thresholds (gate, cylinder), set when the detector was one
+            stage and scored true poles 0.05–0.25 (gates 0.4–0.8); kept with the two-stage detector
+            (93 % against 81 % in the detector loop, see the policy card); the tracker's M-of-N
+            confirmation filters the odd false pole.
     """
 
     def __init__(

@@ -3,19 +3,23 @@
 The one-stage network (:mod:`agilesight.vision.model`) sees the whole frame at 256 px, so a gate
 400 px tall is regressed from anchors tens of cells away and a 4 px pole is a fraction of a cell.
 The refiner sees one object at a time: a square crop around each candidate box, taken from the
-full-resolution frame and resampled to ``CROP``×``CROP`` (from an image pyramid when the crop is
+full-resolution frame and resampled to ``crop``×``crop`` (from an image pyramid when the crop is
 shrunk, so large gates are not aliased). From that crop it predicts
 
 - the class of the object the crop is centred on, or background (a new score: this is what removes
-  a pole taken for a gate or a gate bar taken for a pole),
+  a pole taken for a gate or a gate bar taken for a pole), and the IoU of the crop's box with that
+  object's box (the score is their product: a crop on a fragment of a gate ranks low),
 - the object's box as offsets from the candidate box, in units of the crop side,
-- one heatmap per keypoint type (gate TL TR BR BL, cylinder top middle bottom) at stride 2, read
-  out by a spatial soft-argmax (integral regression, DSNT), so keypoints are sub-pixel in the crop,
+- one heatmap per keypoint type (gate TL TR BR BL, cylinder top middle bottom), read out by a
+  spatial soft-argmax (integral regression, DSNT) with the spread of each heatmap,
 - per-keypoint visibility.
 
 It runs twice: the second pass crops around the box of the first, so a candidate that covered only
 part of its object (one bar of a near gate) still ends with the whole object in view. Refined
-detections are de-duplicated by class-aware NMS.
+detections are de-duplicated by class-aware NMS. Then keypoints are re-located in zoom crops
+centred on each (:meth:`Refiner.zoom`): large objects by the refiner itself, every object by an
+optional corner model (``role`` "corners": the same network on 32 px native-resolution crops),
+each zoom fused with the estimate it started from by the inverse variance of their heatmaps.
 
 Convention: image pixel-centre coordinates (as everywhere in agilesight); a crop window
 ``(x0, y0, s)`` maps image ``x`` to crop ``u = (x - x0) * CROP / s - 0.5``.

@@ -1,14 +1,18 @@
 """Training of the refiner (:mod:`agilesight.vision.refiner`) on a keypoint dataset.
 
-Samples are crops around (a) the one-stage detector's own candidates on the training images (what
-the refiner will see at run time, false positives included), (b) the labelled boxes, jittered in
-centre, scale and aspect, and (c) random boxes (background). Each sample's target is the labelled
-object with the highest IoU with the sample's box (any class) when that IoU is ≥ ``pos_iou``, else
-background. Augmentation: horizontal flip (gate corners TL↔TR, BR↔BL), gain, offset, noise, blur.
+Object refiner (``role`` "object"): samples are crops around (a) the one-stage detector's own
+candidates on the training images (what the refiner will see at run time, false positives
+included), (b) the labelled boxes, jittered in centre, scale and aspect, (c) random boxes
+(background), and (d) zoom crops around keypoints of objects ≥ ZOOM_MIN_HEIGHT px (keypoint losses
+only). Each box sample's target is the labelled object with the highest IoU with the sample's box
+(any class) when that IoU is ≥ ``pos_iou``, else background. Corner model (``role`` "corners"):
+zoom crops only, around every visible gate corner and cylinder end. Augmentation: horizontal flip
+(gate corners TL↔TR, BR↔BL), gain, offset, noise, blur.
 
-Loss: class cross-entropy; smooth-L1 box offsets (crop-side units); L1 keypoint distance in crop
-pixels from the soft-argmax plus a cross-entropy of the heatmap to a Gaussian at the label (σ one
-heatmap cell; DSNT's regulariser); visibility BCE.
+Loss: class cross-entropy; BCE of the predicted IoU (the sample box's with its object's);
+smooth-L1 box offsets (crop-side units); L1 keypoint distance in crop pixels from the soft-argmax
+plus a cross-entropy of the heatmap to a Gaussian at the label (σ one heatmap cell; DSNT's
+regulariser); visibility BCE.
 """
 
 from __future__ import annotations
