@@ -123,10 +123,7 @@ class Detector:
             torch.set_num_threads(threads)
             model, _ = load_model(p)
             cfg = model.cfg
-
-            def run(x: np.ndarray) -> np.ndarray:
-                with torch.inference_mode():
-                    return model(torch.from_numpy(x)).numpy()
+            run = _torch_runner(model)
 
         return Detector(cfg, run, backend, conf, iou, refine)
 
@@ -218,19 +215,37 @@ def _onnx_session(model: str | bytes, threads: int, where: str):
     return run, sess
 
 
-def _load_onnx(p: Path, threads: int):
+def _torch_runner(model):
+    """``(B, …) float32 array → output array`` through a torch module, without autograd."""
+    import torch
+
+    def run(x: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return model(torch.from_numpy(x)).numpy()
+
+    return run
+
+
+def _load_onnx(
+    p: Path,
+    threads: int,
+    key: str = "agilesight_config",
+    parse=None,
+    hint: str = "export it with vision export",
+):
+    """(config, run) of an agilesight ONNX export: its config is JSON under metadata ``key``,
+    read by ``parse`` (default :meth:`ModelConfig.from_dict`)."""
     import json
 
     from agilesight.vision.model import ModelConfig
 
+    parse = parse or ModelConfig.from_dict
     run, sess = _onnx_session(str(p), threads, str(p))
     meta = sess.get_modelmeta().custom_metadata_map
-    if "agilesight_config" not in meta:
-        raise VisionError(
-            f"{p}: ONNX file lacks the agilesight_config metadata (export it with vision export)"
-        )
+    if key not in meta:
+        raise VisionError(f"{p}: ONNX file lacks the {key} metadata ({hint})")
     try:
-        cfg = ModelConfig.from_dict(json.loads(meta["agilesight_config"]))
+        cfg = parse(json.loads(meta[key]))
     except (KeyError, TypeError, ValueError) as e:
-        raise VisionError(f"{p}: agilesight_config metadata is invalid ({e})") from None
+        raise VisionError(f"{p}: {key} metadata is invalid ({e})") from None
     return cfg, run

@@ -16,33 +16,46 @@ from pathlib import Path
 
 from agilesight.errors import VisionError
 
-__all__ = ["export_model", "export_onnx_bytes"]
+__all__ = ["export_model", "export_onnx_bytes", "onnx_bytes"]
 
 
-def export_onnx_bytes(model, opset: int = 17) -> bytes:
-    """The ONNX bytes of an eval-mode :class:`PoseModel` (TorchScript-based exporter, no onnxscript)."""
+def onnx_bytes(
+    model, x, input_name: str, meta_key: str, meta: dict, dynamic_batch: bool = False, opset: int = 17
+) -> bytes:
+    """ONNX bytes of an eval-mode torch module traced on ``x`` (TorchScript-based exporter, no
+    onnxscript), with ``meta`` as JSON under ``meta_key`` in the model metadata; ``dynamic_batch``
+    leaves the first axis of input and output free."""
     import onnx
     import torch
 
     model = model.eval()
-    h, w = model.cfg.imgsz
-    x = torch.zeros(1, model.cfg.in_channels, h, w)
+    axes = {input_name: {0: "n"}, "output": {0: "n"}} if dynamic_batch else None
     buf = io.BytesIO()
     with torch.no_grad():
         torch.onnx.export(
             model,
             (x,),
             buf,
-            input_names=["images"],
+            input_names=[input_name],
             output_names=["output"],
+            dynamic_axes=axes,
             opset_version=opset,
             dynamo=False,
         )
     m = onnx.load_from_string(buf.getvalue())
-    meta = m.metadata_props.add()
-    meta.key = "agilesight_config"
-    meta.value = json.dumps(model.cfg.to_dict())
+    prop = m.metadata_props.add()
+    prop.key = meta_key
+    prop.value = json.dumps(meta)
     return m.SerializeToString()
+
+
+def export_onnx_bytes(model, opset: int = 17) -> bytes:
+    """The ONNX bytes of an eval-mode :class:`PoseModel` (its config as ``agilesight_config``)."""
+    import torch
+
+    h, w = model.cfg.imgsz
+    x = torch.zeros(1, model.cfg.in_channels, h, w)
+    return onnx_bytes(model, x, "images", "agilesight_config", model.cfg.to_dict(), opset=opset)
 
 
 def export_model(model_path: str | Path, fmt: str, out: str | Path) -> Path:

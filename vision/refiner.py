@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agilesight.errors import VisionError
+
 __all__ = [
     "CROP",
     "KPT_OFFSET",
@@ -412,36 +414,16 @@ def _to_gray(image: np.ndarray) -> np.ndarray:
 
 def export_refiner_onnx_bytes(model, cfg: RefinerConfig, opset: int = 17) -> bytes:
     """ONNX bytes of a refiner (input ``crops`` (N, 1, S, S), dynamic N; config in the metadata)."""
-    import io
-    import json
-
-    import onnx
     import torch
 
-    model = model.eval()
+    from agilesight.vision.export import onnx_bytes
+
     x = torch.zeros(2, 1, cfg.crop, cfg.crop)
-    buf = io.BytesIO()
-    with torch.no_grad():
-        torch.onnx.export(
-            model,
-            (x,),
-            buf,
-            input_names=["crops"],
-            output_names=["output"],
-            dynamic_axes={"crops": {0: "n"}, "output": {0: "n"}},
-            opset_version=opset,
-            dynamo=False,
-        )
-    m = onnx.load_from_string(buf.getvalue())
-    meta = m.metadata_props.add()
-    meta.key = "agilesight_refiner"
-    meta.value = json.dumps(cfg.to_dict())
-    return m.SerializeToString()
+    return onnx_bytes(model, x, "crops", "agilesight_refiner", cfg.to_dict(), dynamic_batch=True, opset=opset)
 
 
 def load_refiner_checkpoint(path):
     """(torch model in eval mode, RefinerConfig) from a refiner checkpoint; VisionError otherwise."""
-    from agilesight.errors import VisionError
     from agilesight.vision.checkpoint import load_checkpoint
 
     ck = load_checkpoint(path)
@@ -470,49 +452,30 @@ def load_refiner(
     keypoint-crop model (role "corners") to use for its zoom pass."""
     ref = _load_one(path, threads, backend, passes)
     if ref.cfg.role != "object":
-        raise _vision_error(f"{path}: a {ref.cfg.role!r} model, not an object refiner")
+        raise VisionError(f"{path}: a {ref.cfg.role!r} model, not an object refiner")
     if corners is not None:
         c = _load_one(corners, threads, backend, passes)
         if c.cfg.role != "corners":
-            raise _vision_error(f"{corners}: an {c.cfg.role!r} refiner, not a corner model")
+            raise VisionError(f"{corners}: an {c.cfg.role!r} refiner, not a corner model")
         ref.corners = c
     return ref
 
 
-def _vision_error(msg: str):
-    from agilesight.errors import VisionError
-
-    return VisionError(msg)
-
-
 def _load_one(path, threads: int, backend: str | None, passes: int) -> Refiner:
-    import json
     from pathlib import Path
 
-    from agilesight.errors import VisionError
-    from agilesight.vision.detect import _onnx_session
+    from agilesight.vision.detect import _load_onnx, _onnx_session, _torch_runner
 
     p = Path(path)
     if not p.is_file():
         raise VisionError(f"{p}: refiner file not found")
     if p.suffix.lower() == ".onnx":
-        run, sess = _onnx_session(str(p), threads, str(p))
-        meta = sess.get_modelmeta().custom_metadata_map
-        if "agilesight_refiner" not in meta:
-            raise VisionError(f"{p}: ONNX file lacks the agilesight_refiner metadata (not a refiner export)")
-        try:
-            cfg = RefinerConfig.from_dict(json.loads(meta["agilesight_refiner"]))
-        except (KeyError, TypeError, ValueError) as e:
-            raise VisionError(f"{p}: agilesight_refiner metadata is invalid ({e})") from None
+        cfg, run = _load_onnx(
+            p, threads, "agilesight_refiner", RefinerConfig.from_dict, "not a refiner export"
+        )
         return Refiner(cfg, run, passes)
     model, cfg = load_refiner_checkpoint(p)
     if backend == "onnx":
         run, _ = _onnx_session(export_refiner_onnx_bytes(model, cfg), threads, str(p))
         return Refiner(cfg, run, passes)
-    import torch
-
-    def run(x: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            return model(torch.from_numpy(x)).numpy()
-
-    return Refiner(cfg, run, passes)
+    return Refiner(cfg, _torch_runner(model), passes)

@@ -249,7 +249,7 @@ def _loss(model, batch, cfg: RefinerConfig):
         torch.from_numpy(np.ascontiguousarray(b)) for b in batch
     )
     hm, cls, box, vis, q = model.heads(x)
-    uv, p = model.soft_argmax(hm)
+    uv, _ = model.soft_argmax(hm)
     l_cls = (F.cross_entropy(cls, cls_t, reduction="none") * cls_w).sum() / cls_w.sum().clamp(min=1)
     pos = (cls_t > 0).float()
     npos = pos.sum().clamp(min=1)
