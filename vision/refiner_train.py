@@ -310,6 +310,21 @@ def candidates_for(
     return out
 
 
+def _cached_candidates(cache: Path, ims, detector: str, max_candidates: int) -> list[np.ndarray] | None:
+    """The candidates in ``cache`` when it was made for these images by this detector (a run
+    folder copied to another dataset, or a changed ``--max-train-images``, computes them anew)."""
+    if not cache.is_file():
+        return None
+    try:
+        z = np.load(cache)
+        paths = [str(im.image_path) for im in ims]
+        if "paths" not in z or list(z["paths"]) != paths or str(z["detector"]) != detector:
+            return None
+        return [z[f"c{i}"][:max_candidates] for i in range(len(ims))]
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 def train_refiner(a: RefinerTrainArgs) -> dict:
     """Train; writes ``last.pt`` each epoch, ``refiner.pt`` at the end, ``results.csv``."""
     import torch
@@ -330,12 +345,15 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     cache = out / "candidates.npz"
     if a.role == "corners":  # keypoint crops only: no candidates
         cands = [np.zeros((0, 4)) for _ in ims]
-    elif cache.is_file():
-        z = np.load(cache)
-        cands = [z[f"c{i}"] for i in range(len(ims))]
     else:
-        cands = candidates_for(det, ims, a.max_candidates, "candidates")
-        np.savez(cache, **{f"c{i}": c for i, c in enumerate(cands)})
+        cands = _cached_candidates(cache, ims, str(a.detector or "shipped"), a.max_candidates)
+        if cands is None:
+            cands = candidates_for(det, ims, a.max_candidates, "candidates")
+            key = {
+                "paths": np.array([str(im.image_path) for im in ims]),
+                "detector": np.array(str(a.detector or "shipped")),
+            }
+            np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})
     samples = _Samples(ims, cands)
     cfg = RefinerConfig(
         crop=a.crop,

@@ -103,6 +103,20 @@ def test_training_writes_checkpoints_and_learns(refiner_run, tmp_path):
     assert float(rows[1].split(",")[rows[0].split(",").index("kpt_px")]) < kp[0]
 
 
+def test_candidate_cache_is_reused_only_for_the_same_images_and_detector(refiner_run):
+    from agilesight.vision.data import load_split
+    from agilesight.vision.refiner_train import _cached_candidates
+
+    data, run = refiner_run
+    _, ims = load_split(data, "train")
+    cache = run / "candidates.npz"
+    got = _cached_candidates(cache, ims, "shipped", 12)
+    assert got is not None and len(got) == len(ims) and all(c.shape[1:] == (4,) for c in got)
+    assert _cached_candidates(cache, ims[:-1], "shipped", 12) is None  # another image list
+    assert _cached_candidates(cache, ims, "other.pt", 12) is None  # another detector
+    assert _cached_candidates(run / "missing.npz", ims, "shipped", 12) is None
+
+
 def test_onnx_export_matches_torch_and_detector_uses_it(refiner_run, tmp_path, capsys):
     data, run = refiner_run
     out = tmp_path / "refiner.onnx"
