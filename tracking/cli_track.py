@@ -22,6 +22,8 @@ examples:
   agilesight track runs/real1.mcap --out runs/real1_tracks.mcap --oracle-noise 1.0 --seed 0
   # the shipped detector (or --model M.onnx) on the images
   agilesight track flight.mcap --out tracks.mcap
+  # the one-stage detector alone (faster, coarser), or a refiner of one's own
+  agilesight track flight.mcap --out tracks.mcap --refiner none
   # other tracker settings (process noise, M-of-N, timeouts)
   agilesight track flight.mcap --out tracks.mcap --oracle-noise 1 --tracker-config tracker.yaml
   # someone else's log (realsense-ros + vicon_bridge topics)
@@ -44,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("log", metavar="F.mcap", help="input flight log")
     p.add_argument("--out", required=True, metavar="T.mcap", help="output track log (written atomically)")
     p.add_argument("--model", metavar="M", help="detector model file (default: the shipped detector)")
+    from agilesight.vision.cli import add_refiner_args
+
+    add_refiner_args(p)
     p.add_argument(
         "--oracle-noise",
         type=float,
@@ -71,9 +76,12 @@ def run(args: argparse.Namespace) -> int:
     from agilesight.cliutil import emit_json, progress, require_file
     from agilesight.errors import UsageError
     from agilesight.tracking.pipeline import TrackRunConfig, run_tracking
+    from agilesight.vision.cli import refiner_option
 
-    if args.model is not None and args.oracle_noise is not None:
-        raise UsageError("--model and --oracle-noise exclude each other (detector or true keypoints)")
+    if args.oracle_noise is not None:
+        for opt, v in (("--model", args.model), ("--refiner", args.refiner), ("--corners", args.corners)):
+            if v not in (None, "auto"):
+                raise UsageError(f"{opt} and --oracle-noise exclude each other (detector or true keypoints)")
     log = require_file(args.log, "flight log")
     out = Path(args.out)
     if out.resolve() == log.resolve():
@@ -86,6 +94,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--sigma-px must be > 0 px, got {args.sigma_px}")
     if args.model is not None:
         require_file(args.model, "detector model")
+    refiner, corners = refiner_option(args.refiner), refiner_option(args.corners)
+    for f, what in ((refiner, "refiner"), (corners, "corner model")):
+        if f not in (None, "auto"):
+            require_file(f, what)
     profile = None
     if args.profile is not None:
         from agilesight.profile import LogProfile
@@ -95,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
     config = TrackRunConfig(
         oracle_noise_px=args.oracle_noise,
         model=args.model,
+        refiner=refiner,
+        corners=corners,
         seed=args.seed,
         sigma_px=args.sigma_px,
         tracker=tracker,

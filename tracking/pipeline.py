@@ -59,6 +59,8 @@ class TrackRunConfig:
         oracle_noise_px: use the log's true keypoints plus this Gaussian noise (px std per
             coordinate) instead of the detector; None runs the detector.
         model: detector model file (None: the shipped one); ignored in oracle mode.
+        refiner, corners: second-stage files as :meth:`agilesight.vision.detect.Detector.load`
+            takes them ("auto": the shipped ones with the shipped detector, None: without).
         seed: seed of the oracle noise generator.
         sigma_px: keypoint noise the pose covariance assumes (px); None: the oracle noise (at
             least 0.3 px), or 1.5 px with the detector.
@@ -73,6 +75,8 @@ class TrackRunConfig:
 
     oracle_noise_px: float | None = None
     model: str | None = None
+    refiner: str | None = "auto"
+    corners: str | None = "auto"
     seed: int = 0
     sigma_px: float | None = None
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -149,15 +153,18 @@ def _pose_api() -> Any:
     return pose
 
 
-def _detector(model: str | None) -> Callable[[np.ndarray], list[KeypointObject]]:
+def _detector(
+    model: str | None, refiner: str | None = "auto", corners: str | None = "auto"
+) -> Callable[[np.ndarray], list[KeypointObject]]:
     try:
         from agilesight.vision.detect import Detector
     except ImportError as e:  # pragma: no cover - depends on the vision package being installed
         raise TrackingError(f"the detector is not available ({e}); use --oracle-noise PX") from None
-    if model is not None and not Path(model).is_file():
-        raise TrackingError(f"{model}: detector model not found")
+    for f, what in ((model, "detector model"), (refiner, "refiner"), (corners, "corner model")):
+        if f not in (None, "auto") and not Path(f).is_file():
+            raise TrackingError(f"{f}: {what} not found")
     try:
-        det = Detector.load(model)
+        det = Detector.load(model, refiner=refiner, corners=corners)
     except VisionError as e:
         raise TrackingError(f"detector: {e}") from None
     except Exception as e:  # noqa: BLE001 - a corrupt model file is bad input: one line, not a traceback
@@ -204,7 +211,7 @@ class _Frames:
             for s in stamps:
                 yield s, noisy_keypoints(truth.get(s, []), c.oracle_noise_px, rng)
             return
-        detect = _detector(c.model)
+        detect = _detector(c.model, c.refiner, c.corners)
         for s, img in self.log.iter_images():
             yield int(s), [o for o in detect(img) if o.score >= c.min_score]
 

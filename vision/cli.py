@@ -133,7 +133,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", default="val")
     p.add_argument("--conf", type=float, default=0.25, help="threshold for precision/recall/pixel errors")
     p.add_argument("--backend", choices=("onnx", "torch"), default=None)
-    _refiner_arg(p)
+    add_refiner_args(p)
     add_json_arg(p)
     p.set_defaults(func=_run_val)
 
@@ -163,7 +163,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="folder for annotated images and detections.json")
     p.add_argument("--refine", action="store_true", help="sub-pixel refinement of gate corners on the image")
     p.add_argument("--profile", default=None, help="log profile YAML for other people's MCAP logs")
-    _refiner_arg(p)
+    add_refiner_args(p)
     add_json_arg(p)
     p.set_defaults(func=_run_detect)
 
@@ -181,7 +181,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_eval_kpts)
 
 
-def _refiner_arg(p: argparse.ArgumentParser) -> None:
+def add_refiner_args(p: argparse.ArgumentParser) -> None:
+    """``--refiner`` and ``--corners`` (used by ``vision val/detect`` and ``agilesight track``)."""
     p.add_argument(
         "--refiner",
         default="auto",

@@ -263,3 +263,27 @@ def test_truncated_log_is_tracked_up_to_the_cut_with_a_warning_or_refused(
     assert main(["track", str(half), "--out", str(out2), "--oracle-noise", "1"]) == 2
     _one_line_error(capsys, "half.mcap", "truncated")
     assert not out2.exists()
+
+
+def test_refiner_options(flight: Path, tmp_path: Path, capsys) -> None:
+    from agilesight.tracking.pipeline import _detector
+    from agilesight.vision.detect import shipped_refiner_path
+
+    out = tmp_path / "t.mcap"
+    base = ["track", str(flight), "--out", str(out)]
+    assert main([*base, "--oracle-noise", "1", "--refiner", "none"]) == 2
+    _one_line_error(capsys, "--refiner", "--oracle-noise")
+    assert main([*base, "--refiner", str(tmp_path / "r.onnx")]) == 2
+    _one_line_error(capsys, "r.onnx", "not found")
+    assert main([*base, "--corners", str(tmp_path / "c.onnx")]) == 2
+    _one_line_error(capsys, "c.onnx", "not found")
+    corners = shipped_refiner_path("corners")
+    if corners is None:
+        pytest.skip("no shipped second stage")
+    assert main([*base, "--refiner", str(corners)]) == 2  # a corner model is not an object refiner
+    _one_line_error(capsys, corners.name, "object refiner")
+    assert not out.exists()
+    assert _detector(None, None, None).__self__.refiner is None  # --refiner none: one stage
+    two = _detector(None).__self__
+    assert two.refiner is not None and two.refiner.corners is not None
+    assert main([*base, "--refiner", "none"]) == 0 and out.is_file()
