@@ -63,7 +63,8 @@ class TrackRunConfig:
             takes them ("auto": the shipped ones with the shipped detector, None: without).
         seed: seed of the oracle noise generator.
         sigma_px: keypoint noise the pose covariance assumes (px); None: the oracle noise (at
-            least 0.3 px), or 1.5 px with the detector.
+            least 0.3 px), or with the detector each detection's own keypoint spread, at least
+            1.5 px (:func:`object_sigma_px`).
         tracker: tracker settings.
         publish_coast: write a confirmed track's estimate while its last update is at most this old (s).
         prior_radius_px: a confirmed track is used as a gate's pose prior when its centre projects
@@ -290,7 +291,8 @@ def replay(log: Any, config: TrackRunConfig | None = None, tracker: MultiObjectT
         for o in objects:
             size = gate_size.get(o.name, gate_size0)
             length = cyl_len.get(o.name, cyl_len0)
-            m, why = _measure(o, camera, T_W_C, T_C_W, live, stamp, sigma, c, pose, size, length)
+            s = sigma if c.sigma_px is not None else object_sigma_px(o, sigma)
+            m, why = _measure(o, camera, T_W_C, T_C_W, live, stamp, s, c, pose, size, length)
             if m is None:
                 fails.append(why)
             else:
@@ -443,6 +445,23 @@ def score_against_truth(
             gospas[k] += gospa(X, Y, cutoff, 1).distance
     out["gospa"] = float(np.mean(gospas)) if gospas else float("nan")
     return out
+
+
+def object_sigma_px(o: KeypointObject, floor: float) -> float:
+    """Keypoint noise (px) the pose covariance of one detection assumes: the RMS of the
+    detector's own per-keypoint spreads (``meta["kpt_spread"]``, the second stage's heatmap
+    standard deviations, which grow with the object's size in the image) over its labelled
+    keypoints, at least ``floor``; ``floor`` when the detection has none (one stage, oracle).
+
+    A gate filling half the frame is located to ~5 px, a far one to a fraction of a pixel: with
+    one noise figure for both, the EKF takes the near gate's biased corners as seriously as the
+    far gate's good ones."""
+    sp = o.meta.get("kpt_spread") if o.meta else None
+    if not sp or len(sp) != len(o.keypoints):
+        return floor
+    v = np.asarray(sp, float)[o.keypoints[:, 2] > 0]
+    v = v[np.isfinite(v)]
+    return max(floor, float(np.sqrt(np.mean(v**2)))) if v.size else floor
 
 
 def _prior_for(

@@ -9,7 +9,7 @@ import pytest
 
 from agilesight.flightlog import FlightLog
 from agilesight.geometry import wrap_angle_pi, yaw_from_R
-from agilesight.tracking.pipeline import TrackRunConfig, noisy_keypoints, run_tracking
+from agilesight.tracking.pipeline import TrackRunConfig, noisy_keypoints, object_sigma_px, run_tracking
 from agilesight.tracking.simulate import LinearObject, write_flight_log
 
 OBJECTS = [
@@ -138,3 +138,20 @@ def test_on_frame_sees_every_tracked_image_and_can_write_into_the_track_log(
     assert len(seen) == 90 and seen == sorted(seen)
     stamps, v, _ = FlightLog.read(out).cmd_vel
     assert np.array_equal(stamps, np.array(seen)) and v[-1, 0] == pytest.approx(0.2)
+
+
+def test_object_sigma_follows_the_detectors_keypoint_spreads() -> None:
+    from agilesight.detection import KeypointObject
+
+    kp = np.array([[10.0, 10, 2], [20, 10, 2], [20, 20, 1], [10, 20, 0]])
+    box = np.array([10.0, 10, 20, 20])
+
+    def obj(spread):
+        return KeypointObject(0, box, kp, 0.9, "gate", {} if spread is None else {"kpt_spread": spread})
+
+    assert object_sigma_px(obj(None), 1.5) == 1.5  # one stage, oracle: the floor
+    # RMS over the labelled keypoints (v > 0); the unlabelled one's spread is ignored
+    assert object_sigma_px(obj([3.0, 4.0, 5.0, 100.0]), 1.5) == pytest.approx(np.sqrt((9 + 16 + 25) / 3))
+    assert object_sigma_px(obj([0.2, 0.3, 0.4, 0.5]), 1.5) == 1.5  # never below the floor
+    assert object_sigma_px(obj([3.0, 4.0]), 1.5) == 1.5  # spreads that do not fit the keypoints
+    assert object_sigma_px(obj([np.inf, 4.0, np.inf, 1.0]), 1.5) == 4.0
