@@ -327,7 +327,8 @@ class DetectorPerception(_TrackedPerception):
         model: detector file (.pt / .onnx); None = the shipped detector.
         rate_hz: camera rate (15 Hz by default: rendering and detection dominate the run time).
         mono: render 8-bit grey frames as the T265 (the detector converts channels as it needs).
-        sigma_px: keypoint noise assumed by the pose covariances.
+        sigma_px: keypoint noise assumed by the pose covariances, at least (a detection's own
+            keypoint spreads when larger: :func:`agilesight.tracking.pipeline.object_sigma_px`).
         min_gate_range: gate measurements closer than this (m, camera to gate centre) get their
             covariance multiplied by ``close_gate_inflation``: closer, the shipped detector's corners
             drift (measured in case2: the gate centre came out 0.2–0.3 m too far and too high from
@@ -390,6 +391,8 @@ class DetectorPerception(_TrackedPerception):
         # detections per class, best score first (a pole next to the gate, taken for a second gate,
         # would otherwise become a gate track the sequencer may pick).
         left = {c: sum(o.cls == c for o in self.world.objects) for c in sizes}
+        from agilesight.tracking.pipeline import object_sigma_px
+
         ms = []
         dets = sorted(
             (d for d in self.detector.detect(img) if d.score >= self.min_score[min(int(d.class_id), 1)]),
@@ -402,7 +405,8 @@ class DetectorPerception(_TrackedPerception):
                 continue
             left[cls] -= 1
             kp = np.asarray(obj.keypoints, float)
-            m = self._solve(cls, kp, spec_o.size, spec_o.length, T_W_C, t, f"detection_{k}", self.sigma_px)
+            sigma = object_sigma_px(obj, self.sigma_px)  # the detector's own spreads, when it has them
+            m = self._solve(cls, kp, spec_o.size, spec_o.length, T_W_C, t, f"detection_{k}", sigma)
             if m is None:
                 continue
             if cls == "gate" and np.linalg.norm(m.z[:3] - T_W_C[:3, 3]) < self.min_gate_range:
