@@ -4,6 +4,9 @@
 # rerun's web viewer runs in Chromium on a virtual screen with SwiftShader WebGL, so no GPU or
 # display is needed.
 #   docs/screenshot.sh RECORDING.rrd OUT.png [SECONDS_TO_WAIT]
+# The viewer opens at the recording's last moment: cut it where the picture should be. The README's:
+#   agilesight demo && agilesight view runs/demo/flight.mcap --tracks runs/demo/tracks.mcap \
+#     --out runs/demo/view_1p9.rrd --until 1.9 && docs/screenshot.sh runs/demo/view_1p9.rrd docs/img/rerun_view.png
 set -euo pipefail
 rrd=$1; out=$2; wait_s=${3:-45}
 bin=$(dirname "$0")/../.venv/bin
