@@ -352,6 +352,8 @@ def run_tracking(
                 "oracle_noise_px": c.oracle_noise_px,
                 "oracle_seed": c.seed,
                 "model": c.model,
+                "refiner": c.refiner,
+                "corners": c.corners,
             },
         )
         for fr in it:
