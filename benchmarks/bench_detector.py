@@ -131,10 +131,8 @@ def main() -> None:
     if ref_path is not None and args.refiner != "none":
         det2 = Detector.load(path, backend="onnx", threads=args.threads, refiner=ref_path, corners=corners)
         two = _pipeline_latency(det2, frames, args.iters)
-        n_cand = statistics.mean(
-            len(det2._candidates(f))
-            for f in frames  # noqa: SLF001 - what the refiner is given
-        )
+        # the candidates the refiner is given (a private method, read on purpose)
+        n_cand = statistics.mean(len(det2._candidates(f)) for f in frames)
 
     anchor_cfg = yolov8n_pose_anchor_config(in_channels=3)
     anchor = build_model(anchor_cfg).eval()
