@@ -75,6 +75,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="gate opening side(s) in m (default 1.5)",
     )
     p.add_argument("--max-distance", type=float, default=12.0, help="farthest object in m (default 12)")
+    p.add_argument(
+        "--max-distractors", type=int, default=4, metavar="N", help="most distractors per scene (default 4)"
+    )
+    p.add_argument(
+        "--frame-weight",
+        type=float,
+        default=0.15,
+        metavar="W",
+        help="weight of non-square frames (hard negatives) among distractors, against box 0.35, "
+        "sphere 0.2, column 0.3 (default 0.15)",
+    )
     add_json_arg(p)
     p.set_defaults(func=run_render)
 
@@ -140,11 +151,18 @@ def run_render(args: argparse.Namespace) -> int:
         raise UsageError(f"--gate-size must be > 0, got {args.gate_size}")
     if args.max_distance <= 0.5:
         raise UsageError(f"--max-distance must be > 0.5, got {args.max_distance}")
+    if args.max_distractors < 0:
+        raise UsageError(f"--max-distractors must be >= 0, got {args.max_distractors}")
+    if not 0.0 <= args.frame_weight <= 100.0:
+        raise UsageError(f"--frame-weight must be in [0, 100], got {args.frame_weight}")
     from agilesight.datasets.synth.randomize import RandomizationConfig
 
     camera = _camera(args.camera)
     rand = RandomizationConfig(
-        gate_sizes=tuple(float(g) for g in args.gate_size), max_distance=args.max_distance
+        gate_sizes=tuple(float(g) for g in args.gate_size),
+        max_distance=args.max_distance,
+        max_distractors=args.max_distractors,
+        frame_weight=args.frame_weight,
     )
     cfg = SamplerConfig(
         seed=args.seed,

@@ -187,6 +187,7 @@ def _prepare(job: RenderJob) -> None:
             old = json.loads(sp.read_text())
         except (OSError, ValueError):
             raise RenderError(f"{sp}: unreadable; remove it or use another --out") from None
+        old["config"] = _with_defaults(old.get("config"))
         for key in ("camera", "config", "image_format"):
             if old.get(key) != json.loads(json.dumps(settings[key])):
                 raise RenderError(
@@ -199,6 +200,17 @@ def _prepare(job: RenderJob) -> None:
         atomic_write_text(out / "data.yaml", data_yaml_text(out))
     except OSError as e:
         raise RenderError(f"{out}: cannot write ({e.strerror})") from None
+
+
+def _with_defaults(config):
+    """A set's recorded sampler config with the randomisation fields added since it was rendered
+    at their defaults (those defaults reproduce the old sets exactly), so that it resumes."""
+    from agilesight.datasets.synth.randomize import RandomizationConfig
+
+    if not isinstance(config, dict) or not isinstance(config.get("randomization"), dict):
+        return config
+    defaults = json.loads(json.dumps(asdict(RandomizationConfig())))
+    return {**config, "randomization": {**defaults, **config["randomization"]}}
 
 
 def _remove_stale_temporaries(out: Path, age_s: float = 600.0) -> None:

@@ -55,6 +55,9 @@ class RandomizationConfig:
     bar_width: tuple[float, float] = (0.06, 0.2)
     bar_depth: tuple[float, float] = (0.02, 0.05)
     max_distractors: int = 4
+    #: relative weight of non-square frames (hard negatives) among the distractors (box 0.35,
+    #: sphere 0.2, column 0.3)
+    frame_weight: float = 0.15
     p_walls: float = 0.5
     p_blur: float = 0.25
     p_noise: float = 0.5
@@ -170,8 +173,10 @@ def sample_layout(rng: np.random.Generator, cfg: RandomizationConfig | None = No
             )
         )
     distractors = []
+    w = np.array([0.35, 0.2, 0.3, cfg.frame_weight])
+    kind_p = w / w.sum()  # the default weights sum to exactly 1: sets rendered before are unchanged
     for _ in range(int(rng.integers(0, cfg.max_distractors + 1))):
-        kind = str(rng.choice(["box", "sphere", "column", "frame"], p=[0.35, 0.2, 0.3, 0.15]))
+        kind = str(rng.choice(["box", "sphere", "column", "frame"], p=kind_p))
         if rng.random() < 0.3 and placed:
             # An occluder between the camera and one of the objects.
             q = placed[int(rng.integers(0, len(placed)))]

@@ -249,6 +249,10 @@ def test_bad_numbers_are_usage_errors(tmp_path, small_camera, capsys):
     assert _render(tmp_path / "a", small_camera, n=-1) == 2
     assert _render(tmp_path / "a", small_camera, "--workers", "0") == 2
     assert _render(tmp_path / "a", small_camera, seed=-1) == 2
+    assert _render(tmp_path / "a", small_camera, "--max-distractors", "-1") == 2
+    assert _render(tmp_path / "a", small_camera, "--frame-weight", "-0.5") == 2
+    assert "--frame-weight" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()
     with pytest.raises(SystemExit) as e:
         _render(tmp_path / "a", small_camera, "--shard", "2/2")
     assert e.value.code == 2
@@ -301,3 +305,26 @@ def test_gate_size_option_reaches_the_labels(tmp_path, small_camera):
         if o["class"] == "gate"
     }
     assert sizes == {1.0}
+
+
+def test_a_set_rendered_before_the_distractor_options_resumes(tmp_path, small_camera, capsys):
+    out = tmp_path / "old"
+    assert _render(out, small_camera, n=1) == 0
+    sp = out / "render.json"
+    st = json.loads(sp.read_text())
+    for key in ("max_distractors", "frame_weight"):  # as a set rendered by an older agilesight
+        del st["config"]["randomization"][key]
+    sp.write_text(json.dumps(st))
+    capsys.readouterr()
+    assert _render(out, small_camera, "--json", n=2) == 0
+    assert json.loads(capsys.readouterr().out)["skipped"] == 1
+    # other values of the new options are other settings
+    assert _render(out, small_camera, "--frame-weight", "1", n=3) == 2
+    assert "field 'config' differs" in capsys.readouterr().err
+
+
+def test_distractor_options_reach_the_render_settings(tmp_path, small_camera):
+    out = tmp_path / "hn"
+    assert _render(out, small_camera, "--max-distractors", "6", "--frame-weight", "1", n=1) == 0
+    rand = json.loads((out / "render.json").read_text())["config"]["randomization"]
+    assert rand["max_distractors"] == 6 and rand["frame_weight"] == 1.0

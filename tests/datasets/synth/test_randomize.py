@@ -81,3 +81,23 @@ def test_defocus_and_vignetting():
     dot[10, 10] = 255
     d = apply_effects(dot, ImageEffects(defocus_sigma=1.0), np.random.default_rng(0), np.ones((21, 21), bool))
     assert 0 < d[10, 11] < d[10, 10] < 255
+
+
+def test_frame_weight_sets_the_share_of_hard_negative_frames():
+    from agilesight.datasets.synth.randomize import RandomizationConfig
+
+    def frames(cfg):
+        scenes = [sample_layout(np.random.default_rng(k), cfg).scene for k in range(200)]
+        kinds = [d.kind for s in scenes for d in s.distractors]
+        return kinds.count("frame") / len(kinds), len(kinds)
+
+    base, n_base = frames(RandomizationConfig())
+    none, _ = frames(RandomizationConfig(frame_weight=0.0))
+    many, n_many = frames(RandomizationConfig(frame_weight=1.0, max_distractors=6))
+    assert none == 0.0
+    assert 0.08 < base < 0.22  # weight 0.15 of 1.0
+    assert 0.45 < many < 0.62  # weight 1.0 of 1.85
+    assert n_many > 1.3 * n_base  # up to 6 distractors instead of 4
+    # the default weights reproduce the sets rendered before the option existed
+    a = sample_layout(np.random.default_rng(3), RandomizationConfig(frame_weight=0.15))
+    assert a.scene.layout_key() == sample_layout(np.random.default_rng(3)).scene.layout_key()
