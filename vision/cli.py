@@ -141,11 +141,24 @@ def register(sub: argparse._SubParsersAction) -> None:
         "export",
         help="export a checkpoint to ONNX or TorchScript",
         formatter_class=_RAW,
-        epilog="example:\n  agilesight vision export --model runs/det/best.pt --format onnx --out det.onnx",
+        epilog="examples:\n  agilesight vision export --model runs/det/best.pt --format onnx --out det.onnx\n"
+        "  agilesight vision export --model runs/corn/refiner.pt --int8 runs/ds/data.yaml --out corners.onnx",
     )
     p.add_argument("--model", required=True, help="checkpoint (.pt)")
     p.add_argument("--format", choices=("onnx", "torchscript"), default="onnx")
     p.add_argument("--out", required=True)
+    p.add_argument(
+        "--int8",
+        metavar="DATA",
+        default=None,
+        help="quantize the convolution trunk to int8 (ONNX), calibrated on this dataset's training images",
+    )
+    p.add_argument("--calib-images", type=int, default=60, help="calibration images for --int8 (default 60)")
+    p.add_argument(
+        "--detector",
+        default=None,
+        help="one-stage model whose candidates calibrate an int8 refiner (default: shipped)",
+    )
     p.set_defaults(func=_run_export)
 
     p = g.add_parser(
@@ -341,11 +354,19 @@ def _run_val(args: argparse.Namespace) -> int:
 
 
 def _run_export(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from agilesight.cliutil import require_file
+    from agilesight.errors import UsageError
     from agilesight.vision.export import export_model
 
     require_file(args.model, "model")
-    out = export_model(args.model, args.format, args.out)
+    if args.int8 is not None:
+        if not Path(args.int8).exists():
+            raise UsageError(f"{args.int8}: dataset not found")
+    if args.detector is not None:
+        require_file(args.detector, "detector")
+    out = export_model(args.model, args.format, args.out, args.int8, args.calib_images, args.detector)
     print(f"wrote {out}")
     return 0
 

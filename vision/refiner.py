@@ -17,9 +17,9 @@ shrunk, so large gates are not aliased). From that crop it predicts
 It runs twice: the second pass crops around the box of the first, so a candidate that covered only
 part of its object (one bar of a near gate) still ends with the whole object in view. Refined
 detections are de-duplicated by class-aware NMS. Then keypoints are re-located in zoom crops
-centred on each (:meth:`Refiner.zoom`): large objects by the refiner itself, every object by an
-optional corner model (``role`` "corners": the same network on 32 px native-resolution crops),
-each zoom fused with the estimate it started from by the inverse variance of their heatmaps.
+centred on each (:meth:`Refiner.zoom`): every object by a corner model (``role`` "corners": the
+same network on 32 px native-resolution crops) where there is one, else large objects by the
+refiner itself; each zoom fused with the estimate it started from by the inverse variance of their heatmaps.
 
 Convention: image pixel-centre coordinates (as everywhere in agilesight); a crop window
 ``(x0, y0, s)`` maps image ``x`` to crop ``u = (x - x0) * CROP / s - 0.5``.
@@ -248,7 +248,9 @@ class Refiner:
         self.zoom_side = zoom_side
         self.corners = corners
         self.corner_iters = 1
-        self.self_zoom = True
+        #: also zoom large objects with this refiner when a corner model follows (measured on the
+        #: dev set: no better, 2–3 ms slower; so off, and on only without a corner model)
+        self.self_zoom = False
         #: candidates scoring less after a pass are not refined again (unless ``conf`` is lower)
         self.min_score = 0.05
 
@@ -334,10 +336,10 @@ class Refiner:
     def zoom(self, pyr: list[np.ndarray], objs: list) -> list:
         """Re-locate keypoints in crops centred on each (gate corners, cylinder ends).
 
-        First objects ≥ ZOOM_MIN_HEIGHT px that their object crop shrinks, by this refiner, in
-        crops of ``zoom_side`` × crop image pixels (``self_zoom``); then, with a corner model
-        (``self.corners``), every object ≥ CORNER_MIN_HEIGHT px in crops of ``CORNER_ZOOM_SIDE`` ×
-        its input size, ``corner_iters`` times."""
+        Without a corner model (or with ``self_zoom``), objects ≥ ZOOM_MIN_HEIGHT px that their
+        object crop shrinks, by this refiner, in crops of ``zoom_side`` × crop image pixels; with
+        a corner model (``self.corners``), every object ≥ CORNER_MIN_HEIGHT px in crops of
+        ``CORNER_ZOOM_SIDE`` × its input size, ``corner_iters`` times."""
         S = self.cfg.crop
 
         def large(o) -> bool:

@@ -250,14 +250,14 @@ def test_corner_model_zooms_every_object_and_roles_are_checked(refiner_run, corn
     assert '"corners"' in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("role", ["refiner", "corners"])
-def test_shipped_second_stage_onnx_matches_its_checkpoint(role):
+def test_shipped_refiner_onnx_matches_its_checkpoint():
+    """(The shipped corner model is int8: tests/vision/test_quantize.py compares it.)"""
     from agilesight.vision.detect import shipped_refiner_path
     from agilesight.vision.refiner import _load_one
 
-    onnx_path = shipped_refiner_path(role)
+    onnx_path = shipped_refiner_path("refiner")
     ro = _load_one(onnx_path, 1, None, 2)
     rt = _load_one(onnx_path.with_suffix(".pt"), 1, None, 2)
-    assert ro.cfg == rt.cfg and ro.cfg.role == ("object" if role == "refiner" else "corners")
+    assert ro.cfg == rt.cfg and ro.cfg.role == "object"
     x = np.random.default_rng(1).random((4, 1, ro.cfg.crop, ro.cfg.crop)).astype(np.float32)
     np.testing.assert_allclose(ro._run(x), rt._run(x), atol=5e-4)
