@@ -117,6 +117,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="LO,HI: sides of the keypoint zoom crops in crop units (default 0.5,4 for object models)",
     )
+    p.add_argument(
+        "--corner-offset",
+        type=_range,
+        default=(0.5, 4.0),
+        help="LO,HI: corner models: the crop centre is off its keypoint by N(0, σ) px, σ uniform in "
+        "LO–HI (default 0.5,4; larger teaches it to recover from a worse first estimate)",
+    )
     p.add_argument("--max-train-images", type=int, default=0, help="use at most N training images (0 = all)")
     add_json_arg(p)
     p.set_defaults(func=_run_train_refiner)
@@ -253,6 +260,7 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
         role=args.role,
         init=args.init,
         zoom_range=zr,
+        corner_offset=args.corner_offset,
         crop=64 if args.role == "object" else 32,
         hm_stride=4 if args.role == "object" else 2,
     )

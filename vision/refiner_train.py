@@ -63,6 +63,8 @@ class RefinerTrainArgs:
     zooms: int = 2
     #: zoom-crop sides in units of the crop (0.5–1: native to 2× up; larger: the cascade's steps)
     zoom_range: tuple[float, float] = (0.5, 4.0)
+    #: corner models: σ range (px) of the crop centre's offset from its keypoint
+    corner_offset: tuple[float, float] = (0.5, 4.0)
     crop: int = 64
     hm_stride: int = 4
     role: str = "object"  # or "corners": a keypoint-crop model (see refiner.Refiner.zoom)
@@ -154,7 +156,8 @@ class _Samples:
 
     def _corner_epoch(self, rng: np.random.Generator, a: RefinerTrainArgs, cfg: RefinerConfig) -> list[tuple]:
         """Keypoint crops only: ``a.zooms`` per placeable visible keypoint of every object, the
-        window ``zoom_side`` × crop px (± 25 %), centred within a few pixels of the keypoint."""
+        window ``zoom_side`` × crop px (± 25 %), centred N(0, σ) px off the keypoint, σ uniform in
+        ``a.corner_offset`` (clipped to 0.35 of the window)."""
         items: list[tuple] = []
         for i in range(len(self.pyr)):
             for j, o in enumerate(self.objs[i]):
@@ -165,7 +168,7 @@ class _Samples:
                         continue
                     for _ in range(a.zooms):
                         side = cfg.crop * CORNER_ZOOM_SIDE * rng.uniform(0.75, 1.25)
-                        off = rng.normal(0, rng.uniform(0.5, 4.0), 2).clip(-0.35 * side, 0.35 * side)
+                        off = rng.normal(0, rng.uniform(*a.corner_offset), 2).clip(-0.35 * side, 0.35 * side)
                         c = o.keypoints[k, :2] + off
                         items.append((i, None, (c[0] - side / 2, c[1] - side / 2, side), j))
         rng.shuffle(items)

@@ -261,3 +261,42 @@ def test_shipped_refiner_onnx_matches_its_checkpoint():
     assert ro.cfg == rt.cfg and ro.cfg.role == "object"
     x = np.random.default_rng(1).random((4, 1, ro.cfg.crop, ro.cfg.crop)).astype(np.float32)
     np.testing.assert_allclose(ro._run(x), rt._run(x), atol=5e-4)
+
+
+def test_corner_offset_sets_how_far_corner_crops_sit_from_their_keypoint(tmp_path, capsys):
+    from agilesight.vision.data import load_split
+    from agilesight.vision.refiner_train import RefinerTrainArgs, _Samples
+
+    data = make_dataset(tmp_path / "ds", n_train=6, n_val=1, size=(160, 128), seed=4)
+    _, ims = load_split(data, "train")
+    samples = _Samples(ims, [np.zeros((0, 4))] * len(ims))
+    from agilesight.vision.refiner import RefinerConfig
+
+    cfg = RefinerConfig(crop=32, width=4, hm_stride=2, role="corners")
+
+    def offsets(lo_hi) -> np.ndarray:
+        a = RefinerTrainArgs(data=str(data), out="-", role="corners", corner_offset=lo_hi, zooms=20)
+        items = samples._corner_epoch(np.random.default_rng(0), a, cfg)
+        d = []
+        for i, _, (x0, y0, s), j in items:
+            kp = samples.objs[i][j].keypoints[:, :2]
+            d.append(np.min(np.linalg.norm(kp - [x0 + s / 2, y0 + s / 2], axis=1)))
+        return np.array(d)
+
+    near, far = offsets((0.5, 1.0)), offsets((6.0, 8.0))
+    assert len(near) > 50 and np.median(near) < 1.5 and np.median(far) > 5.0
+    assert far.max() <= 0.35 * 32 * 1.25 * np.sqrt(2) + 1e-6  # clipped to the window
+    with pytest.raises(SystemExit) as e:
+        main(
+            [
+                "vision",
+                "train-refiner",
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "r"),
+                "--corner-offset",
+                "0,2",
+            ]
+        )
+    assert e.value.code == 2 and "--corner-offset" in capsys.readouterr().err
