@@ -136,3 +136,23 @@ def test_int8_bad_inputs_are_one_line_errors_and_write_nothing(rendered, tmp_pat
     assert main([*base, "--int8", data, "--detector", str(tmp_path / "det.onnx")]) == 2
     assert "det.onnx: detector not found" in _one_line_error(capsys)
     assert not out.exists()
+
+
+def test_int8_refiner_calibrates_on_the_candidates_of_the_given_detector(rendered, tmp_path):
+    out = tmp_path / "ref_int8.onnx"
+    pt = WEIGHTS_DIR / "refiner.pt"
+    det = WEIGHTS_DIR / "detector.onnx"
+    args = ["vision", "export", "--model", str(pt), "--int8", str(rendered / "data.yaml"), "--out", str(out)]
+    assert main([*args, "--detector", str(det)]) == 0
+    meta = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    assert json.loads(meta["agilesight_int8"])["detector"] == str(det)
+    q = Detector.load(det, refiner=out, corners=None)
+    f = Detector.load(det, refiner=pt, corners=None, backend="onnx")
+    _, ims = load_split(rendered / "data.yaml", "train")
+    img = read_image(ims[9].image_path, 1)
+    a, b = f.detect(img), q.detect(img)
+    assert len(a) >= 2 and abs(len(a) - len(b)) <= 1
+    for o in a[:2]:  # the best detections keep their class, score and box
+        m = max(b, key=lambda x: -np.abs(x.box_xyxy - o.box_xyxy).max())
+        assert m.class_id == o.class_id and abs(m.score - o.score) < 0.1
+        assert np.abs(m.box_xyxy - o.box_xyxy).max() < 4.0
