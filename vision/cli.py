@@ -310,6 +310,8 @@ def _run_train(args: argparse.Namespace) -> int:
         max_train_images=args.max_train_images,
     )
     res = train(ta)
+    if res.pop("rank", 0) != 0:  # torchrun: rank 0 reports
+        return 0
     if not emit_json(args, res):
         m = res["metrics"]
         print(f"best: {res['best']}")

@@ -1,8 +1,12 @@
 """Training loop: AdamW/SGD, linear warm-up + cosine schedule, EMA, on-the-fly augmentation,
 atomic checkpoint each epoch (``last.pt``, ``best.pt``), ``--resume``, CSV + PNG of the history.
 
-CUDA: mixed precision (``torch.autocast`` + ``GradScaler``) and DDP when launched by
-``torchrun`` (``WORLD_SIZE`` > 1). Those two paths are kept small and were not run here (no GPU).
+DDP when launched by ``torchrun`` (``WORLD_SIZE`` > 1): NCCL on CUDA, gloo with ``--device cpu``
+(the path tested here: each process trains on its share of the set, rank 0 validates and
+writes). CUDA: mixed precision (``torch.autocast`` + ``GradScaler``); that path and NCCL are kept
+small and were not run here (no GPU).
+
+    torchrun --standalone --nproc_per_node 2 -m agilesight vision train --data D --out O --device cpu
 """
 
 from __future__ import annotations
@@ -105,7 +109,7 @@ def _write_history(out: Path, history: list[dict]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    plots = [k for k in keys if k not in ("epoch", "lr", "time_s")]
+    plots = [k for k in keys if k not in ("epoch", "lr", "time_s", "batches")]
     cols = 4
     rows = max(1, math.ceil(len(plots) / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
@@ -141,15 +145,24 @@ def train(a: TrainArgs) -> dict:
     torch.set_num_threads(max(1, a.threads))
     torch.set_flush_denormal(True)
     out = Path(a.out)
-    ddp = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    ddp = world > 1
     rank = int(os.environ.get("RANK", "0"))
-    if ddp:  # torchrun: one process per GPU (untested here: no GPU)
+    if ddp:  # torchrun: one process per GPU (NCCL), or per CPU share (gloo) with --device cpu
         import torch.distributed as dist
 
         local = int(os.environ.get("LOCAL_RANK", "0"))
-        torch.cuda.set_device(local)
-        dist.init_process_group("nccl")
-        device = torch.device("cuda", local)
+        if a.device.startswith("cuda") and torch.cuda.is_available():
+            torch.cuda.set_device(local)
+            dist.init_process_group("nccl")
+            device = torch.device("cuda", local)
+        elif a.device.startswith("cuda"):
+            raise VisionError(
+                f"--device {a.device}: CUDA is not available on this machine (use --device cpu)"
+            )
+        else:
+            dist.init_process_group("gloo")
+            device = torch.device("cpu")
     else:
         if a.device.startswith("cuda") and not torch.cuda.is_available():
             raise VisionError(f"--device {a.device}: CUDA is not available on this machine")
@@ -245,7 +258,9 @@ def train(a: TrainArgs) -> dict:
     if ddp:
         from torch.nn.parallel import DistributedDataParallel
 
-        train_model = DistributedDataParallel(model, device_ids=[device.index])
+        train_model = DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
 
     def lr_at(it: int) -> float:
         if it < warm:
@@ -263,7 +278,7 @@ def train(a: TrainArgs) -> dict:
             sampler.set_epoch(epoch)
         sums = np.zeros(5)
         t0 = time.perf_counter()
-        bar = progress(loader, f"epoch {epoch + 1}/{a.epochs}", total=nb)
+        bar = progress(loader, f"epoch {epoch + 1}/{a.epochs}", total=nb, disable=True if rank else None)
         for i, (imgs, targets, _) in enumerate(bar):
             it = epoch * nb + i
             for gr in opt.param_groups:
@@ -298,6 +313,7 @@ def train(a: TrainArgs) -> dict:
         else:
             fit = -1.0
         row["time_s"] = round(t_train, 1)
+        row["batches"] = nb  # per process: the dataset split over ``world`` processes
         history.append(row)
         ck = {
             "config": cfg.to_dict(),
@@ -308,7 +324,7 @@ def train(a: TrainArgs) -> dict:
             "epoch": epoch,
             "history": history,
             "best_fitness": max(best, fit),
-            "train_args": {**asdict(a), "imgsz": list(a.imgsz)},
+            "train_args": {**asdict(a), "imgsz": list(a.imgsz), "world_size": world},
             "sigmas": list(crit.sigmas.tolist()),
         }
         save_checkpoint(out / "last.pt", ck)
@@ -327,8 +343,9 @@ def train(a: TrainArgs) -> dict:
         "metrics": metrics,
         "best": str(out / "best.pt"),
         "last": str(out / "last.pt"),
-        "train_images_per_s": n_imgs / t_train if t_train > 0 else float("nan"),
+        "train_images_per_s": n_imgs * world / t_train if t_train > 0 else float("nan"),  # all processes
         "epochs": a.epochs,
+        "rank": rank,
     }
 
 

@@ -225,3 +225,31 @@ def test_shipped_model_loads_and_its_onnx_matches_its_checkpoint():
     objs = Detector.load(conf=0.0).detect(frame)
     assert objs and all(len(o.keypoints) == (4 if o.class_id == 0 else 3) for o in objs)
     assert all(np.isfinite(o.keypoints).all() and 0 <= o.score <= 1 for o in objs)
+
+
+@pytest.mark.slow
+def test_torchrun_ddp_on_cpu_splits_the_data_and_writes_once(tmp_path):
+    """DDP through torchrun with the gloo backend (--device cpu): two processes, each half the
+    training set per epoch, gradients averaged; rank 0 alone validates and writes."""
+    import subprocess
+    import sys
+
+    import torch
+
+    data = make_dataset(tmp_path / "ds", 8, 2, (64, 64), seed=2)
+    run = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
+    cmd += ["-m", "agilesight", "vision", "train", "--data", str(data), "--out", str(run), "--epochs", "2"]
+    cmd += [*TINY, "--device", "cpu", "--threads", "1"]
+    env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    ck = torch.load(run / "last.pt", weights_only=True)
+    assert ck["train_args"]["world_size"] == 2
+    # 8 images, batch 4 over 2 processes: 4 images and 1 batch each per epoch (2 batches alone)
+    assert [h["batches"] for h in ck["history"]] == [1, 1]
+    rows = (run / "results.csv").read_text().strip().splitlines()[1:]
+    assert len(rows) == 2  # one writer
+    det = Detector.load(run / "best.pt")
+    assert det.config.imgsz == (64, 64)
+    assert r.stdout.count("best.pt") <= 1  # the summary printed by rank 0 only
