@@ -47,7 +47,7 @@ def calibration_inputs(
     """(1, C, H, W) float32 inputs of model ``model_path`` (an fp32 ONNX file of ``role``
     "detector", "object" or "corners") as the pipeline feeds it on ``images``: a refiner's
     candidates come from ``detector`` (default: the shipped one-stage model), a corner model's
-    objects from the shipped detector and refiner."""
+    objects from ``detector`` and the shipped refiner."""
     from agilesight.vision.detect import Detector
 
     if role == "detector":
@@ -57,11 +57,13 @@ def calibration_inputs(
         det = Detector.load(detector, refiner=model_path, corners=None, backend="onnx", threads=1)
         stage = det.refiner
     else:
-        det = Detector.load(detector, backend="onnx", threads=1)
-        if det.refiner is None:
-            raise VisionError("a corner model is calibrated behind the shipped refiner; the package has none")
+        from agilesight.vision.detect import shipped_refiner_path
         from agilesight.vision.refiner import _load_one
 
+        ref = shipped_refiner_path()
+        if ref is None:
+            raise VisionError("a corner model is calibrated behind the shipped refiner; the package has none")
+        det = Detector.load(detector, refiner=ref, corners=None, backend="onnx", threads=1)
         det.refiner.corners = _load_one(model_path, 1, "onnx", 1)
         stage = det.refiner.corners
     rows: list[np.ndarray] = []
