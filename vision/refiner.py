@@ -28,7 +28,7 @@ Convention: image pixel-centre coordinates (as everywhere in agilesight); a crop
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -251,6 +251,8 @@ class Refiner:
         #: also zoom large objects with this refiner when a corner model follows (measured on the
         #: dev set: no better, 2–3 ms slower; so off, and on only without a corner model)
         self.self_zoom = False
+        #: grow each refined box to hold the object's visible keypoints
+        self.box_holds_keypoints = True
         #: candidates scoring less after a pass are not refined again (unless ``conf`` is lower)
         self.min_score = 0.05
 
@@ -326,12 +328,17 @@ class Refiner:
                 "stage1_score": c.score,
                 "stage1_class": c.class_id,
             }
+            if self.box_holds_keypoints:
+                box = _box_holding(box, kpc)
             objs.append(KeypointObject(cls, box, kpc, score=p, name=c.name, meta=meta))
         if not objs:
             return []
         boxes = np.array([o.box_xyxy for o in objs]) + np.array([o.class_id for o in objs])[:, None] * 10000.0
         keep = nms(boxes, np.array([o.score for o in objs]), iou)[:max_det]
-        return self.zoom(pyr, [objs[i] for i in keep])
+        objs = self.zoom(pyr, [objs[i] for i in keep])
+        if self.box_holds_keypoints:  # once more: the zoom crops moved the keypoints
+            objs = [replace(o, box_xyxy=_box_holding(o.box_xyxy, o.keypoints)) for o in objs]
+        return objs
 
     def zoom(self, pyr: list[np.ndarray], objs: list) -> list:
         """Re-locate keypoints in crops centred on each (gate corners, cylinder ends).
@@ -358,6 +365,15 @@ class Refiner:
                 sides = {n: side for n, o in enumerate(objs) if _height(o) >= CORNER_MIN_HEIGHT}
                 objs = _zoom(c.cfg, c._run, pyr, objs, sides)
         return objs
+
+
+def _box_holding(box: np.ndarray, kp: np.ndarray) -> np.ndarray:
+    """``box`` (xyxy) grown to hold the visible (v = 2) keypoints ``kp``: a box regressed to one bar
+    of a gate whose corners are right would otherwise be a false positive and a miss."""
+    k = kp[kp[:, 2] == 2, :2]
+    if not len(k):
+        return box
+    return np.r_[np.minimum(box[:2], k.min(0)), np.maximum(box[2:], k.max(0))]
 
 
 def _height(o) -> float:

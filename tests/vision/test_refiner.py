@@ -300,3 +300,19 @@ def test_corner_offset_sets_how_far_corner_crops_sit_from_their_keypoint(tmp_pat
             ]
         )
     assert e.value.code == 2 and "--corner-offset" in capsys.readouterr().err
+
+
+def test_refined_boxes_hold_their_visible_keypoints():
+    from agilesight.datasets.synth.sampler import SamplerConfig, SampleRenderer
+
+    with SampleRenderer(SamplerConfig(seed=3, mono=True)) as sr:  # frames 8–11: 3 gates, 2 poles
+        frames = [sr.render(i).image for i in range(8, 12)]
+    det = Detector.load(conf=0.05)
+    assert det.refiner is not None
+    n = 0
+    for f in frames:
+        for o in det.detect(f):
+            k = o.keypoints[o.keypoints[:, 2] == 2, :2]
+            assert (k >= o.box_xyxy[:2] - 1e-9).all() and (k <= o.box_xyxy[2:] + 1e-9).all()
+            n += len(k)
+    assert n >= 20
