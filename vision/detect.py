@@ -47,7 +47,7 @@ class Detector:
         refine: bool = False,
         refiner=None,
         candidate_conf: float = 0.01,
-        max_candidates: int = 4,
+        max_candidates: int | tuple[int, ...] = 4,
     ) -> None:
         self.config = config
         self._run = run
@@ -161,8 +161,9 @@ class Detector:
 
     def _candidates(self, image: np.ndarray) -> list[KeypointObject]:
         """The one-stage network's detections; with a refiner, its candidates (conf ≥
-        ``candidate_conf``, at most ``max_candidates`` per class: a frame full of gate fragments must
-        not crowd out the poles, which the first stage scores low)."""
+        ``candidate_conf``, at most ``max_candidates`` per class, one number or one per class: a
+        frame full of gate fragments must not crowd out the poles, which the first stage scores
+        low)."""
         from agilesight.vision.nms import postprocess
 
         x, lb = self.preprocess(image)
@@ -173,7 +174,8 @@ class Detector:
         if self.refiner is not None:
             cls = rows[:, 5].astype(int)
             rank = np.array([(cls[:i] == c).sum() for i, c in enumerate(cls)], dtype=int)
-            rows = rows[rank < self.max_candidates]
+            cap = np.broadcast_to(np.asarray(self.max_candidates, dtype=int), (self.config.nc,))
+            rows = rows[rank < cap[cls]]
         objs = []
         for r in rows:
             cls = int(r[5])

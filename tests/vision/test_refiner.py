@@ -316,3 +316,21 @@ def test_refined_boxes_hold_their_visible_keypoints():
             assert (k >= o.box_xyxy[:2] - 1e-9).all() and (k <= o.box_xyxy[2:] + 1e-9).all()
             n += len(k)
     assert n >= 20
+
+
+def test_candidate_caps_are_per_class():
+    from agilesight.datasets.synth.sampler import SamplerConfig, SampleRenderer
+
+    with SampleRenderer(SamplerConfig(seed=3, mono=True)) as sr:
+        frame = sr.render(9).image
+    det = Detector.load(conf=0.001)
+
+    def counts() -> list[int]:
+        c = [o.class_id for o in det._candidates(frame)]
+        return [c.count(0), c.count(1)]
+
+    assert counts() == [4, 4]  # the default: 4 of each class
+    det.max_candidates = (2, 6)
+    assert counts() == [2, 6]
+    det.max_candidates = 1
+    assert counts() == [1, 1]
