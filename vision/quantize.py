@@ -9,9 +9,10 @@ detector, the crops the two-stage pipeline cuts for a refiner or corner model, t
 a dataset.
 
 Measured on this project's models (model card): the corner model keeps its accuracy and runs
-about 1.5× faster; the object refiner loses keypoint accuracy (its heatmaps come from the
-quantized top-down path) and the 256 px one-stage network is not faster (too few channels for
-int8 kernels to pay off), so the shipped package quantizes the corner model only.
+1.4× (2 threads) to 2× (1 thread) faster on 13 crops; the object refiner loses keypoint accuracy
+(its heatmaps come from the quantized top-down path) and the 256 px one-stage network is not
+faster (too few channels for int8 kernels to pay off), so the shipped package quantizes the
+corner model only.
 """
 
 from __future__ import annotations
