@@ -47,6 +47,11 @@ def iter_source(
 
         prof = LogProfile.load(profile) if profile else None
         log = FlightLog.read(p, profile=prof)
+        if log.image_topic is None:
+            shown = ", ".join(sorted(log.topics)[:8]) + (", …" if len(log.topics) > 8 else "")
+            raise UsageError(
+                f"{p}: no image topic (topics: {shown or 'none'}; a --profile names the image topic)"
+            )
         for stamp, img in log.iter_images():
             yield f"{stamp}", int(stamp), img
     elif p.suffix.lower() in IMAGE_SUFFIXES:

@@ -253,3 +253,14 @@ def test_torchrun_ddp_on_cpu_splits_the_data_and_writes_once(tmp_path):
     det = Detector.load(run / "best.pt")
     assert det.config.imgsz == (64, 64)
     assert r.stdout.count("best.pt") <= 1  # the summary printed by rank 0 only
+
+
+def test_detect_on_a_log_without_images_is_a_one_line_error(trained, real_data, tmp_path, capsys):
+    """A real ROS 2 log without a camera (nav2 TurtleBot): one line naming some of its topics."""
+    _, run = trained
+    src = real_data / "nav2_turtlebot.mcap"
+    out = tmp_path / "out"
+    assert main(["vision", "detect", str(src), "--model", str(run / "best.pt"), "--out", str(out)]) == 2
+    err = _one_line_error(capsys)
+    assert "nav2_turtlebot.mcap: no image topic" in err and "/" in err.split("topics:")[1]
+    assert not out.exists()
