@@ -335,6 +335,17 @@ def _summary(m: dict) -> str:
             f"{name:10s} {c['n_gt']:6d} {c['precision']:7.4f} {c['recall']:7.4f} {c['recall_at_p97']:7.4f} "
             f"{c['kpt_px_error_mean']:7.3f} {c['kpt_map50_95']:7.4f}"
         )
+    bands = [(name, c["by_height"]) for name, c in m["per_class"].items() if "by_height" in c]
+    if bands:
+        heads = [f"{b['min_px']}-{b['max_px']}" if b["max_px"] else f">={b['min_px']}" for b in bands[0][1]]
+        lines.append("keypoint error by object height (px): mean / median (keypoints)")
+        lines.append(f"{'class':10s} " + " ".join(f"{h:>20s}" for h in heads))
+        for name, bs in bands:
+            cells = [
+                f"{b['mean']:.2f} / {b['median']:.2f} ({b['n_keypoints']})" if b["n_keypoints"] else "-"
+                for b in bs
+            ]
+            lines.append(f"{name:10s} " + " ".join(f"{x:>20s}" for x in cells))
     return "\n".join(lines)
 
 

@@ -8,7 +8,8 @@ Figures (all computed here, COCO machinery of :mod:`agilesight.vision.metrics`):
 - On detections above ``conf`` matched one-to-one to GTs of the same class (IoU ≥ 0.5, greedy by
   score): per-class precision/recall; pixel error of GT keypoints with v = 2
   (``kpt_px_error_mean``/``median``, and ``..._24px`` for objects at least 24 px tall);
-  PCK at 1, 2, 5 px; ``recall_at_p97`` (best recall with precision ≥ 0.97 over thresholds).
+  PCK at 1, 2, 5 px; ``recall_at_p97`` (best recall with precision ≥ 0.97 over thresholds);
+  per class ``by_height``: that pixel error by the GT box's height (:data:`HEIGHT_BANDS` px).
 
 Convention: errors in pixels of the source images (letterbox undone).
 """
@@ -25,6 +26,8 @@ from agilesight.vision.metrics import STRICT_SIGMAS, ULTRALYTICS_SIGMAS, coco_ev
 __all__ = ["evaluate_detections", "match_objects", "validate"]
 
 OKS_AREA_FACTOR = 0.53
+#: edges (px) of the object-height bands of ``by_height``
+HEIGHT_BANDS = (0, 24, 48, 96, 200)
 
 
 @dataclass
@@ -138,6 +141,7 @@ def evaluate_detections(
     for c, name in sorted(names.items()):
         tp = fp = n_gt = 0
         cerr: list[float] = []
+        bands: list[list[float]] = [[] for _ in HEIGHT_BANDS]
         scored: list[tuple[float, int]] = []
         for pl, gl in zip(preds, gts, strict=False):
             g = [x for x in gl if x.class_id == c]
@@ -156,8 +160,10 @@ def evaluate_detections(
                 d = np.linalg.norm(pk[vis, :2] - gk[vis, :2], axis=1)
                 cerr += d.tolist()
                 errs_all += d.tolist()
-                if g[gi].box_xyxy[3] - g[gi].box_xyxy[1] >= 24:
+                h = g[gi].box_xyxy[3] - g[gi].box_xyxy[1]
+                if h >= 24:
                     errs_24 += d.tolist()
+                bands[int(np.searchsorted(HEIGHT_BANDS, h, side="right")) - 1] += d.tolist()
         r_at_p97, thr_p97 = _recall_at_precision(scored, n_gt, 0.97)
         per_class[name] = {
             "precision": tp / (tp + fp) if tp + fp else 0.0,
@@ -169,6 +175,10 @@ def evaluate_detections(
             "conf_at_p97": thr_p97,
             "box_map50_95": box["per_class"].get(c + 1, {}).get("AP", -1.0),
             "kpt_map50_95": kpt["per_class"].get(c + 1, {}).get("AP", -1.0),
+            "by_height": [
+                _band(lo, hi, b)
+                for lo, hi, b in zip(HEIGHT_BANDS, (*HEIGHT_BANDS[1:], None), bands, strict=True)
+            ],
         }
     e = np.array(errs_all)
     e24 = np.array(errs_24)
@@ -188,6 +198,18 @@ def evaluate_detections(
         "conf": conf,
         "per_class": per_class,
         "sigmas": {"ultralytics": list(ULTRALYTICS_SIGMAS[:nkpt]), "strict": list(STRICT_SIGMAS[:nkpt])},
+    }
+
+
+def _band(lo: float, hi: float | None, errs: list[float]) -> dict:
+    """One ``by_height`` row: the band's edges (px; ``max`` None = open), keypoints, mean, median."""
+    e = np.asarray(errs, dtype=float)
+    return {
+        "min_px": lo,
+        "max_px": hi,
+        "n_keypoints": int(e.size),
+        "mean": float(e.mean()) if e.size else float("nan"),
+        "median": float(np.median(e)) if e.size else float("nan"),
     }
 
 

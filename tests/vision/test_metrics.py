@@ -148,3 +148,27 @@ def test_eval_keypoints_rejects_detection_without_score(tmp_path, capsys):
     rc = main(["vision", "eval-keypoints", str(tmp_path / "gt.json"), str(tmp_path / "pred.json")])
     err = capsys.readouterr().err
     assert rc == 2 and "'score'" in err
+
+
+def test_val_keypoint_error_by_object_height():
+    """Gates of 20, 30, 60, 150 and 300 px whose predicted corners sit 0.5, 1, 2, 4 and 8 px off:
+    each height band reports its own offset; a hidden (v = 1) corner and a low-score detection
+    count nowhere."""
+    from agilesight.detection import KeypointObject
+    from agilesight.vision.val import evaluate_detections
+
+    preds, gts = [], []
+    for h, off in ((20, 0.5), (30, 1.0), (60, 2.0), (150, 4.0), (300, 8.0)):
+        box = np.array([10.0, 10.0, 10.0 + h, 10.0 + h])
+        kp = np.array([[12, 12, 2], [8 + h, 12, 2], [8 + h, 8 + h, 2], [12, 8 + h, 1]], float)
+        gts.append([KeypointObject(0, box, kp, 1.0)])
+        pk = kp.copy()
+        pk[:, 0] += off
+        preds.append([KeypointObject(0, box, pk, 0.9), KeypointObject(0, box + 1, pk + 50, 0.1)])
+    m = evaluate_detections(preds, gts, {0: "gate"}, conf=0.25, nkpt=4)
+    rows = m["per_class"]["gate"]["by_height"]
+    assert [(r["min_px"], r["max_px"]) for r in rows] == [(0, 24), (24, 48), (48, 96), (96, 200), (200, None)]
+    assert [r["n_keypoints"] for r in rows] == [3] * 5
+    np.testing.assert_allclose([r["mean"] for r in rows], [0.5, 1.0, 2.0, 4.0, 8.0])
+    np.testing.assert_allclose([r["median"] for r in rows], [0.5, 1.0, 2.0, 4.0, 8.0])
+    assert m["kpt_px_error_mean_24px"] == pytest.approx((1 + 2 + 4 + 8) / 4)
