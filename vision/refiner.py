@@ -248,7 +248,7 @@ class Refiner:
         self.passes = passes
         self.zoom_side = zoom_side
         self.corners = corners
-        self.corner_iters = 2  # dev set: 2.15 → 2.11 px (objects ≥ 24 px) for ~0.8 ms
+        self.corner_iters = 2  # dev set, stage-3 corner model: 2.15 → 2.11 px (objects ≥ 24 px), ~1 ms
         #: also zoom large objects with this refiner when a corner model follows (measured on the
         #: dev set: no better, 2–3 ms slower; so off, and on only without a corner model)
         self.self_zoom = False
