@@ -174,7 +174,11 @@ class Detector:
         if self.refiner is not None:
             cls = rows[:, 5].astype(int)
             rank = np.array([(cls[:i] == c).sum() for i, c in enumerate(cls)], dtype=int)
-            cap = np.broadcast_to(np.asarray(self.max_candidates, dtype=int), (self.config.nc,))
+            cap = np.atleast_1d(np.asarray(self.max_candidates, dtype=int))
+            if cap.size not in (1, self.config.nc):
+                got, n = self.max_candidates, self.config.nc
+                raise VisionError(f"max_candidates: one number or one per class ({n}), got {got!r}")
+            cap = np.broadcast_to(cap, (self.config.nc,))
             rows = rows[rank < cap[cls]]
         objs = []
         for r in rows:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from agilesight.cli import main
+from agilesight.errors import VisionError
 from agilesight.vision.detect import Detector
 from agilesight.vision.refiner import (
     CROP,
@@ -334,3 +335,6 @@ def test_candidate_caps_are_per_class():
     assert counts() == [2, 6]
     det.max_candidates = 1
     assert counts() == [1, 1]
+    det.max_candidates = (2, 6, 1)
+    with pytest.raises(VisionError, match="max_candidates: one number or one per class"):
+        counts()
