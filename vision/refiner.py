@@ -59,6 +59,8 @@ ZOOM_MIN_HEIGHT = 48.0
 #: with a corner model: objects at least this tall, window side in units of its crop
 CORNER_MIN_HEIGHT = 12.0
 CORNER_ZOOM_SIDE = 1.0
+#: heatmap channel of each channel in the horizontally mirrored crop (gate TL↔TR, BR↔BL)
+CHANNEL_FLIP = np.array([1, 0, 3, 2, 4, 5, 6])
 
 
 def zoom_keypoints(class_id: int) -> tuple[int, ...]:
@@ -256,13 +258,27 @@ class Refiner:
         self.box_holds_keypoints = True
         #: candidates scoring less after a pass are not refined again (unless ``conf`` is lower)
         self.min_score = 0.05
+        #: boxes at least this tall (px; None = none) are also refined in the mirrored crop and the
+        #: two predictions averaged (dev set: objects ≥ 24 px 2.21 → 1.85 px, ~1 ms)
+        self.flip_min_height: float | None = 64.0
 
     def predict(self, pyr: list[np.ndarray], boxes: np.ndarray):
-        """Raw outputs for candidate boxes (N, 4) → (windows, (N, no) array)."""
+        """Raw outputs for candidate boxes (N, 4) → (windows, (N, no) array).
+
+        Boxes at least ``flip_min_height`` tall: the mean of the crop's and its mirror image's."""
         S = self.cfg.crop
+        boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
         wins = [crop_window(b, self.cfg.expand, self.cfg.min_side) for b in boxes]
         x = np.stack([crop_image(pyr, w, S) for w in wins])[:, None].astype(np.float32) / 255.0
-        return wins, self._run(x)
+        big = np.zeros(0, dtype=int)
+        if self.flip_min_height is not None:
+            big = np.flatnonzero(boxes[:, 3] - boxes[:, 1] >= self.flip_min_height)
+        if not big.size:
+            return wins, self._run(x)
+        out = np.asarray(self._run(np.concatenate([x, x[big, ..., ::-1]])))
+        raw = out[: len(x)].astype(np.float32)
+        raw[big] = mirrored_mean(self.cfg, raw[big], out[len(x) :])
+        return wins, raw
 
     def decode(self, win, row: np.ndarray):
         """One output row → (class_id, score, background prob, box offsets (4,), keypoints (7, 3),
@@ -366,6 +382,31 @@ class Refiner:
                 sides = {n: side for n, o in enumerate(objs) if _height(o) >= CORNER_MIN_HEIGHT}
                 objs = _zoom(c.cfg, c._run, pyr, objs, sides)
         return objs
+
+
+def mirrored_mean(cfg: RefinerConfig, raw: np.ndarray, raw_mirrored: np.ndarray) -> np.ndarray:
+    """Output rows of crops and of the same crops mirrored left-right → the rows of their mean.
+
+    The mirrored rows are mapped back first (box offsets x0 ↔ −x1, keypoint ``u → S − 1 − u``, gate
+    channels TL↔TR, BR↔BL); then probabilities, box offsets, visibilities and spreads are averaged and
+    each keypoint is the inverse-variance mean (by its heatmap's spread) of the two."""
+    n, K, S = cfg.n_head, N_KPT_CHANNELS, cfg.crop
+    a = np.asarray(raw, dtype=np.float64)
+    b = np.array(raw_mirrored, dtype=np.float64)
+    d = b[:, n - 4 : n].copy()
+    b[:, n - 4], b[:, n - 2] = -d[:, 2], -d[:, 0]
+    kb = b[:, n : n + 3 * K].reshape(len(b), K, 3)[:, CHANNEL_FLIP]
+    kb[:, :, 0] = S - 1 - kb[:, :, 0]
+    sb = b[:, n + 3 * K :][:, CHANNEL_FLIP]
+    ka = a[:, n : n + 3 * K].reshape(len(a), K, 3)
+    sa = a[:, n + 3 * K :]
+    out = 0.5 * (a + b)
+    wa, wb = 1.0 / np.maximum(sa, 1e-6) ** 2, 1.0 / np.maximum(sb, 1e-6) ** 2
+    kp = 0.5 * (ka + kb)
+    kp[..., :2] = (ka[..., :2] * wa[..., None] + kb[..., :2] * wb[..., None]) / (wa + wb)[..., None]
+    out[:, n : n + 3 * K] = kp.reshape(len(a), -1)
+    out[:, n + 3 * K :] = 0.5 * (sa + sb)
+    return out.astype(np.float32)
 
 
 def _box_holding(box: np.ndarray, kp: np.ndarray) -> np.ndarray:

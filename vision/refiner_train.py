@@ -27,6 +27,7 @@ import numpy as np
 
 from agilesight.errors import VisionError
 from agilesight.vision.refiner import (
+    CHANNEL_FLIP,
     CORNER_MIN_HEIGHT,
     CORNER_ZOOM_SIDE,
     KPT_OFFSET,
@@ -42,8 +43,6 @@ from agilesight.vision.refiner import (
 )
 
 __all__ = ["RefinerTrainArgs", "train_refiner", "box_iou_matrix"]
-
-GATE_FLIP = np.array([1, 0, 3, 2, 4, 5, 6])
 
 
 @dataclass
@@ -228,10 +227,10 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
         if rng.random() < 0.5:  # horizontal flip
             img = img[:, ::-1]
             kp_t[n, :, 0] = S - 1 - kp_t[n, :, 0]
-            kp_t[n] = kp_t[n, GATE_FLIP]
-            kp_w[n] = kp_w[n, GATE_FLIP]
-            vis_t[n] = vis_t[n, GATE_FLIP]
-            vis_w[n] = vis_w[n, GATE_FLIP]
+            kp_t[n] = kp_t[n, CHANNEL_FLIP]
+            kp_w[n] = kp_w[n, CHANNEL_FLIP]
+            vis_t[n] = vis_t[n, CHANNEL_FLIP]
+            vis_w[n] = vis_w[n, CHANNEL_FLIP]
             box_t[n] = [-box_t[n, 2], box_t[n, 1], -box_t[n, 0], box_t[n, 3]]
         img = img * rng.uniform(0.6, 1.5) + rng.uniform(-20, 20)
         if rng.random() < 0.5:

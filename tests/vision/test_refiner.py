@@ -338,3 +338,39 @@ def test_candidate_caps_are_per_class():
     det.max_candidates = (2, 6, 1)
     with pytest.raises(VisionError, match="max_candidates: one number or one per class"):
         counts()
+
+
+def test_mirrored_crops_map_back_onto_the_same_corners(monkeypatch):
+    """The mirrored crop's prediction, mapped back, lands on the gate's own corners: with the
+    channel swap (TL↔TR, BR↔BL) left out it lands on the opposite ones."""
+    from agilesight.datasets.synth.sampler import SamplerConfig, SampleRenderer
+    from agilesight.vision import refiner as R
+
+    with SampleRenderer(SamplerConfig(seed=3, mono=True)) as sr:
+        samples = [sr.render(i) for i in range(24)]
+    ref = Detector.load().refiner
+    assert ref.flip_min_height == 64.0
+    pyrs, boxes, truth = [], [], []
+    for s in samples:
+        for o in s.objects:
+            if o.class_id == 0 and o.box_xyxy[3] - o.box_xyxy[1] >= 64 and (o.keypoints[:, 2] == 2).all():
+                pyrs.append(pyramid(s.image))
+                boxes.append(o.box_xyxy)
+                truth.append(o.keypoints[:, :2])
+    assert len(boxes) >= 5
+
+    def errors() -> np.ndarray:
+        e = []
+        for pyr, b, t in zip(pyrs, boxes, truth, strict=True):
+            (w,), raw = ref.predict(pyr, np.array([b]))
+            *_, kp, _ = ref.decode(w, raw[0])
+            e.append(np.linalg.norm(kp[:4, :2] - t, axis=1))
+        return np.concatenate(e)
+
+    ref.flip_min_height = None
+    single = errors()
+    ref.flip_min_height = 64.0
+    both = errors()
+    assert np.median(both) < 4.0 and np.median(both) < np.median(single) + 0.5  # 2.9 and 3.1 px
+    monkeypatch.setattr(R, "CHANNEL_FLIP", np.arange(7))
+    assert np.median(errors()) > 3 * np.median(both) + 5  # 23 px
