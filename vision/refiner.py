@@ -15,7 +15,8 @@ shrunk, so large gates are not aliased). From that crop it predicts
 - per-keypoint visibility.
 
 It runs twice: the second pass crops around the box of the first, so a candidate that covered only
-part of its object (one bar of a near gate) still ends with the whole object in view. Each refined
+part of its object (one bar of a near gate) still ends with the whole object in view. Large boxes are
+also refined in the mirrored crop and the two predictions averaged (test-time flip, as trained). Each refined
 box is grown to hold the object's visible keypoints (``box_holds_keypoints``), and the detections
 are de-duplicated by class-aware NMS. Then keypoints are re-located in zoom crops
 centred on each (:meth:`Refiner.zoom`): every object by a corner model (``role`` "corners": the
