@@ -260,7 +260,7 @@ class Refiner:
         #: candidates scoring less after a pass are not refined again (unless ``conf`` is lower)
         self.min_score = 0.05
         #: boxes at least this tall (px; None = none) are also refined in the mirrored crop and the
-        #: two predictions averaged (dev set: objects ≥ 24 px 2.21 → 1.85 px, ~1 ms)
+        #: two predictions averaged (dev set: objects ≥ 24 px 2.21 → 1.85 px; 1–3 ms a frame)
         self.flip_min_height: float | None = 64.0
 
     def predict(self, pyr: list[np.ndarray], boxes: np.ndarray):
