@@ -124,6 +124,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="LO,HI: corner models: the crop centre is off its keypoint by N(0, σ) px, σ uniform in "
         "LO–HI (default 0.5,4; larger teaches it to recover from a worse first estimate)",
     )
+    p.add_argument(
+        "--box-ref",
+        choices=("candidate", "window"),
+        default="candidate",
+        help="box offsets relative to the candidate box (default; the crop does not show its shorter side) "
+        "or to the crop window's central square",
+    )
     p.add_argument("--max-train-images", type=int, default=0, help="use at most N training images (0 = all)")
     add_json_arg(p)
     p.set_defaults(func=_run_train_refiner)
@@ -261,6 +268,7 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
         init=args.init,
         zoom_range=zr,
         corner_offset=args.corner_offset,
+        box_ref=args.box_ref,
         crop=64 if args.role == "object" else 32,
         hm_stride=4 if args.role == "object" else 2,
     )

@@ -83,9 +83,13 @@ class RefinerConfig:
     hm_stride: int = HM_STRIDE
     quality: bool = True
     role: str = "object"
+    #: what the box offsets are relative to: "candidate" (the candidate box; the crop does not show its
+    #: shorter side) or "window" (the window's central square of side ``window / expand``, which it does)
+    box_ref: str = "candidate"
 
     def to_dict(self) -> dict:
         return {
+            "box_ref": self.box_ref,
             "role": self.role,
             "quality": self.quality,
             "hm_stride": self.hm_stride,
@@ -109,6 +113,7 @@ class RefinerConfig:
             int(d.get("hm_stride", HM_STRIDE)),
             bool(d.get("quality", False)),
             str(d.get("role", "object")),
+            str(d.get("box_ref", "candidate")),
         )
 
     @property
@@ -123,6 +128,15 @@ def crop_window(box: np.ndarray, expand: float = 1.5, min_side: float = 24.0) ->
     s = max(max(x2 - x1, y2 - y1) * expand, min_side)
     cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
     return cx - s / 2, cy - s / 2, s
+
+
+def box_reference(cfg: RefinerConfig, box: np.ndarray, win: tuple[float, float, float]) -> np.ndarray:
+    """The box (xyxy) that a refiner's box offsets are relative to, in crop window ``win`` around ``box``."""
+    if cfg.box_ref == "candidate":
+        return np.asarray(box, dtype=float)
+    x0, y0, s = win
+    h = s / (2 * cfg.expand)
+    return np.array([x0 + s / 2 - h, y0 + s / 2 - h, x0 + s / 2 + h, y0 + s / 2 + h])
 
 
 def pyramid(gray: np.ndarray, levels: int = 4) -> list[np.ndarray]:
@@ -313,7 +327,7 @@ class Refiner:
             wins, raw = self.predict(pyr, cur[todo])
             for i, w, r in zip(todo, wins, raw, strict=True):
                 cls, p, bg, d, kp, spread = self.decode(w, r)
-                nb = cur[i] + d.astype(float) * w[2]
+                nb = box_reference(self.cfg, cur[i], w) + d.astype(float) * w[2]
                 nb = np.r_[np.minimum(nb[:2], nb[2:]), np.maximum(nb[:2], nb[2:])]
                 out[i] = (cls, p, bg, nb, kp, spread)
                 cur[i] = nb

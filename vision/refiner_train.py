@@ -34,6 +34,7 @@ from agilesight.vision.refiner import (
     N_KPT_CHANNELS,
     ZOOM_MIN_HEIGHT,
     RefinerConfig,
+    box_reference,
     build_refiner,
     crop_image,
     crop_window,
@@ -67,6 +68,8 @@ class RefinerTrainArgs:
     crop: int = 64
     hm_stride: int = 4
     role: str = "object"  # or "corners": a keypoint-crop model (see refiner.Refiner.zoom)
+    #: box offsets relative to the candidate box or to the window's central square (RefinerConfig.box_ref)
+    box_ref: str = "candidate"
     max_candidates: int = 12
     max_images: int = 0
     init: str | None = None
@@ -208,7 +211,7 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
         cls_t[n] = c
         if o is not None:
             if zoom < 0:
-                box_t[n] = (o.box_xyxy - box) / win[2]
+                box_t[n] = (o.box_xyxy - box_reference(cfg, box, win)) / win[2]
                 q_t[n] = box_iou_matrix(box, o.box_xyxy)[0, 0]
             k0 = KPT_OFFSET[o.class_id]
             k = len(o.keypoints)
@@ -365,6 +368,7 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
         hm_stride=a.hm_stride,
         quality=a.role == "object",
         role=a.role,
+        box_ref=a.box_ref,
     )
     resumed = None
     if a.resume:

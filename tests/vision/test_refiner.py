@@ -209,6 +209,10 @@ def test_train_refiner_bad_options_are_one_line_errors(refiner_run, tmp_path, ca
     with pytest.raises(SystemExit) as e:
         main([*args, "--out", str(tmp_path / "r5"), "--zoom-range", "4,0.5"])
     assert e.value.code == 2 and "expected LO,HI" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--out", str(tmp_path / "r6"), "--box-ref", "gt"])
+    assert e.value.code == 2 and "--box-ref" in capsys.readouterr().err
+    assert not (tmp_path / "r6").exists()
     empty = make_dataset(tmp_path / "empty", 0, 0)
     assert main(["vision", "train-refiner", "--data", str(empty), "--out", str(tmp_path / "r3")]) == 2
     assert "has no images" in _one_line_error(capsys)
@@ -374,3 +378,30 @@ def test_mirrored_crops_map_back_onto_the_same_corners(monkeypatch):
     assert np.median(both) < 4.0 and np.median(both) < np.median(single) + 0.5  # 2.9 and 3.1 px
     monkeypatch.setattr(R, "CHANNEL_FLIP", np.arange(7))
     assert np.median(errors()) > 3 * np.median(both) + 5  # 23 px
+
+
+def test_box_offsets_are_relative_to_the_candidate_or_the_windows_central_square():
+    """A refiner of ``box_ref`` "window" decodes its box offsets from the window's central square
+    (the crop shows it), one of "candidate" from the candidate box; configs without the field are
+    "candidate" (the checkpoints before it)."""
+    from dataclasses import replace
+
+    from agilesight.vision.refiner import N_KPT_CHANNELS, Refiner, RefinerConfig, box_reference
+
+    old = RefinerConfig()
+    d = old.to_dict()
+    del d["box_ref"]
+    assert RefinerConfig.from_dict(d).box_ref == "candidate"
+    new = replace(old, box_ref="window")
+    assert RefinerConfig.from_dict(new.to_dict()) == new
+    cand = np.array([100.0, 50.0, 120.0, 130.0])  # 20 × 80: the window shows its height, not its width
+    win = crop_window(cand, new.expand, new.min_side)
+    np.testing.assert_allclose(box_reference(old, cand, win), cand)
+    np.testing.assert_allclose(box_reference(new, cand, win), [70.0, 50.0, 150.0, 130.0])
+    no = new.n_head + 4 * N_KPT_CHANNELS
+    pyr = pyramid(np.zeros((200, 200), np.uint8))
+    for cfg, want in ((old, cand), (new, [70.0, 50.0, 150.0, 130.0])):
+        ref = Refiner(cfg, lambda x: np.zeros((len(x), no), np.float32), passes=1)
+        ref.flip_min_height = None
+        ((*_, box, _kp, _sp),) = ref.refine_boxes(pyr, cand[None])
+        np.testing.assert_allclose(box, want)  # zero offsets: the reference box itself
