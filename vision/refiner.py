@@ -9,7 +9,8 @@ shrunk, so large gates are not aliased). From that crop it predicts
 - the class of the object the crop is centred on, or background (a new score: this is what removes
   a pole taken for a gate or a gate bar taken for a pole), and the IoU of the crop's box with that
   object's box (the score is their product: a crop on a fragment of a gate ranks low),
-- the object's box as offsets from the candidate box, in units of the crop side,
+- the object's box as offsets from the candidate box (``box_ref`` "candidate") or from the window's
+  central square ("window"), in units of the crop side,
 - one heatmap per keypoint type (gate TL TR BR BL, cylinder top middle bottom), read out by a
   spatial soft-argmax (integral regression, DSNT) with the spread of each heatmap,
 - per-keypoint visibility.
