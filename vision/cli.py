@@ -126,7 +126,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--box-ref",
-        choices=("candidate", "window"),
+        choices=("candidate", "window"),  # refiner.BOX_REFS (a CLI module imports no numpy)
         default="candidate",
         help="box offsets relative to the candidate box (default; the crop does not show its shorter side) "
         "or to the crop window's central square",

@@ -61,6 +61,8 @@ ZOOM_MIN_HEIGHT = 48.0
 #: with a corner model: objects at least this tall, window side in units of its crop
 CORNER_MIN_HEIGHT = 12.0
 CORNER_ZOOM_SIDE = 1.0
+#: what a refiner's box offsets can be relative to (:attr:`RefinerConfig.box_ref`)
+BOX_REFS = ("candidate", "window")
 #: heatmap channel of each channel in the horizontally mirrored crop (gate TL↔TR, BR↔BL)
 CHANNEL_FLIP = np.array([1, 0, 3, 2, 4, 5, 6])
 
@@ -104,6 +106,8 @@ class RefinerConfig:
 
     @staticmethod
     def from_dict(d: dict) -> RefinerConfig:
+        if d.get("box_ref", "candidate") not in BOX_REFS:
+            raise ValueError(f"box_ref {d['box_ref']!r} is not one of {', '.join(BOX_REFS)}")
         return RefinerConfig(
             int(d["crop"]),
             float(d["expand"]),

@@ -363,21 +363,29 @@ def test_mirrored_crops_map_back_onto_the_same_corners(monkeypatch):
                 truth.append(o.keypoints[:, :2])
     assert len(boxes) >= 5
 
-    def errors() -> np.ndarray:
-        e = []
+    def errors() -> tuple[np.ndarray, np.ndarray]:
+        """Keypoint errors (px) and box-edge errors (fraction of the box side)."""
+        e, eb = [], []
         for pyr, b, t in zip(pyrs, boxes, truth, strict=True):
             (w,), raw = ref.predict(pyr, np.array([b]))
-            *_, kp, _ = ref.decode(w, raw[0])
+            _, _, _, d, kp, _ = ref.decode(w, raw[0])
             e.append(np.linalg.norm(kp[:4, :2] - t, axis=1))
-        return np.concatenate(e)
+            # a candidate 15 % of its width to the right of the true box: the box comes back left
+            c = b + np.array([1, 0, 1, 0]) * 0.15 * (b[2] - b[0])
+            (w,), raw = ref.predict(pyr, np.array([c]))
+            d = ref.decode(w, raw[0])[3]
+            eb.append(np.abs(c + d * w[2] - b) / (b[2] - b[0]))
+        return np.concatenate(e), np.concatenate(eb)
 
     ref.flip_min_height = None
-    single = errors()
+    single, single_box = errors()
     ref.flip_min_height = 64.0
-    both = errors()
+    both, both_box = errors()
     assert np.median(both) < 4.0 and np.median(both) < np.median(single) + 0.5  # 2.9 and 3.1 px
+    # box edges 0.044 and 0.042 of the width (0.12 with x0, x1 not swapped back)
+    assert np.median(both_box) < np.median(single_box) + 0.02
     monkeypatch.setattr(R, "CHANNEL_FLIP", np.arange(7))
-    assert np.median(errors()) > 3 * np.median(both) + 5  # 23 px
+    assert np.median(errors()[0]) > 3 * np.median(both) + 5  # 23 px
 
 
 def test_box_offsets_are_relative_to_the_candidate_or_the_windows_central_square():
@@ -394,6 +402,8 @@ def test_box_offsets_are_relative_to_the_candidate_or_the_windows_central_square
     assert RefinerConfig.from_dict(d).box_ref == "candidate"
     new = replace(old, box_ref="window")
     assert RefinerConfig.from_dict(new.to_dict()) == new
+    with pytest.raises(ValueError, match="box_ref 'gt' is not one of candidate, window"):
+        RefinerConfig.from_dict({**d, "box_ref": "gt"})
     cand = np.array([100.0, 50.0, 120.0, 130.0])  # 20 × 80: the window shows its height, not its width
     win = crop_window(cand, new.expand, new.min_side)
     np.testing.assert_allclose(box_reference(old, cand, win), cand)
