@@ -131,6 +131,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="box offsets relative to the candidate box (default; the crop does not show its shorter side) "
         "or to the crop window's central square",
     )
+    p.add_argument(
+        "--final-box",
+        action="store_true",
+        help="a second box head, offsets relative to the window's central square, gives the refined box "
+        "(the first head then only frames the next pass's crop)",
+    )
+    p.add_argument(
+        "--head-only",
+        action="store_true",
+        help="train only the final box head, from --init's weights (the rest frozen; needs --final-box)",
+    )
     p.add_argument("--max-train-images", type=int, default=0, help="use at most N training images (0 = all)")
     add_json_arg(p)
     p.set_defaults(func=_run_train_refiner)
@@ -269,6 +280,8 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
         zoom_range=zr,
         corner_offset=args.corner_offset,
         box_ref=args.box_ref,
+        final_box=args.final_box,
+        head_only=args.head_only,
         crop=64 if args.role == "object" else 32,
         hm_stride=4 if args.role == "object" else 2,
     )

@@ -10,7 +10,9 @@ shrunk, so large gates are not aliased). From that crop it predicts
   a pole taken for a gate or a gate bar taken for a pole), and the IoU of the crop's box with that
   object's box (the score is their product: a crop on a fragment of a gate ranks low),
 - the object's box as offsets from the candidate box (``box_ref`` "candidate") or from the window's
-  central square ("window"), in units of the crop side,
+  central square ("window"), in units of the crop side; with ``final_box`` a second box head, always
+  relative to the window's central square, gives the refined box while the first one frames the
+  next pass's crop (the crop shows the window, not the candidate's shorter side),
 - one heatmap per keypoint type (gate TL TR BR BL, cylinder top middle bottom), read out by a
   spatial soft-argmax (integral regression, DSNT) with the spread of each heatmap,
 - per-keypoint visibility.
@@ -89,9 +91,13 @@ class RefinerConfig:
     #: what the box offsets are relative to: "candidate" (the candidate box; the crop does not show its
     #: shorter side) or "window" (the window's central square of side ``window / expand``, which it does)
     box_ref: str = "candidate"
+    #: a second box head (offsets from the window's central square) that gives the refined box; the
+    #: first head (``box_ref``) then only frames the next pass's crop
+    final_box: bool = False
 
     def to_dict(self) -> dict:
         return {
+            "final_box": self.final_box,
             "box_ref": self.box_ref,
             "role": self.role,
             "quality": self.quality,
@@ -119,12 +125,18 @@ class RefinerConfig:
             bool(d.get("quality", False)),
             str(d.get("role", "object")),
             str(d.get("box_ref", "candidate")),
+            bool(d.get("final_box", False)),
         )
 
     @property
     def n_head(self) -> int:
         """Leading outputs before the keypoints: class probabilities, quality, box offsets."""
         return 1 + self.nc + int(self.quality) + 4
+
+    @property
+    def n_out(self) -> int:
+        """Outputs per crop: the head, keypoints (u v visibility) and spreads per channel, the final box."""
+        return self.n_head + 4 * N_KPT_CHANNELS + 4 * int(self.final_box)
 
 
 def crop_window(box: np.ndarray, expand: float = 1.5, min_side: float = 24.0) -> tuple[float, float, float]:
@@ -135,9 +147,12 @@ def crop_window(box: np.ndarray, expand: float = 1.5, min_side: float = 24.0) ->
     return cx - s / 2, cy - s / 2, s
 
 
-def box_reference(cfg: RefinerConfig, box: np.ndarray, win: tuple[float, float, float]) -> np.ndarray:
-    """The box (xyxy) that a refiner's box offsets are relative to, in crop window ``win`` around ``box``."""
-    if cfg.box_ref == "candidate":
+def box_reference(
+    cfg: RefinerConfig, box: np.ndarray, win: tuple[float, float, float], final: bool = False
+) -> np.ndarray:
+    """The box (xyxy) that a refiner's box offsets (``final``: its final box head's) are relative
+    to, in crop window ``win`` around ``box``."""
+    if cfg.box_ref == "candidate" and not final:
         return np.asarray(box, dtype=float)
     x0, y0, s = win
     h = s / (2 * cfg.expand)
@@ -217,6 +232,7 @@ def build_refiner(cfg: RefinerConfig):
             self.box = nn.Linear(128, 4)
             self.vis = nn.Linear(128, nk)
             self.quality = nn.Linear(128, 1) if cfg.quality else None
+            self.box_final = nn.Linear(128, 4) if cfg.final_box else None
             g = (torch.arange(hm_size, dtype=torch.float32) + 0.5) * cfg.hm_stride - 0.5
             self.register_buffer("grid", g, persistent=False)
 
@@ -231,7 +247,8 @@ def build_refiner(cfg: RefinerConfig):
             hm = self.hm(p1)  # (B, 7, h, w) logits
             g = self.fc(f4.mean((2, 3)))
             q = self.quality(g) if self.quality is not None else None
-            return hm, self.cls(g), self.box(g), self.vis(g), q
+            fb = self.box_final(g) if self.box_final is not None else None
+            return hm, self.cls(g), self.box(g), self.vis(g), q, fb
 
         def soft_argmax(self, hm: torch.Tensor):
             b, k, h, wd = hm.shape
@@ -241,7 +258,7 @@ def build_refiner(cfg: RefinerConfig):
             return torch.stack([u, v], -1), p
 
         def forward(self, x: torch.Tensor) -> torch.Tensor:
-            hm, cls, box, vis, q = self.heads(x)
+            hm, cls, box, vis, q, fb = self.heads(x)
             uv, p = self.soft_argmax(hm)
             kp = torch.cat([uv, torch.sigmoid(vis)[..., None]], -1).flatten(1)
             head = [torch.softmax(cls, -1)] + ([torch.sigmoid(q)] if q is not None else [])
@@ -249,7 +266,8 @@ def build_refiner(cfg: RefinerConfig):
             eu2 = (p.sum(2) * self.grid[: p.shape[3]] ** 2).sum(-1)
             ev2 = (p.sum(3) * self.grid[: p.shape[2]] ** 2).sum(-1)
             var = (eu2 - uv[..., 0] ** 2) + (ev2 - uv[..., 1] ** 2)
-            return torch.cat([*head, box, kp, torch.sqrt(var.clamp(min=1e-6))], 1)
+            tail = [fb] if fb is not None else []
+            return torch.cat([*head, box, kp, torch.sqrt(var.clamp(min=1e-6)), *tail], 1)
 
     return RefinerNet()
 
@@ -302,7 +320,7 @@ class Refiner:
 
     def decode(self, win, row: np.ndarray):
         """One output row → (class_id, score, background prob, box offsets (4,), keypoints (7, 3),
-        heatmap spreads (7,) in image pixels).
+        heatmap spreads (7,) in image pixels, final box offsets (4,) or None).
 
         The score is the class probability, times the predicted IoU when the refiner has one."""
         nc = self.cfg.nc
@@ -315,14 +333,17 @@ class Refiner:
         box_c = row[n - 4 : n]
         kp = row[n : n + 3 * N_KPT_CHANNELS].reshape(N_KPT_CHANNELS, 3).astype(float)
         kp[:, :2] = from_crop(kp[:, :2], win, self.cfg.crop)
-        spread = row[n + 3 * N_KPT_CHANNELS :].astype(float) * (win[2] / self.cfg.crop)  # image px
-        return cls, score, float(probs[0]), box_c, kp, spread
+        f = n + 4 * N_KPT_CHANNELS
+        spread = row[n + 3 * N_KPT_CHANNELS : f].astype(float) * (win[2] / self.cfg.crop)  # image px
+        box_f = row[f : f + 4] if self.cfg.final_box else None
+        return cls, score, float(probs[0]), box_c, kp, spread, box_f
 
     def refine_boxes(self, pyr, boxes: np.ndarray, min_score: float = 0.0):
         """Candidate boxes → per box (class, score, bg, refined box, keypoints 7×3, spreads 7).
 
         ``passes`` passes, each cropping around the previous pass's box; a box whose score falls
-        below ``min_score`` keeps its last result and is not cropped again."""
+        below ``min_score`` keeps its last result and is not cropped again. With a final box head
+        (``cfg.final_box``) the refined box is that head's; the first head's frames the next crop."""
         cur = np.asarray(boxes, dtype=float).reshape(-1, 4)
         out: list = [None] * len(cur)
         todo = np.arange(len(cur))
@@ -331,11 +352,10 @@ class Refiner:
                 break
             wins, raw = self.predict(pyr, cur[todo])
             for i, w, r in zip(todo, wins, raw, strict=True):
-                cls, p, bg, d, kp, spread = self.decode(w, r)
-                nb = box_reference(self.cfg, cur[i], w) + d.astype(float) * w[2]
-                nb = np.r_[np.minimum(nb[:2], nb[2:]), np.maximum(nb[:2], nb[2:])]
+                cls, p, bg, d, kp, spread, d_f = self.decode(w, r)
+                cur[i] = _ordered(box_reference(self.cfg, cur[i], w) + d.astype(float) * w[2])
+                nb = cur[i] if d_f is None else _ordered(box_reference(self.cfg, None, w, True) + d_f * w[2])
                 out[i] = (cls, p, bg, nb, kp, spread)
-                cur[i] = nb
             todo = np.array([i for i in todo if out[i][1] >= min_score], dtype=int)
         return out
 
@@ -407,26 +427,35 @@ class Refiner:
 def mirrored_mean(cfg: RefinerConfig, raw: np.ndarray, raw_mirrored: np.ndarray) -> np.ndarray:
     """Output rows of crops and of the same crops mirrored left-right → the rows of their mean.
 
-    The mirrored rows are mapped back first (box offsets x0 ↔ −x1, keypoint ``u → S − 1 − u``, gate
-    channels TL↔TR, BR↔BL); then probabilities, box offsets, visibilities and spreads are averaged and
-    each keypoint is the inverse-variance mean (by its heatmap's spread) of the two."""
+    The mirrored rows are mapped back first (box offsets, of both heads, x0 ↔ −x1, keypoint
+    ``u → S − 1 − u``, gate channels TL↔TR, BR↔BL); then probabilities, box offsets, visibilities
+    and spreads are averaged and each keypoint is the inverse-variance mean (by its heatmap's
+    spread) of the two."""
     n, K, S = cfg.n_head, N_KPT_CHANNELS, cfg.crop
+    f = n + 4 * K  # the final box head's offsets, if any
     a = np.asarray(raw, dtype=np.float64)
     b = np.array(raw_mirrored, dtype=np.float64)
-    d = b[:, n - 4 : n].copy()
-    b[:, n - 4], b[:, n - 2] = -d[:, 2], -d[:, 0]
+    for c in (n - 4, f) if cfg.final_box else (n - 4,):
+        d = b[:, c : c + 4].copy()
+        b[:, c], b[:, c + 2] = -d[:, 2], -d[:, 0]
     kb = b[:, n : n + 3 * K].reshape(len(b), K, 3)[:, CHANNEL_FLIP]
     kb[:, :, 0] = S - 1 - kb[:, :, 0]
-    sb = b[:, n + 3 * K :][:, CHANNEL_FLIP]
+    sb = b[:, n + 3 * K : f][:, CHANNEL_FLIP]
     ka = a[:, n : n + 3 * K].reshape(len(a), K, 3)
-    sa = a[:, n + 3 * K :]
+    sa = a[:, n + 3 * K : f]
     out = 0.5 * (a + b)
     wa, wb = 1.0 / np.maximum(sa, 1e-6) ** 2, 1.0 / np.maximum(sb, 1e-6) ** 2
     kp = 0.5 * (ka + kb)
     kp[..., :2] = (ka[..., :2] * wa[..., None] + kb[..., :2] * wb[..., None]) / (wa + wb)[..., None]
     out[:, n : n + 3 * K] = kp.reshape(len(a), -1)
-    out[:, n + 3 * K :] = 0.5 * (sa + sb)
+    out[:, n + 3 * K : f] = 0.5 * (sa + sb)
     return out.astype(np.float32)
+
+
+def _ordered(b: np.ndarray) -> np.ndarray:
+    """xyxy with x0 ≤ x1, y0 ≤ y1."""
+    b = np.asarray(b, dtype=float)
+    return np.r_[np.minimum(b[:2], b[2:]), np.maximum(b[:2], b[2:])]
 
 
 def _box_holding(box: np.ndarray, kp: np.ndarray) -> np.ndarray:

@@ -70,6 +70,10 @@ class RefinerTrainArgs:
     role: str = "object"  # or "corners": a keypoint-crop model (see refiner.Refiner.zoom)
     #: box offsets relative to the candidate box or to the window's central square (RefinerConfig.box_ref)
     box_ref: str = "candidate"
+    #: a second box head giving the refined box, relative to the window's square (RefinerConfig.final_box)
+    final_box: bool = False
+    #: train only the final box head (from ``init``; the rest frozen, batch norm in eval mode)
+    head_only: bool = False
     max_candidates: int = 12
     max_images: int = 0
     init: str | None = None
@@ -195,6 +199,7 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
     x = np.zeros((B, 1, S, S), np.float32)
     cls_t = np.zeros(B, np.int64)
     box_t = np.zeros((B, 4), np.float32)
+    box_f = np.zeros((B, 4), np.float32)  # the final box head's target: relative to the window's square
     q_t = np.zeros(B, np.float32)
     kp_t = np.zeros((B, N_KPT_CHANNELS, 2), np.float32)
     kp_w = np.zeros((B, N_KPT_CHANNELS), np.float32)
@@ -212,6 +217,7 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
         if o is not None:
             if zoom < 0:
                 box_t[n] = (o.box_xyxy - box_reference(cfg, box, win)) / win[2]
+                box_f[n] = (o.box_xyxy - box_reference(cfg, box, win, True)) / win[2]
                 q_t[n] = box_iou_matrix(box, o.box_xyxy)[0, 0]
             k0 = KPT_OFFSET[o.class_id]
             k = len(o.keypoints)
@@ -235,6 +241,7 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
             vis_t[n] = vis_t[n, CHANNEL_FLIP]
             vis_w[n] = vis_w[n, CHANNEL_FLIP]
             box_t[n] = [-box_t[n, 2], box_t[n, 1], -box_t[n, 0], box_t[n, 3]]
+            box_f[n] = [-box_f[n, 2], box_f[n, 1], -box_f[n, 0], box_f[n, 3]]
         img = img * rng.uniform(0.6, 1.5) + rng.uniform(-20, 20)
         if rng.random() < 0.5:
             img = img + rng.normal(0, rng.uniform(1, 6), img.shape)
@@ -243,17 +250,17 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
 
             img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.2))
         x[n, 0] = np.clip(img, 0, 255) / 255.0
-    return x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w
+    return x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w, box_f
 
 
 def _loss(model, batch, cfg: RefinerConfig):
     import torch
     import torch.nn.functional as F
 
-    x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w = (
+    x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w, box_f = (
         torch.from_numpy(np.ascontiguousarray(b)) for b in batch
     )
-    hm, cls, box, vis, q = model.heads(x)
+    hm, cls, box, vis, q, fb = model.heads(x)
     uv, _ = model.soft_argmax(hm)
     l_cls = (F.cross_entropy(cls, cls_t, reduction="none") * cls_w).sum() / cls_w.sum().clamp(min=1)
     pos = (cls_t > 0).float()
@@ -283,9 +290,14 @@ def _loss(model, batch, cfg: RefinerConfig):
             F.binary_cross_entropy_with_logits(q[:, 0], q_t, reduction="none") * cls_w
         ).sum() / cls_w.sum().clamp(min=1)
         total = total + l_q
+    l_fb = torch.zeros(())
+    if fb is not None:
+        l_fb = (F.smooth_l1_loss(fb, box_f, beta=0.02, reduction="none").sum(1) * pos).sum() / npos
+        total = total + 5.0 * l_fb
     parts = {
         "cls": l_cls.item(),
         "box": l_box.item(),
+        **({"final_box": l_fb.item()} if fb is not None else {}),
         "kpt_px": ((d * kp_w).sum() / nk / 2).item(),
         "hm": l_hm.item(),
         "vis": l_vis.item(),
@@ -339,6 +351,12 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     from agilesight.vision.data import load_split
     from agilesight.vision.detect import Detector
 
+    if a.final_box and a.role != "object":
+        raise VisionError("--final-box: object refiners only (a corner model has no box)")
+    if a.head_only and not a.final_box:
+        raise VisionError("--head-only trains the final box head: needs --final-box")
+    if a.head_only and not (a.init or a.resume):
+        raise VisionError("--head-only needs --init: the refiner whose other weights it keeps")
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
     out = Path(a.out)
@@ -369,6 +387,7 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
         quality=a.role == "object",
         role=a.role,
         box_ref=a.box_ref,
+        final_box=a.final_box,
     )
     resumed = None
     if a.resume:
@@ -380,9 +399,29 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     if a.init:
         from agilesight.vision.checkpoint import load_checkpoint
 
-        model.load_state_dict(load_checkpoint(a.init)["model"])
-    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=a.weight_decay)
-    n_per_epoch = len(samples.epoch(np.random.default_rng(0), a, cfg))
+        sd = load_checkpoint(a.init)["model"]
+        if cfg.final_box and "box_final.weight" not in sd:  # the final box head starts as the first
+            sd = {**sd, "box_final.weight": sd["box.weight"], "box_final.bias": sd["box.bias"]}
+        try:
+            model.load_state_dict(sd)
+        except RuntimeError as e:
+            raise VisionError(
+                f"{a.init}: weights do not fit the options' refiner ({str(e).splitlines()[0][:120]})"
+            ) from None
+    params = model.parameters()
+    if a.head_only:
+        for q in model.parameters():
+            q.requires_grad_(False)
+        params = list(model.box_final.parameters())
+        for q in params:
+            q.requires_grad_(True)
+    opt = torch.optim.AdamW(params, lr=a.lr, weight_decay=a.weight_decay)
+
+    def epoch_items(rng):  # the final box head learns from object crops only
+        items = samples.epoch(rng, a, cfg)
+        return [it for it in items if it[3] < 0] if a.head_only else items
+
+    n_per_epoch = len(epoch_items(np.random.default_rng(0)))
     per_epoch = math.ceil(n_per_epoch / a.batch)
     steps = a.epochs * per_epoch
     history: list[dict] = []
@@ -404,9 +443,9 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
         return a.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
 
     for ep in range(start, a.epochs):
-        model.train()
+        model.train(not a.head_only)  # head only: the frozen network's batch norm as at inference
         rng = np.random.default_rng([a.seed, ep])
-        items = samples.epoch(rng, a, cfg)
+        items = epoch_items(rng)
         sums: dict[str, float] = {}
         nb = 0
         t0 = time.time()

@@ -219,6 +219,13 @@ def test_train_refiner_bad_options_are_one_line_errors(refiner_run, tmp_path, ca
     assert not (tmp_path / "r3").exists()
     assert main([*args, "--out", str(run), "--resume", "--epochs", "2"]) == 2
     assert "the run is complete" in _one_line_error(capsys)
+    assert main([*args, "--out", str(tmp_path / "r7"), "--head-only", "--init", str(run / "refiner.pt")]) == 2
+    assert "--head-only trains the final box head: needs --final-box" in _one_line_error(capsys)
+    assert main([*args, "--out", str(tmp_path / "r8"), "--head-only", "--final-box"]) == 2
+    assert "--head-only needs --init" in _one_line_error(capsys)
+    assert main([*args, "--out", str(tmp_path / "r9"), "--final-box", "--role", "corners"]) == 2
+    assert "--final-box: object refiners only" in _one_line_error(capsys)
+    assert not any((tmp_path / r).exists() for r in ("r7", "r8", "r9"))
 
 
 @pytest.fixture(scope="module")
@@ -368,7 +375,7 @@ def test_mirrored_crops_map_back_onto_the_same_corners(monkeypatch):
         e, eb = [], []
         for pyr, b, t in zip(pyrs, boxes, truth, strict=True):
             (w,), raw = ref.predict(pyr, np.array([b]))
-            _, _, _, d, kp, _ = ref.decode(w, raw[0])
+            _, _, _, d, kp, _, _ = ref.decode(w, raw[0])
             e.append(np.linalg.norm(kp[:4, :2] - t, axis=1))
             # a candidate 15 % of its width to the right of the true box: the box comes back left
             c = b + np.array([1, 0, 1, 0]) * 0.15 * (b[2] - b[0])
@@ -415,3 +422,74 @@ def test_box_offsets_are_relative_to_the_candidate_or_the_windows_central_square
         ref.flip_min_height = None
         ((*_, box, _kp, _sp),) = ref.refine_boxes(pyr, cand[None])
         np.testing.assert_allclose(box, want)  # zero offsets: the reference box itself
+
+
+def test_a_final_box_head_gives_the_box_and_the_first_head_frames_the_crops():
+    """With ``final_box`` the refined box is the final head's offsets from the window's central square,
+    while the next pass crops around the first head's box: after two passes whose first head keeps the
+    candidate, the box is the candidate's window square plus the final offsets (cropping around the
+    final box instead gives another window, another box). Mirrored crops map both heads back."""
+    from dataclasses import replace
+
+    from agilesight.vision.refiner import Refiner, RefinerConfig, mirrored_mean
+
+    cfg = replace(RefinerConfig(), final_box=True)
+    assert RefinerConfig.from_dict(cfg.to_dict()) == cfg
+    d = cfg.to_dict()
+    del d["final_box"]
+    assert RefinerConfig.from_dict(d).final_box is False  # checkpoints before the field
+    n, f = cfg.n_head, cfg.n_head + 4 * 7
+    assert cfg.n_out == f + 4
+    d_f = np.array([0.05, -0.1, -0.02, 0.15], np.float32)
+    row = np.zeros(cfg.n_out, np.float32)
+    row[f:] = d_f  # the first head's offsets are 0: the framing box stays the candidate
+
+    cand = np.array([100.0, 50.0, 120.0, 130.0])
+    pyr = pyramid(np.zeros((200, 200), np.uint8))
+    ref = Refiner(cfg, lambda x: np.tile(row, (len(x), 1)), passes=2)
+    ref.flip_min_height = None
+    ((*_, box, _kp, _sp),) = ref.refine_boxes(pyr, cand[None])
+    x0, y0, s = crop_window(cand, cfg.expand, cfg.min_side)
+    np.testing.assert_allclose(box, np.array([70.0, 50.0, 150.0, 130.0]) + d_f * s, atol=1e-4)
+
+    raw = np.zeros((1, cfg.n_out), np.float32)
+    raw[0, n - 4 : n] = [0.1, 0.2, 0.3, 0.4]
+    raw[0, f:] = d_f
+    mir = raw.copy()
+    mir[0, n - 4 : n] = [-0.3, 0.2, -0.1, 0.4]
+    mir[0, f:] = [-d_f[2], d_f[1], -d_f[0], d_f[3]]
+    mir[0, n + 3 * 7 : f] = 1.0
+    raw[0, n + 3 * 7 : f] = 1.0
+    out = mirrored_mean(cfg, raw, mir)
+    np.testing.assert_allclose(out[0, n - 4 : n], [0.1, 0.2, 0.3, 0.4], atol=1e-6)
+    np.testing.assert_allclose(out[0, f:], d_f, atol=1e-6)
+
+
+def test_head_only_training_changes_only_the_final_box_head(refiner_run, tmp_path):
+    """``--final-box --head-only`` from a trained refiner: the final head starts as the first box head and
+    learns; every other weight (batch-norm statistics too) is the init's, so its keypoints do not move."""
+    import torch
+
+    from agilesight.vision.checkpoint import load_checkpoint
+
+    data, run = refiner_run
+    out = tmp_path / "head"
+    args = [
+        "vision",
+        "train-refiner",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--init",
+        str(run / "refiner.pt"),
+    ]
+    assert main([*args, "--final-box", "--head-only", *TINY]) == 0
+    old, new = load_checkpoint(run / "refiner.pt"), load_checkpoint(out / "refiner.pt")
+    assert new["config"]["final_box"] is True and not old["config"].get("final_box", False)
+    for k, v in old["model"].items():
+        assert torch.equal(v, new["model"][k]), k
+    assert not torch.equal(new["model"]["box_final.weight"], old["model"]["box.weight"])
+    rows = (out / "results.csv").read_text().strip().splitlines()
+    fb = [float(r.split(",")[rows[0].split(",").index("final_box")]) for r in rows[1:]]
+    assert len(fb) == 2 and fb[1] < fb[0]
