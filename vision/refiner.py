@@ -294,7 +294,7 @@ class Refiner:
         self.self_zoom = False
         #: grow each refined box to hold the object's visible keypoints
         self.box_holds_keypoints = True
-        #: candidates scoring less after a pass are not refined again (unless ``conf`` is lower)
+        #: candidates scoring less after a pass are not refined again (at every ``conf``)
         self.min_score = 0.05
         #: boxes at least this tall (px; None = none) are also refined in the mirrored crop and the
         #: two predictions averaged (dev set: objects ≥ 24 px 2.21 → 1.85 px; 1–3 ms a frame)
@@ -368,7 +368,8 @@ class Refiner:
             return []
         gray = image if image.ndim == 2 else _to_gray(image)
         pyr = pyramid(gray)
-        res = self.refine_boxes(pyr, np.array([c.box_xyxy for c in candidates]), min(conf, self.min_score))
+        # not min(conf, …): validation lowers conf to 0.001, and must measure what detect() does
+        res = self.refine_boxes(pyr, np.array([c.box_xyxy for c in candidates]), self.min_score)
         objs = []
         for c, (cls, p, _bg, box, kp, spread) in zip(candidates, res, strict=True):
             if p < conf:
