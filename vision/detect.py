@@ -169,7 +169,9 @@ class Detector:
         x, lb = self.preprocess(image)
         out = self._run(x)[0]
         nk = self.config.kpt_shape[0]
-        first_conf = min(self.conf, self.candidate_conf) if self.refiner is not None else self.conf
+        # with a refiner, candidate_conf alone (not min(conf, …)): validation lowers conf to 0.001
+        # and must measure what detect() does
+        first_conf = self.candidate_conf if self.refiner is not None else self.conf
         rows = postprocess(out, self.config.nc, nk, first_conf, self.iou)
         if self.refiner is not None:
             cls = rows[:, 5].astype(int)

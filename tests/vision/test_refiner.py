@@ -342,6 +342,14 @@ def test_candidate_caps_are_per_class():
         return [c.count(0), c.count(1)]
 
     assert counts() == [4, 4]  # the default: 4 of each class
+    # uncapped, the candidates do not depend on the final conf (val lowers it, and must measure
+    # what detect() does), only on candidate_conf
+    det.max_candidates = 64
+    boxes = [o.box_xyxy for o in det._candidates(frame)]
+    det.conf = 0.25
+    np.testing.assert_array_equal(boxes, [o.box_xyxy for o in det._candidates(frame)])
+    det.candidate_conf = 0.001  # more candidates than the caps below
+    assert len(det._candidates(frame)) > len(boxes)
     det.max_candidates = (2, 6)
     assert counts() == [2, 6]
     det.max_candidates = 1
@@ -493,3 +501,32 @@ def test_head_only_training_changes_only_the_final_box_head(refiner_run, tmp_pat
     rows = (out / "results.csv").read_text().strip().splitlines()
     fb = [float(r.split(",")[rows[0].split(",").index("final_box")]) for r in rows[1:]]
     assert len(fb) == 2 and fb[1] < fb[0]
+
+
+def test_second_passes_do_not_depend_on_conf():
+    """A candidate scoring below ``min_score`` after the first pass is not refined again at any conf:
+    ``vision val`` lowers conf to 0.001 and must measure what ``detect()`` (conf 0.25) returns."""
+    from agilesight.detection import KeypointObject
+    from agilesight.vision.refiner import Refiner, RefinerConfig
+
+    cfg = RefinerConfig()
+    calls = []
+
+    def run(x):  # the first pass scores the gate 0.03, a second one would score it 0.9
+        row = np.zeros((len(x), cfg.n_out), np.float32)
+        row[:, 1] = 0.03 if not calls else 0.9
+        row[:, 0] = 1 - row[:, 1]
+        row[:, 1 + cfg.nc] = 1.0  # predicted IoU
+        row[:, cfg.n_head + 3 * 7 :] = 1.0  # spreads
+        calls.append(len(x))
+        return row
+
+    ref = Refiner(cfg, run, passes=2)
+    ref.flip_min_height = None
+    cand = [KeypointObject(0, np.array([50.0, 50.0, 90.0, 90.0]), np.zeros((4, 3)), score=0.5)]
+    img = np.zeros((200, 200), np.uint8)
+    for conf in (0.001, 0.25):
+        calls.clear()
+        got = ref.apply(img, cand, conf=conf, iou=0.5)
+        assert calls == [1]  # one pass only
+        assert [round(o.score, 3) for o in got] == ([0.03] if conf < 0.03 else [])
