@@ -70,6 +70,11 @@ def refiner_run(tmp_path_factory) -> tuple[Path, Path]:
     return data, root / "run"
 
 
+def _train_from(data: Path, out: Path, init: Path) -> list[str]:
+    """``vision train-refiner`` arguments of a run from ``init``'s weights."""
+    return ["vision", "train-refiner", "--data", str(data), "--out", str(out), "--init", str(init)]
+
+
 def test_training_writes_checkpoints_and_learns(refiner_run, tmp_path):
     data, run = refiner_run
     for f in ("last.pt", "refiner.pt", "results.csv", "candidates.npz"):
@@ -89,16 +94,7 @@ def test_training_writes_checkpoints_and_learns(refiner_run, tmp_path):
     assert epochs == ["1", "2", "3"]
     # --init starts from trained weights: its first epoch beats the fresh run's first
     ft = tmp_path / "ft"
-    args = [
-        "vision",
-        "train-refiner",
-        "--data",
-        str(data),
-        "--out",
-        str(ft),
-        "--init",
-        str(run / "refiner.pt"),
-    ]
+    args = _train_from(data, ft, run / "refiner.pt")
     assert main([*args, *TINY[:1], "1", *TINY[2:]]) == 0
     rows = (ft / "results.csv").read_text().strip().splitlines()
     assert float(rows[1].split(",")[rows[0].split(",").index("kpt_px")]) < kp[0]
@@ -482,16 +478,7 @@ def test_head_only_training_changes_only_the_final_box_head(refiner_run, tmp_pat
 
     data, run = refiner_run
     out = tmp_path / "head"
-    args = [
-        "vision",
-        "train-refiner",
-        "--data",
-        str(data),
-        "--out",
-        str(out),
-        "--init",
-        str(run / "refiner.pt"),
-    ]
+    args = _train_from(data, out, run / "refiner.pt")
     assert main([*args, "--final-box", "--head-only", *TINY]) == 0
     old, new = load_checkpoint(run / "refiner.pt"), load_checkpoint(out / "refiner.pt")
     assert new["config"]["final_box"] is True and not old["config"].get("final_box", False)
