@@ -363,21 +363,7 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     _, ims = load_split(a.data, "train")
     if a.max_images:
         ims = ims[: a.max_images]
-    out.mkdir(parents=True, exist_ok=True)
     det = Detector.load(a.detector, threads=a.threads, refiner=None)  # candidates: one stage only
-    cache = out / "candidates.npz"
-    if a.role == "corners":  # keypoint crops only: no candidates
-        cands = [np.zeros((0, 4)) for _ in ims]
-    else:
-        cands = _cached_candidates(cache, ims, str(a.detector or "shipped"), a.max_candidates)
-        if cands is None:
-            cands = candidates_for(det, ims, a.max_candidates, "candidates")
-            key = {
-                "paths": np.array([str(im.image_path) for im in ims]),
-                "detector": np.array(str(a.detector or "shipped")),
-            }
-            np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})
-    samples = _Samples(ims, cands)
     cfg = RefinerConfig(
         crop=a.crop,
         width=a.width,
@@ -408,6 +394,21 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
             raise VisionError(
                 f"{a.init}: weights do not fit the options' refiner ({str(e).splitlines()[0][:120]})"
             ) from None
+    # the options and --init are checked: now write into OUT
+    out.mkdir(parents=True, exist_ok=True)
+    cache = out / "candidates.npz"
+    if a.role == "corners":  # keypoint crops only: no candidates
+        cands = [np.zeros((0, 4)) for _ in ims]
+    else:
+        cands = _cached_candidates(cache, ims, str(a.detector or "shipped"), a.max_candidates)
+        if cands is None:
+            cands = candidates_for(det, ims, a.max_candidates, "candidates")
+            key = {
+                "paths": np.array([str(im.image_path) for im in ims]),
+                "detector": np.array(str(a.detector or "shipped")),
+            }
+            np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})
+    samples = _Samples(ims, cands)
     params = model.parameters()
     if a.head_only:
         for q in model.parameters():

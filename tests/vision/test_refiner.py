@@ -221,7 +221,9 @@ def test_train_refiner_bad_options_are_one_line_errors(refiner_run, tmp_path, ca
     assert "--head-only needs --init" in _one_line_error(capsys)
     assert main([*args, "--out", str(tmp_path / "r9"), "--final-box", "--role", "corners"]) == 2
     assert "--final-box: object refiners only" in _one_line_error(capsys)
-    assert not any((tmp_path / r).exists() for r in ("r7", "r8", "r9"))
+    assert main([*_train_from(data, tmp_path / "r10", run / "refiner.pt"), *TINY[:4], "--width", "8"]) == 2
+    assert "weights do not fit the options' refiner" in _one_line_error(capsys)
+    assert not any((tmp_path / r).exists() for r in ("r7", "r8", "r9", "r10"))
 
 
 @pytest.fixture(scope="module")
