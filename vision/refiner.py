@@ -456,7 +456,7 @@ def mirrored_mean(cfg: RefinerConfig, raw: np.ndarray, raw_mirrored: np.ndarray)
 def _ordered(b: np.ndarray) -> np.ndarray:
     """xyxy with x0 ≤ x1, y0 ≤ y1."""
     b = np.asarray(b, dtype=float)
-    return np.r_[np.minimum(b[:2], b[2:]), np.maximum(b[:2], b[2:])]
+    return np.concatenate((np.minimum(b[:2], b[2:]), np.maximum(b[:2], b[2:])))
 
 
 def _box_holding(box: np.ndarray, kp: np.ndarray) -> np.ndarray:
@@ -465,7 +465,7 @@ def _box_holding(box: np.ndarray, kp: np.ndarray) -> np.ndarray:
     k = kp[kp[:, 2] == 2, :2]
     if not len(k):
         return box
-    return np.r_[np.minimum(box[:2], k.min(0)), np.maximum(box[2:], k.max(0))]
+    return np.concatenate((np.minimum(box[:2], k.min(0)), np.maximum(box[2:], k.max(0))))
 
 
 def _height(o) -> float:
