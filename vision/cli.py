@@ -349,12 +349,13 @@ def _summary(m: dict) -> str:
         f"keypoint error: mean {m['kpt_px_error_mean']:.3f} px, median {m['kpt_px_error_median']:.3f} px; "
         f"objects >= 24 px tall: mean {m['kpt_px_error_mean_24px']:.3f} px   "
         f"PCK@1/2/5 px {m['pck']['1px']:.3f} / {m['pck']['2px']:.3f} / {m['pck']['5px']:.3f}",
-        f"{'class':10s} {'n_gt':>6s} {'P':>7s} {'R':>7s} {'R@P.97':>7s} {'err px':>7s} {'kptAP':>7s}",
+        f"{'class':10s} {'n_gt':>6s} {'P':>7s} {'R':>7s} {'R@P.97':>7s} {'at conf':>7s} {'err px':>7s} "
+        f"{'kptAP':>7s}",
     ]
     for name, c in m["per_class"].items():
         lines.append(
             f"{name:10s} {c['n_gt']:6d} {c['precision']:7.4f} {c['recall']:7.4f} {c['recall_at_p97']:7.4f} "
-            f"{c['kpt_px_error_mean']:7.3f} {c['kpt_map50_95']:7.4f}"
+            f"{c['conf_at_p97']:7.3f} {c['kpt_px_error_mean']:7.3f} {c['kpt_map50_95']:7.4f}"
         )
     bands = [(name, c["by_height"]) for name, c in m["per_class"].items() if "by_height" in c]
     if bands:

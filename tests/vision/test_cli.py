@@ -71,6 +71,16 @@ def test_val_json_has_the_contract_keys(trained, capsys):
         assert k in m
     for c in ("gate", "cylinder"):
         assert {"precision", "recall", "kpt_px_error_mean"} <= set(m["per_class"][c])
+    # the table prints each class's R@P≥0.97 with the score threshold that gives it (the --conf to use)
+    assert main(["vision", "val", "--model", str(run / "best.pt"), "--data", str(data)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    head = next(i for i, line in enumerate(out) if line.startswith("class") and "R@P.97" in line)
+    assert out[head].split()[4:6] == ["R@P.97", "at"]
+    for c, line in zip(("gate", "cylinder"), out[head + 1 : head + 3], strict=True):
+        f = line.split()
+        assert f[0] == c
+        assert float(f[4]) == pytest.approx(m["per_class"][c]["recall_at_p97"], abs=1e-4)
+        assert float(f[5]) == pytest.approx(m["per_class"][c]["conf_at_p97"], abs=1e-3)
 
 
 def test_onnx_and_torch_outputs_agree_and_torchscript_exports(trained, tmp_path):
