@@ -125,13 +125,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         "LO–HI (default 0.5,4; larger teaches it to recover from a worse first estimate)",
     )
     p.add_argument(
-        "--box-ref",
-        choices=("candidate", "window"),  # refiner.BOX_REFS (a CLI module imports no numpy)
-        default="candidate",
-        help="box offsets relative to the candidate box (default; the crop does not show its shorter side) "
-        "or to the crop window's central square",
-    )
-    p.add_argument(
         "--final-box",
         action="store_true",
         help="a second box head, offsets relative to the window's central square, gives the refined box "
@@ -279,7 +272,6 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
         init=args.init,
         zoom_range=zr,
         corner_offset=args.corner_offset,
-        box_ref=args.box_ref,
         final_box=args.final_box,
         head_only=args.head_only,
         crop=64 if args.role == "object" else 32,

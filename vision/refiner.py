@@ -9,10 +9,10 @@ shrunk, so large gates are not aliased). From that crop it predicts
 - the class of the object the crop is centred on, or background (a new score: this is what removes
   a pole taken for a gate or a gate bar taken for a pole), and the IoU of the crop's box with that
   object's box (the score is their product: a crop on a fragment of a gate ranks low),
-- the object's box as offsets from the candidate box (``box_ref`` "candidate") or from the window's
-  central square ("window"), in units of the crop side; with ``final_box`` a second box head, always
-  relative to the window's central square, gives the refined box while the first one frames the
-  next pass's crop (the crop shows the window, not the candidate's shorter side),
+- the object's box as offsets from the candidate box, in units of the crop side; with ``final_box`` a
+  second box head, relative to the window's central square (:func:`window_square`), gives the refined
+  box while the first one frames the next pass's crop (the crop shows the window, not the
+  candidate's shorter side),
 - one heatmap per keypoint type (gate TL TR BR BL, cylinder top middle bottom), read out by a
   spatial soft-argmax (integral regression, DSNT) with the spread of each heatmap,
 - per-keypoint visibility.
@@ -63,8 +63,6 @@ ZOOM_MIN_HEIGHT = 48.0
 #: with a corner model: objects at least this tall, window side in units of its crop
 CORNER_MIN_HEIGHT = 12.0
 CORNER_ZOOM_SIDE = 1.0
-#: what a refiner's box offsets can be relative to (:attr:`RefinerConfig.box_ref`)
-BOX_REFS = ("candidate", "window")
 #: heatmap channel of each channel in the horizontally mirrored crop (gate TL↔TR, BR↔BL)
 CHANNEL_FLIP = np.array([1, 0, 3, 2, 4, 5, 6])
 
@@ -88,17 +86,14 @@ class RefinerConfig:
     hm_stride: int = HM_STRIDE
     quality: bool = True
     role: str = "object"
-    #: what the box offsets are relative to: "candidate" (the candidate box; the crop does not show its
-    #: shorter side) or "window" (the window's central square of side ``window / expand``, which it does)
-    box_ref: str = "candidate"
-    #: a second box head (offsets from the window's central square) that gives the refined box; the
-    #: first head (``box_ref``) then only frames the next pass's crop
+    #: a second box head (offsets from the window's central square, which the crop shows; the first
+    #: head's are from the candidate box, whose shorter side it does not) that gives the refined box;
+    #: the first head then only frames the next pass's crop
     final_box: bool = False
 
     def to_dict(self) -> dict:
         return {
             "final_box": self.final_box,
-            "box_ref": self.box_ref,
             "role": self.role,
             "quality": self.quality,
             "hm_stride": self.hm_stride,
@@ -112,8 +107,8 @@ class RefinerConfig:
 
     @staticmethod
     def from_dict(d: dict) -> RefinerConfig:
-        if d.get("box_ref", "candidate") not in BOX_REFS:
-            raise ValueError(f"box_ref {d['box_ref']!r} is not one of {', '.join(BOX_REFS)}")
+        if d.get("box_ref", "candidate") != "candidate":  # session 6's experiment, superseded by final_box
+            raise ValueError(f"box_ref {d['box_ref']!r} is not supported (a final_box head replaces it)")
         return RefinerConfig(
             int(d["crop"]),
             float(d["expand"]),
@@ -124,7 +119,6 @@ class RefinerConfig:
             int(d.get("hm_stride", HM_STRIDE)),
             bool(d.get("quality", False)),
             str(d.get("role", "object")),
-            str(d.get("box_ref", "candidate")),
             bool(d.get("final_box", False)),
         )
 
@@ -147,13 +141,9 @@ def crop_window(box: np.ndarray, expand: float = 1.5, min_side: float = 24.0) ->
     return cx - s / 2, cy - s / 2, s
 
 
-def box_reference(
-    cfg: RefinerConfig, box: np.ndarray, win: tuple[float, float, float], final: bool = False
-) -> np.ndarray:
-    """The box (xyxy) that a refiner's box offsets (``final``: its final box head's) are relative
-    to, in crop window ``win`` around ``box``."""
-    if cfg.box_ref == "candidate" and not final:
-        return np.asarray(box, dtype=float)
+def window_square(cfg: RefinerConfig, win: tuple[float, float, float]) -> np.ndarray:
+    """The central square (xyxy, side ``win / expand``) of crop window ``win``: what the final box
+    head's offsets are relative to."""
     x0, y0, s = win
     h = s / (2 * cfg.expand)
     return np.array([x0 + s / 2 - h, y0 + s / 2 - h, x0 + s / 2 + h, y0 + s / 2 + h])
@@ -344,7 +334,7 @@ class Refiner:
         ``passes`` passes, each cropping around the previous pass's box; a box whose score falls
         below ``min_score`` keeps its last result and is not cropped again. With a final box head
         (``cfg.final_box``) the refined box is that head's; the first head's frames the next crop."""
-        cur = np.asarray(boxes, dtype=float).reshape(-1, 4)
+        cur = np.array(boxes, dtype=float).reshape(-1, 4)  # a copy: the caller's boxes stay
         out: list = [None] * len(cur)
         todo = np.arange(len(cur))
         for _ in range(self.passes):
@@ -353,8 +343,8 @@ class Refiner:
             wins, raw = self.predict(pyr, cur[todo])
             for i, w, r in zip(todo, wins, raw, strict=True):
                 cls, p, bg, d, kp, spread, d_f = self.decode(w, r)
-                cur[i] = _ordered(box_reference(self.cfg, cur[i], w) + d.astype(float) * w[2])
-                nb = cur[i] if d_f is None else _ordered(box_reference(self.cfg, None, w, True) + d_f * w[2])
+                cur[i] = _ordered(cur[i] + d.astype(float) * w[2])
+                nb = cur[i] if d_f is None else _ordered(window_square(self.cfg, w) + d_f * w[2])
                 out[i] = (cls, p, bg, nb, kp, spread)
             todo = np.array([i for i in todo if out[i][1] >= min_score], dtype=int)
         return out

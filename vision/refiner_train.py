@@ -34,12 +34,12 @@ from agilesight.vision.refiner import (
     N_KPT_CHANNELS,
     ZOOM_MIN_HEIGHT,
     RefinerConfig,
-    box_reference,
     build_refiner,
     crop_image,
     crop_window,
     pyramid,
     to_crop,
+    window_square,
     zoom_keypoints,
 )
 
@@ -68,8 +68,6 @@ class RefinerTrainArgs:
     crop: int = 64
     hm_stride: int = 4
     role: str = "object"  # or "corners": a keypoint-crop model (see refiner.Refiner.zoom)
-    #: box offsets relative to the candidate box or to the window's central square (RefinerConfig.box_ref)
-    box_ref: str = "candidate"
     #: a second box head giving the refined box, relative to the window's square (RefinerConfig.final_box)
     final_box: bool = False
     #: train only the final box head (from ``init``; the rest frozen, batch norm in eval mode)
@@ -216,8 +214,8 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
         cls_t[n] = c
         if o is not None:
             if zoom < 0:
-                box_t[n] = (o.box_xyxy - box_reference(cfg, box, win)) / win[2]
-                box_f[n] = (o.box_xyxy - box_reference(cfg, box, win, True)) / win[2]
+                box_t[n] = (o.box_xyxy - box) / win[2]
+                box_f[n] = (o.box_xyxy - window_square(cfg, win)) / win[2]
                 q_t[n] = box_iou_matrix(box, o.box_xyxy)[0, 0]
             k0 = KPT_OFFSET[o.class_id]
             k = len(o.keypoints)
@@ -372,7 +370,6 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
         hm_stride=a.hm_stride,
         quality=a.role == "object",
         role=a.role,
-        box_ref=a.box_ref,
         final_box=a.final_box,
     )
     resumed = None

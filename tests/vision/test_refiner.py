@@ -205,10 +205,6 @@ def test_train_refiner_bad_options_are_one_line_errors(refiner_run, tmp_path, ca
     with pytest.raises(SystemExit) as e:
         main([*args, "--out", str(tmp_path / "r5"), "--zoom-range", "4,0.5"])
     assert e.value.code == 2 and "expected LO,HI" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as e:
-        main([*args, "--out", str(tmp_path / "r6"), "--box-ref", "gt"])
-    assert e.value.code == 2 and "--box-ref" in capsys.readouterr().err
-    assert not (tmp_path / "r6").exists()
     empty = make_dataset(tmp_path / "empty", 0, 0)
     assert main(["vision", "train-refiner", "--data", str(empty), "--out", str(tmp_path / "r3")]) == 2
     assert "has no images" in _one_line_error(capsys)
@@ -401,33 +397,26 @@ def test_mirrored_crops_map_back_onto_the_same_corners(monkeypatch):
     assert np.median(errors()[0]) > 3 * np.median(both) + 5  # 23 px
 
 
-def test_box_offsets_are_relative_to_the_candidate_or_the_windows_central_square():
-    """A refiner of ``box_ref`` "window" decodes its box offsets from the window's central square
-    (the crop shows it), one of "candidate" from the candidate box; configs without the field are
-    "candidate" (the checkpoints before it)."""
-    from dataclasses import replace
+def test_first_box_head_is_relative_to_the_candidate_and_window_square_is_the_crops_centre():
+    """The first head's offsets are from the candidate box; the final head's reference is the window's
+    central square (side ``window / expand``: it shows a 20 × 80 candidate's height, not its width).
+    Configs of session 6's ``box_ref`` "window" experiment are refused, not misread."""
+    from agilesight.vision.refiner import Refiner, RefinerConfig, window_square
 
-    from agilesight.vision.refiner import N_KPT_CHANNELS, Refiner, RefinerConfig, box_reference
-
-    old = RefinerConfig()
-    d = old.to_dict()
-    del d["box_ref"]
-    assert RefinerConfig.from_dict(d).box_ref == "candidate"
-    new = replace(old, box_ref="window")
-    assert RefinerConfig.from_dict(new.to_dict()) == new
-    with pytest.raises(ValueError, match="box_ref 'gt' is not one of candidate, window"):
-        RefinerConfig.from_dict({**d, "box_ref": "gt"})
-    cand = np.array([100.0, 50.0, 120.0, 130.0])  # 20 × 80: the window shows its height, not its width
-    win = crop_window(cand, new.expand, new.min_side)
-    np.testing.assert_allclose(box_reference(old, cand, win), cand)
-    np.testing.assert_allclose(box_reference(new, cand, win), [70.0, 50.0, 150.0, 130.0])
-    no = new.n_head + 4 * N_KPT_CHANNELS
-    pyr = pyramid(np.zeros((200, 200), np.uint8))
-    for cfg, want in ((old, cand), (new, [70.0, 50.0, 150.0, 130.0])):
-        ref = Refiner(cfg, lambda x: np.zeros((len(x), no), np.float32), passes=1)
-        ref.flip_min_height = None
-        ((*_, box, _kp, _sp),) = ref.refine_boxes(pyr, cand[None])
-        np.testing.assert_allclose(box, want)  # zero offsets: the reference box itself
+    cfg = RefinerConfig()
+    with pytest.raises(ValueError, match="box_ref 'window' is not supported"):
+        RefinerConfig.from_dict({**cfg.to_dict(), "box_ref": "window"})
+    assert RefinerConfig.from_dict({**cfg.to_dict(), "box_ref": "candidate"}) == cfg
+    cand = np.array([100.0, 50.0, 120.0, 130.0])
+    win = crop_window(cand, cfg.expand, cfg.min_side)
+    np.testing.assert_allclose(window_square(cfg, win), [70.0, 50.0, 150.0, 130.0])
+    d = np.array([0.01, -0.02, 0.03, 0.04], np.float32)
+    row = np.zeros(cfg.n_out, np.float32)
+    row[cfg.n_head - 4 : cfg.n_head] = d
+    ref = Refiner(cfg, lambda x: np.tile(row, (len(x), 1)), passes=1)
+    ref.flip_min_height = None
+    ((*_, box, _kp, _sp),) = ref.refine_boxes(pyramid(np.zeros((200, 200), np.uint8)), cand[None])
+    np.testing.assert_allclose(box, cand + d * win[2], atol=1e-4)
 
 
 def test_a_final_box_head_gives_the_box_and_the_first_head_frames_the_crops():
