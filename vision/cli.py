@@ -360,6 +360,10 @@ def _summary(m: dict) -> str:
                 for b in bs
             ]
             lines.append(f"{name:10s} " + " ".join(f"{x:>20s}" for x in cells))
+        lines.append("recall by object height (px): recall (labelled objects)")
+        for name, bs in bands:
+            cells = [f"{b['recall']:.3f} ({b['n_objects']})" if b.get("n_objects") else "-" for b in bs]
+            lines.append(f"{name:10s} " + " ".join(f"{x:>20s}" for x in cells))
     return "\n".join(lines)
 
 

@@ -9,7 +9,8 @@ Figures (all computed here, COCO machinery of :mod:`agilesight.vision.metrics`):
   score): per-class precision/recall; pixel error of GT keypoints with v = 2
   (``kpt_px_error_mean``/``median``, and ``..._24px`` for objects at least 24 px tall);
   PCK at 1, 2, 5 px; ``recall_at_p97`` (best recall with precision ≥ 0.97 over thresholds);
-  per class ``by_height``: that pixel error by the GT box's height (:data:`HEIGHT_BANDS` px).
+  per class ``by_height``: that pixel error, and the recall at ``conf`` (``n_objects`` labelled,
+  ``recall``), by the GT box's height (:data:`HEIGHT_BANDS` px).
 
 Convention: errors in pixels of the source images (letterbox undone).
 """
@@ -142,10 +143,14 @@ def evaluate_detections(
         tp = fp = n_gt = 0
         cerr: list[float] = []
         bands: list[list[float]] = [[] for _ in HEIGHT_BANDS]
+        band_gt = [0] * len(HEIGHT_BANDS)
+        band_found = [0] * len(HEIGHT_BANDS)
         scored: list[tuple[float, int]] = []
         for pl, gl in zip(preds, gts, strict=False):
             g = [x for x in gl if x.class_id == c]
             n_gt += len(g)
+            for x in g:
+                band_gt[_band_of(x)] += 1
             pall = [x for x in pl if x.class_id == c]
             matched = {pi for pi, _ in match_objects(pall, g)}
             scored += [(pall[pi].score, 1) for pi in matched]
@@ -163,7 +168,8 @@ def evaluate_detections(
                 h = g[gi].box_xyxy[3] - g[gi].box_xyxy[1]
                 if h >= 24:
                     errs_24 += d.tolist()
-                bands[int(np.searchsorted(HEIGHT_BANDS, h, side="right")) - 1] += d.tolist()
+                bands[_band_of(g[gi])] += d.tolist()
+                band_found[_band_of(g[gi])] += 1
         r_at_p97, thr_p97 = _recall_at_precision(scored, n_gt, 0.97)
         per_class[name] = {
             "precision": tp / (tp + fp) if tp + fp else 0.0,
@@ -176,8 +182,10 @@ def evaluate_detections(
             "box_map50_95": box["per_class"].get(c + 1, {}).get("AP", -1.0),
             "kpt_map50_95": kpt["per_class"].get(c + 1, {}).get("AP", -1.0),
             "by_height": [
-                _band(lo, hi, b)
-                for lo, hi, b in zip(HEIGHT_BANDS, (*HEIGHT_BANDS[1:], None), bands, strict=True)
+                {**_band(lo, hi, b), "n_objects": ng, "recall": nf / ng if ng else float("nan")}
+                for lo, hi, b, ng, nf in zip(
+                    HEIGHT_BANDS, (*HEIGHT_BANDS[1:], None), bands, band_gt, band_found, strict=True
+                )
             ],
         }
     e = np.array(errs_all)
@@ -199,6 +207,12 @@ def evaluate_detections(
         "per_class": per_class,
         "sigmas": {"ultralytics": list(ULTRALYTICS_SIGMAS[:nkpt]), "strict": list(STRICT_SIGMAS[:nkpt])},
     }
+
+
+def _band_of(o) -> int:
+    """Index in :data:`HEIGHT_BANDS` of a labelled object's box height."""
+    h = o.box_xyxy[3] - o.box_xyxy[1]
+    return int(np.searchsorted(HEIGHT_BANDS, h, side="right")) - 1
 
 
 def _band(lo: float, hi: float | None, errs: list[float]) -> dict:

@@ -172,3 +172,25 @@ def test_val_keypoint_error_by_object_height():
     np.testing.assert_allclose([r["mean"] for r in rows], [0.5, 1.0, 2.0, 4.0, 8.0])
     np.testing.assert_allclose([r["median"] for r in rows], [0.5, 1.0, 2.0, 4.0, 8.0])
     assert m["kpt_px_error_mean_24px"] == pytest.approx((1 + 2 + 4 + 8) / 4)
+    assert [r["n_objects"] for r in rows] == [1] * 5 and [r["recall"] for r in rows] == [1.0] * 5
+
+
+def test_val_recall_by_object_height():
+    """Recall per height band at conf: a 60 px gate found only below conf counts as missed in its
+    band, a 30 px one not detected at all too, the found ones in theirs; an empty band is NaN."""
+    from agilesight.detection import KeypointObject
+    from agilesight.vision.val import evaluate_detections
+
+    def gate(h, x0=10.0, score=0.9):
+        box = np.array([x0, 10.0, x0 + h, 10.0 + h])
+        kp = np.array([[x0 + 2, 12, 2], [x0 + h - 2, 12, 2], [x0 + h - 2, 8 + h, 2], [x0 + 2, 8 + h, 2]], float)
+        return KeypointObject(0, box, kp, score)
+
+    gts = [[gate(30), gate(30, 100)], [gate(60), gate(60, 150)], [gate(150)]]
+    preds = [[gate(30)], [gate(60), gate(60, 150, score=0.1)], [gate(150)]]
+    m = evaluate_detections(preds, gts, {0: "gate"}, conf=0.25, nkpt=4)
+    rows = m["per_class"]["gate"]["by_height"]
+    assert [r["n_objects"] for r in rows] == [0, 2, 2, 1, 0]
+    assert [r["recall"] for r in rows[1:4]] == [0.5, 0.5, 1.0]
+    assert np.isnan(rows[0]["recall"]) and np.isnan(rows[4]["recall"])
+    assert m["per_class"]["gate"]["recall"] == pytest.approx(3 / 5)
