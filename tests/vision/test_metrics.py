@@ -183,7 +183,8 @@ def test_val_recall_by_object_height():
 
     def gate(h, x0=10.0, score=0.9):
         box = np.array([x0, 10.0, x0 + h, 10.0 + h])
-        kp = np.array([[x0 + 2, 12, 2], [x0 + h - 2, 12, 2], [x0 + h - 2, 8 + h, 2], [x0 + 2, 8 + h, 2]], float)
+        x1 = x0 + h - 2
+        kp = np.array([[x0 + 2, 12, 2], [x1, 12, 2], [x1, 8 + h, 2], [x0 + 2, 8 + h, 2]], float)
         return KeypointObject(0, box, kp, score)
 
     gts = [[gate(30), gate(30, 100)], [gate(60), gate(60, 150)], [gate(150)]]
