@@ -75,7 +75,9 @@ def _visible(uv: np.ndarray, dist: float, body: int, frame: RenderOutput, radius
     v0, v1 = max(v - radius, 0), min(v + radius + 1, H)
     s = frame.seg[v0:v1, u0:u1]
     d = frame.distance[v0:v1, u0:u1]
-    return bool(np.any(s == body) or np.any(d >= dist - tol))
+    # outside the image circle the distance is +inf too, but nothing is seen there: no evidence
+    free = (d >= dist - tol) & frame.inside[v0:v1, u0:u1]
+    return bool(np.any(s == body) or np.any(free))
 
 
 def _grow_box(box: np.ndarray, kp: np.ndarray, min_size: float, width: int, height: int) -> np.ndarray:

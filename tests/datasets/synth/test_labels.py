@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from agilesight.calib import FisheyeCamera
-from agilesight.datasets.synth.labels import label_objects, segment_boxes, truth_keypoints
-from agilesight.datasets.synth.render import FisheyeRenderer, Lighting
+from agilesight.datasets.synth.labels import _visible, label_objects, segment_boxes, truth_keypoints
+from agilesight.datasets.synth.render import FisheyeRenderer, Lighting, RenderOutput
 from agilesight.datasets.synth.scene import (
     Appearance,
     CylinderObject,
@@ -75,6 +75,23 @@ def test_fully_hidden_object_is_not_labelled(rig):
     # ... but the geometric truth still projects it inside the image.
     (t,) = truth_keypoints(SceneSpec(cylinders=(c,)), T_W_C, rig[0])
     assert (t.keypoints[:, 2] == 2).all()
+
+
+def test_a_keypoint_at_the_rim_of_the_image_circle_is_not_visible_through_the_black_outside():
+    """Pixels outside the circle have distance +inf like open sky, but show nothing: a keypoint on
+    the rim whose inside neighbours show a nearer occluder is occluded, not visible."""
+    H = W = 9
+    inside = np.zeros((H, W), bool)
+    inside[:, :5] = True  # the circle's edge between columns 4 and 5
+    dist = np.full((H, W), np.inf, np.float32)
+    dist[inside] = 1.0  # an occluder at 1 m in front of a keypoint at 3 m
+    frame = RenderOutput(np.zeros((H, W, 3), np.uint8), np.full((H, W), 7, np.int32), dist, inside)
+    assert not _visible(np.array([4.4, 4.0]), 3.0, 2, frame, radius=1, tol=0.05)
+    dist[4, 3] = 5.0  # background beyond the keypoint, inside the circle, within the radius
+    assert _visible(np.array([4.4, 4.0]), 3.0, 2, frame, radius=1, tol=0.05)
+    frame.seg[4, 4] = 2  # or the object itself
+    dist[4, 3] = 1.0
+    assert _visible(np.array([4.4, 4.0]), 3.0, 2, frame, radius=1, tol=0.05)
 
 
 def test_corners_outside_the_field_of_view_are_visibility_0(rig):
