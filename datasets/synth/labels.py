@@ -119,8 +119,8 @@ def label_objects(
     An object is labelled when at least ``min_pixels`` of its pixels are visible and at least one
     keypoint is inside the image. Keypoint visibility: 0 outside the image; 1 occluded (no pixel
     of the image circle within ``radius`` of the keypoint shows the object itself or anything at
-    or beyond its distance − ``tol``); 2 visible. The box is the extent of the visible pixels grown to hold the
-    labelled keypoints (occluded corners included) and to at least ``min_box`` pixels a side
+    or beyond its distance − ``tol``); 2 visible. The box is the extent of the visible pixels grown
+    to hold the labelled keypoints (occluded corners included) and to at least ``min_box`` pixels a side
     (thin far cylinders), clipped to the image. ``meta`` holds ``T_C_O`` (4×4 list), ``distance``
     (m, to the object origin) and ``pixels``.
     """
