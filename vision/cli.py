@@ -152,6 +152,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--conf", type=float, default=0.25, help="threshold for precision/recall/pixel errors")
     p.add_argument("--backend", choices=("onnx", "torch"), default=None)
     add_refiner_args(p)
+    add_candidate_args(p)
     add_json_arg(p)
     p.set_defaults(func=_run_val)
 
@@ -195,6 +196,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--refine", action="store_true", help="sub-pixel refinement of gate corners on the image")
     p.add_argument("--profile", default=None, help="log profile YAML for other people's MCAP logs")
     add_refiner_args(p)
+    add_candidate_args(p)
     add_json_arg(p)
     p.set_defaults(func=_run_detect)
 
@@ -226,6 +228,63 @@ def add_refiner_args(p: argparse.ArgumentParser) -> None:
         help="the refiner's keypoint-crop model (.onnx/.pt); 'none' = without; default: the shipped "
         "one with the shipped refiner",
     )
+
+
+def add_candidate_args(p: argparse.ArgumentParser) -> None:
+    """The two-stage operating point (``vision val/detect``): what the refiner is handed."""
+    p.add_argument(
+        "--candidates",
+        default=None,
+        metavar="N[,M]",
+        help="one-stage candidates per class handed to the refiner, one number or gate,cylinder "
+        "(default 4); more: higher recall, slower",
+    )
+    p.add_argument(
+        "--candidate-conf",
+        type=float,
+        default=None,
+        help="lowest one-stage score of a candidate (default 0.01)",
+    )
+    p.add_argument(
+        "--second-pass-min",
+        type=float,
+        default=None,
+        help="refiner score a candidate needs after the first pass to be cropped again (default 0.05)",
+    )
+
+
+def apply_candidate_args(det, args: argparse.Namespace) -> None:
+    """Set the options of :func:`add_candidate_args` on a loaded two-stage detector (UsageError on
+    bad values, or when the detector has no refiner)."""
+    from agilesight.errors import UsageError
+
+    given = [
+        f"--{n.replace('_', '-')}"
+        for n in ("candidates", "candidate_conf", "second_pass_min")
+        if getattr(args, n, None) is not None
+    ]
+    if not given:
+        return
+    if det.refiner is None:
+        raise UsageError(f"{given[0]}: only with a refiner (this detector runs one stage)")
+    if args.candidates is not None:
+        try:
+            caps = tuple(int(x) for x in str(args.candidates).split(","))
+        except ValueError:
+            caps = ()
+        nc = det.config.nc
+        if len(caps) not in (1, nc) or min(caps, default=0) < 1:
+            raise UsageError(
+                f"--candidates {args.candidates}: one whole number >= 1, or {nc} of them comma-separated"
+            )
+        det.max_candidates = caps[0] if len(caps) == 1 else caps
+    for opt, v in (("--candidate-conf", args.candidate_conf), ("--second-pass-min", args.second_pass_min)):
+        if v is not None and not 0.0 <= v <= 1.0:
+            raise UsageError(f"{opt} {v}: must be in [0, 1]")
+    if args.candidate_conf is not None:
+        det.candidate_conf = args.candidate_conf
+    if args.second_pass_min is not None:
+        det.refiner.min_score = args.second_pass_min
 
 
 def refiner_option(value: str):
@@ -379,6 +438,7 @@ def _run_val(args: argparse.Namespace) -> int:
         refiner=refiner_option(args.refiner),
         corners=refiner_option(args.corners),
     )
+    apply_candidate_args(det, args)
     ds, ims = load_split(args.data, args.split)
     check_kpt_shape(ds, det.config.kpt_shape, str(args.data))
     PoseDataset(ims, det.config.imgsz, det.config.in_channels, det.config.kpt_shape[0])  # size checks

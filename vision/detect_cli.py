@@ -110,7 +110,7 @@ def run_detect(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.conf <= 1.0:
         raise UsageError(f"--conf {args.conf}: must be in [0, 1]")
-    from agilesight.vision.cli import refiner_option
+    from agilesight.vision.cli import apply_candidate_args, refiner_option
 
     det = Detector.load(
         args.model,
@@ -121,6 +121,7 @@ def run_detect(args: argparse.Namespace) -> int:
         refiner=refiner_option(getattr(args, "refiner", "auto")),
         corners=refiner_option(getattr(args, "corners", "auto")),
     )
+    apply_candidate_args(det, args)
     out = Path(args.out) if args.out else None
     results = []
     n = 0

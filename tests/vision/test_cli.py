@@ -274,3 +274,55 @@ def test_detect_on_a_log_without_images_is_a_one_line_error(trained, real_data, 
     err = _one_line_error(capsys)
     assert "nav2_turtlebot.mcap: no image topic" in err and "/" in err.split("topics:")[1]
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def rendered_frames(tmp_path_factory) -> Path:
+    """Eight rendered 424×400 frames with gates and cylinders in a folder."""
+    from agilesight.datasets.synth.sampler import SamplerConfig, SampleRenderer
+
+    folder = tmp_path_factory.mktemp("frames")
+    with SampleRenderer(SamplerConfig(seed=3, mono=True)) as sr:
+        for i in range(8):
+            cv2.imwrite(str(folder / f"f{i}.png"), sr.render(i).image)
+    return folder
+
+
+def test_candidate_options_set_the_two_stage_operating_point(rendered_frames, tmp_path, capsys):
+    """``--candidates 1`` hands the refiner one candidate per class: at most one gate and one
+    cylinder per frame, fewer detections than the default 4; the values reach the detector."""
+    import argparse
+
+    from agilesight.vision.cli import apply_candidate_args
+
+    def counts(*extra: str) -> list[int]:
+        rc = main(["vision", "detect", str(rendered_frames), "--json", "--conf", "0.1", *extra])
+        assert rc == 0
+        return [len(e["detections"]) for e in json.loads(capsys.readouterr().out)["images"]]
+
+    one, default = counts("--candidates", "1"), counts()
+    assert max(one) <= 2 and sum(one) < sum(default)
+    det = Detector.load()
+    ns = argparse.Namespace(candidates="8,4", candidate_conf=0.001, second_pass_min=0.2)
+    apply_candidate_args(det, ns)
+    assert (det.max_candidates, det.candidate_conf, det.refiner.min_score) == ((8, 4), 0.001, 0.2)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--candidates", "0"], "--candidates 0: one whole number >= 1"),
+        (["--candidates", "2,x"], "--candidates 2,x: one whole number >= 1"),
+        (["--candidates", "1,2,3"], "or 2 of them comma-separated"),
+        (["--candidate-conf", "1.5"], "--candidate-conf 1.5: must be in [0, 1]"),
+        (["--second-pass-min", "-0.1"], "--second-pass-min -0.1: must be in [0, 1]"),
+        (["--refiner", "none", "--candidates", "8"], "--candidates: only with a refiner"),
+    ],
+)
+def test_bad_candidate_options_are_one_line_errors_and_write_nothing(
+    rendered_frames, tmp_path, capsys, args, message
+):
+    out = tmp_path / "det_out"
+    assert main(["vision", "detect", str(rendered_frames), "--out", str(out), *args]) == 2
+    assert message in _one_line_error(capsys)
+    assert not out.exists()
