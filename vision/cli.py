@@ -255,36 +255,37 @@ def add_candidate_args(p: argparse.ArgumentParser) -> None:
 
 def apply_candidate_args(det, args: argparse.Namespace) -> None:
     """Set the options of :func:`add_candidate_args` on a loaded two-stage detector (UsageError on
-    bad values, or when the detector has no refiner)."""
+    bad values, or when the detector has no refiner; all checked before any is set)."""
     from agilesight.errors import UsageError
 
+    caps, cconf, smin = (getattr(args, n, None) for n in ("candidates", "candidate_conf", "second_pass_min"))
     given = [
-        f"--{n.replace('_', '-')}"
-        for n in ("candidates", "candidate_conf", "second_pass_min")
-        if getattr(args, n, None) is not None
+        o
+        for o, v in (("--candidates", caps), ("--candidate-conf", cconf), ("--second-pass-min", smin))
+        if v is not None
     ]
     if not given:
         return
     if det.refiner is None:
         raise UsageError(f"{given[0]}: only with a refiner (this detector runs one stage)")
-    if args.candidates is not None:
+    if caps is not None:
         try:
-            caps = tuple(int(x) for x in str(args.candidates).split(","))
+            n = tuple(int(x) for x in str(caps).split(","))
         except ValueError:
-            caps = ()
+            n = ()
         nc = det.config.nc
-        if len(caps) not in (1, nc) or min(caps, default=0) < 1:
-            raise UsageError(
-                f"--candidates {args.candidates}: one whole number >= 1, or {nc} of them comma-separated"
-            )
-        det.max_candidates = caps[0] if len(caps) == 1 else caps
-    for opt, v in (("--candidate-conf", args.candidate_conf), ("--second-pass-min", args.second_pass_min)):
+        if len(n) not in (1, nc) or min(n, default=0) < 1:
+            raise UsageError(f"--candidates {caps}: one whole number >= 1, or {nc} of them comma-separated")
+        caps = n[0] if len(n) == 1 else n
+    for opt, v in (("--candidate-conf", cconf), ("--second-pass-min", smin)):
         if v is not None and not 0.0 <= v <= 1.0:
             raise UsageError(f"{opt} {v}: must be in [0, 1]")
-    if args.candidate_conf is not None:
-        det.candidate_conf = args.candidate_conf
-    if args.second_pass_min is not None:
-        det.refiner.min_score = args.second_pass_min
+    if caps is not None:
+        det.max_candidates = caps
+    if cconf is not None:
+        det.candidate_conf = cconf
+    if smin is not None:
+        det.refiner.min_score = smin
 
 
 def refiner_option(value: str):

@@ -302,7 +302,14 @@ def test_candidate_options_set_the_two_stage_operating_point(rendered_frames, tm
 
     one, default = counts("--candidates", "1"), counts()
     assert max(one) <= 2 and sum(one) < sum(default)
+    from agilesight.errors import UsageError
+
     det = Detector.load()
+    with pytest.raises(UsageError):  # one bad value: nothing is set
+        apply_candidate_args(
+            det, argparse.Namespace(candidates="8,4", candidate_conf=2.0, second_pass_min=None)
+        )
+    assert (det.max_candidates, det.candidate_conf) == (4, 0.01)
     ns = argparse.Namespace(candidates="8,4", candidate_conf=0.001, second_pass_min=0.2)
     apply_candidate_args(det, ns)
     assert (det.max_candidates, det.candidate_conf, det.refiner.min_score) == ((8, 4), 0.001, 0.2)
