@@ -61,7 +61,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="run folder (last.pt, best.pt, results.csv/png)")
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--batch", type=int, default=16)
-    p.add_argument("--imgsz", type=_imgsz, default=(416, 448), help="WIDTHxHEIGHT, multiples of 32 (448x416)")
+    p.add_argument(
+        "--imgsz",
+        type=_imgsz,
+        default=None,
+        help="WIDTHxHEIGHT, multiples of 32 (default 448x416, or with --init the checkpoint's)",
+    )
     p.add_argument("--scale", default="p", help="width/depth: n (YOLOv8n), t, p, f (smallest); default p")
     p.add_argument("--channels", type=int, choices=(1, 3), default=1, help="1 = mono (T265), 3 = BGR")
     p.add_argument("--optimizer", choices=("adamw", "sgd"), default="adamw")

@@ -15,7 +15,7 @@ import copy
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +31,9 @@ class TrainArgs:
     out: str
     epochs: int = 30
     batch: int = 16
-    imgsz: tuple[int, int] = (416, 448)  # (height, width)
+    #: (height, width); None: 416×448, or with ``init`` the checkpoint's (the network is fully
+    #: convolutional, so a checkpoint fine-tunes at another size too)
+    imgsz: tuple[int, int] | None = None
     scale: str = "p"
     channels: int = 1
     optimizer: str = "adamw"
@@ -199,7 +201,7 @@ def train(a: TrainArgs) -> dict:
         kpt_shape=tuple(ds_tr.kpt_shape),
         class_kpts=class_kpts,
         in_channels=a.channels,
-        imgsz=tuple(a.imgsz),
+        imgsz=tuple(a.imgsz or (416, 448)),
         reg_max=a.reg_max,
         names=names,
         head_width=a.head_width,
@@ -209,6 +211,9 @@ def train(a: TrainArgs) -> dict:
         saved_cfg = ModelConfig.from_dict(ck["config"])
         check_kpt_shape(ds_tr, saved_cfg.kpt_shape, str(a.data))
         cfg = saved_cfg
+        if a.imgsz is not None and resume_ck is None:
+            cfg = replace(cfg, imgsz=tuple(a.imgsz))
+    a.imgsz = tuple(cfg.imgsz)
     model = build_model(cfg).to(device)
     train_ds = PoseDataset(ims_tr, cfg.imgsz, cfg.in_channels, nk, augment=True, seed=a.seed)
     PoseDataset(ims_va, cfg.imgsz, cfg.in_channels, nk)  # validates sizes

@@ -55,6 +55,24 @@ def test_resume_continues_from_last_epoch(trained, tmp_path):
     assert [r.split(",")[0] for r in rows] == ["1", "2"]
 
 
+def test_init_fine_tunes_at_the_checkpoints_size_or_at_a_new_imgsz(trained, tmp_path):
+    """The network is fully convolutional: ``--init`` keeps the checkpoint's input size unless
+    ``--imgsz`` names another, and then starts from the same weights at that size."""
+    import torch
+
+    data, run = trained
+    base = ["vision", "train", "--data", str(data), "--epochs", "1", "--init", str(run / "best.pt")]
+    assert main([*base, "--out", str(tmp_path / "same"), "--scale", "f", "--batch", "4"]) == 0
+    assert main([*base, "--out", str(tmp_path / "big"), "--imgsz", "96x128", "--batch", "4"]) == 0
+    init = torch.load(run / "best.pt", weights_only=True)
+    same = torch.load(tmp_path / "same" / "last.pt", weights_only=True)
+    big = torch.load(tmp_path / "big" / "last.pt", weights_only=True)
+    assert same["config"]["imgsz"] == init["config"]["imgsz"] == [64, 64]
+    assert big["config"]["imgsz"] == [128, 96] and big["train_args"]["imgsz"] == [128, 96]
+    assert {k: v.shape for k, v in big["model"].items()} == {k: v.shape for k, v in init["model"].items()}
+    assert Detector.load(tmp_path / "big" / "last.pt").config.imgsz == (128, 96)
+
+
 def test_val_json_has_the_contract_keys(trained, capsys):
     data, run = trained
     rc = main(["vision", "val", "--model", str(run / "best.pt"), "--data", str(data), "--json"])
