@@ -24,6 +24,8 @@ examples:
   agilesight track flight.mcap --out tracks.mcap
   # the one-stage detector alone (faster, coarser), or a refiner of one's own
   agilesight track flight.mcap --out tracks.mcap --refiner none
+  # the two-stage operating point for recall over speed (see vision val)
+  agilesight track flight.mcap --out tracks.mcap --candidates 8,4 --candidate-conf 0.001 --second-pass-min 0.2
   # other tracker settings (process noise, M-of-N, timeouts)
   agilesight track flight.mcap --out tracks.mcap --oracle-noise 1 --tracker-config tracker.yaml
   # someone else's log (realsense-ros + vicon_bridge topics)
@@ -46,9 +48,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("log", metavar="F.mcap", help="input flight log")
     p.add_argument("--out", required=True, metavar="T.mcap", help="output track log (written atomically)")
     p.add_argument("--model", metavar="M", help="detector model file (default: the shipped detector)")
-    from agilesight.vision.cli import add_refiner_args
+    from agilesight.vision.cli import add_candidate_args, add_refiner_args
 
     add_refiner_args(p)
+    add_candidate_args(p)
     p.add_argument(
         "--oracle-noise",
         type=float,
@@ -76,12 +79,18 @@ def run(args: argparse.Namespace) -> int:
     from agilesight.cliutil import emit_json, progress, require_file
     from agilesight.errors import UsageError
     from agilesight.tracking.pipeline import TrackRunConfig, run_tracking
-    from agilesight.vision.cli import refiner_option
+    from agilesight.vision.cli import CANDIDATE_OPTIONS, candidate_settings, refiner_option
 
+    operating_point = candidate_settings(args)
+    given = [o for o, k in CANDIDATE_OPTIONS if getattr(args, k) is not None]
     if args.oracle_noise is not None:
         for opt, v in (("--model", args.model), ("--refiner", args.refiner), ("--corners", args.corners)):
             if v not in (None, "auto"):
                 raise UsageError(f"{opt} and --oracle-noise exclude each other (detector or true keypoints)")
+        if given:
+            raise UsageError(f"{given[0]} and --oracle-noise exclude each other (detector or true keypoints)")
+    elif given and refiner_option(args.refiner) is None:
+        raise UsageError(f"{given[0]}: only with a refiner (--refiner none runs one stage)")
     log = require_file(args.log, "flight log")
     out = Path(args.out)
     if out.resolve() == log.resolve():
@@ -112,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         sigma_px=args.sigma_px,
         tracker=tracker,
+        operating_point=operating_point,
     )
     res = run_tracking(log, out, config, profile=profile, progress=progress)
     if emit_json(args, res.to_dict()):

@@ -72,6 +72,9 @@ class TrackRunConfig:
         min_score: detections below this confidence are ignored.
         upright: solve gates in 4 DoF (x, y, z, yaw) with the gate upright in the world, the camera
             attitude coming from the drone's mocap pose (else a full 6-DoF solve).
+        operating_point: keyword arguments of
+            :meth:`agilesight.vision.detect.Detector.set_operating_point` (what the refiner is
+            handed: ``max_candidates``, ``candidate_conf``, ``second_pass_min``); empty: the defaults.
     """
 
     oracle_noise_px: float | None = None
@@ -85,6 +88,7 @@ class TrackRunConfig:
     prior_radius_px: float = 40.0
     min_score: float = 0.25
     upright: bool = True
+    operating_point: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -155,7 +159,10 @@ def _pose_api() -> Any:
 
 
 def _detector(
-    model: str | None, refiner: str | None = "auto", corners: str | None = "auto"
+    model: str | None,
+    refiner: str | None = "auto",
+    corners: str | None = "auto",
+    operating_point: dict | None = None,
 ) -> Callable[[np.ndarray], list[KeypointObject]]:
     try:
         from agilesight.vision.detect import Detector
@@ -166,6 +173,7 @@ def _detector(
             raise TrackingError(f"{f}: {what} not found")
     try:
         det = Detector.load(model, refiner=refiner, corners=corners)
+        det.set_operating_point(**(operating_point or {}))
     except VisionError as e:
         raise TrackingError(f"detector: {e}") from None
     except Exception as e:  # noqa: BLE001 - a corrupt model file is bad input: one line, not a traceback
@@ -212,7 +220,7 @@ class _Frames:
             for s in stamps:
                 yield s, noisy_keypoints(truth.get(s, []), c.oracle_noise_px, rng)
             return
-        detect = _detector(c.model, c.refiner, c.corners)
+        detect = _detector(c.model, c.refiner, c.corners, c.operating_point)
         for s, img in self.log.iter_images():
             yield int(s), [o for o in detect(img) if o.score >= c.min_score]
 
@@ -354,6 +362,7 @@ def run_tracking(
                 "model": c.model,
                 "refiner": c.refiner,
                 "corners": c.corners,
+                **({"operating_point": c.operating_point} if c.operating_point else {}),
             },
         )
         for fr in it:

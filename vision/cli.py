@@ -258,39 +258,50 @@ def add_candidate_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def apply_candidate_args(det, args: argparse.Namespace) -> None:
-    """Set the options of :func:`add_candidate_args` on a loaded two-stage detector (UsageError on
-    bad values, or when the detector has no refiner; all checked before any is set)."""
+#: the options of :func:`add_candidate_args` and their argparse names
+CANDIDATE_OPTIONS = (
+    ("--candidates", "candidates"),
+    ("--candidate-conf", "candidate_conf"),
+    ("--second-pass-min", "second_pass_min"),
+)
+
+
+def candidate_settings(args: argparse.Namespace, nc: int | None = None) -> dict:
+    """The options of :func:`add_candidate_args` that were given, checked (UsageError naming the
+    option), as keyword arguments of :meth:`Detector.set_operating_point`; ``nc``: the detector's
+    class count when known (``--candidates`` takes one number or one per class)."""
     from agilesight.errors import UsageError
 
-    caps, cconf, smin = (getattr(args, n, None) for n in ("candidates", "candidate_conf", "second_pass_min"))
-    given = [
-        o
-        for o, v in (("--candidates", caps), ("--candidate-conf", cconf), ("--second-pass-min", smin))
-        if v is not None
-    ]
-    if not given:
-        return
-    if det.refiner is None:
-        raise UsageError(f"{given[0]}: only with a refiner (this detector runs one stage)")
+    out: dict = {}
+    caps = getattr(args, "candidates", None)
     if caps is not None:
         try:
             n = tuple(int(x) for x in str(caps).split(","))
         except ValueError:
             n = ()
-        nc = det.config.nc
-        if len(n) not in (1, nc) or min(n, default=0) < 1:
-            raise UsageError(f"--candidates {caps}: one whole number >= 1, or {nc} of them comma-separated")
-        caps = n[0] if len(n) == 1 else n
-    for opt, v in (("--candidate-conf", cconf), ("--second-pass-min", smin)):
-        if v is not None and not 0.0 <= v <= 1.0:
-            raise UsageError(f"{opt} {v}: must be in [0, 1]")
-    if caps is not None:
-        det.max_candidates = caps
-    if cconf is not None:
-        det.candidate_conf = cconf
-    if smin is not None:
-        det.refiner.min_score = smin
+        if not n or min(n) < 1 or (nc is not None and len(n) not in (1, nc)):
+            many = f"{nc} of them" if nc is not None else "one per class"
+            raise UsageError(f"--candidates {caps}: one whole number >= 1, or {many} comma-separated")
+        out["max_candidates"] = n[0] if len(n) == 1 else n
+    for opt, key in (("--candidate-conf", "candidate_conf"), ("--second-pass-min", "second_pass_min")):
+        v = getattr(args, key, None)
+        if v is not None:
+            if not 0.0 <= v <= 1.0:
+                raise UsageError(f"{opt} {v}: must be in [0, 1]")
+            out[key] = v
+    return out
+
+
+def apply_candidate_args(det, args: argparse.Namespace) -> None:
+    """Set the options of :func:`add_candidate_args` on a loaded two-stage detector (UsageError on
+    bad values, or when the detector has no refiner; all checked before any is set)."""
+    from agilesight.errors import UsageError
+
+    settings = candidate_settings(args, det.config.nc)
+    given = [o for o, k in CANDIDATE_OPTIONS if getattr(args, k, None) is not None]
+    if given and det.refiner is None:
+        raise UsageError(f"{given[0]}: only with a refiner (this detector runs one stage)")
+    det.set_operating_point(**settings)
 
 
 def refiner_option(value: str):

@@ -95,6 +95,49 @@ class Detector:
         det.refiner = ref
         return det
 
+    def set_operating_point(
+        self,
+        max_candidates: int | tuple[int, ...] | None = None,
+        candidate_conf: float | None = None,
+        second_pass_min: float | None = None,
+    ) -> None:
+        """Set what the refiner is handed (None leaves a setting as it is): one-stage candidates per
+        class (one number or one per class, each >= 1), their lowest score, and the refiner score a
+        candidate needs after its first pass to be cropped again (both in [0, 1]). All are checked
+        before any is set (VisionError); a one-stage detector takes none of them."""
+        given = {
+            k: v
+            for k, v in (
+                ("max_candidates", max_candidates),
+                ("candidate_conf", candidate_conf),
+                ("second_pass_min", second_pass_min),
+            )
+            if v is not None
+        }
+        if not given:
+            return
+        if self.refiner is None:
+            raise VisionError(f"{next(iter(given))}: only with a refiner (this detector runs one stage)")
+        if max_candidates is not None:
+            n = np.atleast_1d(np.asarray(max_candidates))
+            nc = self.config.nc
+            if n.ndim != 1 or len(n) not in (1, nc) or not all(float(x).is_integer() and x >= 1 for x in n):
+                raise VisionError(
+                    f"max_candidates {max_candidates!r}: one whole number >= 1, or {nc} of them "
+                    "(one per class)"
+                )
+        for k in ("candidate_conf", "second_pass_min"):
+            v = given.get(k)
+            if v is not None and not 0.0 <= float(v) <= 1.0:
+                raise VisionError(f"{k} {v}: must be in [0, 1]")
+        if max_candidates is not None:
+            n = [int(x) for x in np.atleast_1d(max_candidates)]
+            self.max_candidates = n[0] if len(n) == 1 else tuple(n)
+        if candidate_conf is not None:
+            self.candidate_conf = float(candidate_conf)
+        if second_pass_min is not None:
+            self.refiner.min_score = float(second_pass_min)
+
     @staticmethod
     def _load_stage1(path, backend, conf, iou, refine, threads) -> Detector:
         p = shipped_model_path() if path is None else Path(path)

@@ -287,3 +287,43 @@ def test_refiner_options(flight: Path, tmp_path: Path, capsys) -> None:
     two = _detector(None).__self__
     assert two.refiner is not None and two.refiner.corners is not None
     assert main([*base, "--refiner", "none"]) == 0 and out.is_file()
+
+
+def test_candidate_options_reach_the_detector_or_are_one_line_errors(
+    flight: Path, tmp_path: Path, capsys
+) -> None:
+    """``--candidates / --candidate-conf / --second-pass-min`` as in ``vision val/detect``: checked
+    before the log is read, refused beside oracle keypoints or one stage, recorded in the track log."""
+    from agilesight.flightlog import FlightLog
+    from agilesight.tracking.pipeline import _detector
+    from agilesight.vision.detect import shipped_model_path, shipped_refiner_path
+
+    out = tmp_path / "t.mcap"
+    base = ["track", str(flight), "--out", str(out)]
+    for extra, words in [
+        (["--candidates", "0"], ["--candidates 0", "whole number"]),
+        (["--candidates", "4,x"], ["--candidates 4,x"]),
+        (["--candidate-conf", "1.5"], ["--candidate-conf 1.5", "[0, 1]"]),
+        (["--oracle-noise", "1", "--second-pass-min", "0.2"], ["--second-pass-min", "--oracle-noise"]),
+        (["--refiner", "none", "--candidates", "8"], ["--candidates", "only with a refiner"]),
+        # another detector file: no shipped refiner behind it, so one stage (known once loaded)
+        (["--model", str(shipped_model_path()), "--candidate-conf", "0.1"], ["candidate_conf", "refiner"]),
+        (["--candidates", "8,4,2"], ["max_candidates", "one per class"]),
+    ]:
+        if shipped_refiner_path() is None and "--refiner" not in extra:
+            continue
+        assert main([*base, *extra]) == 2, extra
+        _one_line_error(capsys, *words)
+        assert not out.exists()
+    if shipped_refiner_path() is None:
+        pytest.skip("no shipped second stage")
+    point = {"max_candidates": (8, 4), "candidate_conf": 0.001, "second_pass_min": 0.2}
+    det = _detector(None, operating_point=point).__self__
+    assert (det.max_candidates, det.candidate_conf, det.refiner.min_score) == ((8, 4), 0.001, 0.2)
+    extra = ["--candidates", "8,4", "--candidate-conf", "0.001", "--second-pass-min", "0.2"]
+    assert main([*base, *extra]) == 0
+    assert FlightLog.read(out).metadata["operating_point"] == {
+        "max_candidates": [8, 4],
+        "candidate_conf": 0.001,
+        "second_pass_min": 0.2,
+    }

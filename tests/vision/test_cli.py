@@ -328,6 +328,14 @@ def test_candidate_options_set_the_two_stage_operating_point(rendered_frames, tm
             det, argparse.Namespace(candidates="8,4", candidate_conf=2.0, second_pass_min=None)
         )
     assert (det.max_candidates, det.candidate_conf) == (4, 0.01)
+    from agilesight.errors import VisionError
+
+    for bad in ({"max_candidates": (8, 4, 2)}, {"max_candidates": 0.5}, {"second_pass_min": -1.0}):
+        with pytest.raises(VisionError):
+            det.set_operating_point(candidate_conf=0.5, **bad)
+    assert (det.max_candidates, det.candidate_conf) == (4, 0.01)
+    with pytest.raises(VisionError, match="only with a refiner"):
+        Detector.load(refiner=None).set_operating_point(max_candidates=8)
     ns = argparse.Namespace(candidates="8,4", candidate_conf=0.001, second_pass_min=0.2)
     apply_candidate_args(det, ns)
     assert (det.max_candidates, det.candidate_conf, det.refiner.min_score) == ((8, 4), 0.001, 0.2)
