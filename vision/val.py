@@ -29,6 +29,8 @@ __all__ = ["evaluate_detections", "match_objects", "validate"]
 OKS_AREA_FACTOR = 0.53
 #: edges (px) of the object-height bands of ``by_height``
 HEIGHT_BANDS = (0, 24, 48, 96, 200)
+#: the issue's keypoint goal counts objects at least this tall (px): ``kpt_px_error_*_24px``
+GOAL_MIN_HEIGHT = 24.0
 
 
 @dataclass
@@ -166,7 +168,7 @@ def evaluate_detections(
                 cerr += d.tolist()
                 errs_all += d.tolist()
                 h = g[gi].box_xyxy[3] - g[gi].box_xyxy[1]
-                if h >= 24:
+                if h >= GOAL_MIN_HEIGHT:
                     errs_24 += d.tolist()
                 bands[_band_of(g[gi])] += d.tolist()
                 band_found[_band_of(g[gi])] += 1
