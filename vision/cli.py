@@ -78,6 +78,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (torchrun for several GPUs)")
     p.add_argument("--workers", type=int, default=0, help="data-loader worker processes")
     p.add_argument("--val-every", type=int, default=1, help="validate every N epochs")
+    p.add_argument(
+        "--save-period",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also keep every N-th epoch's weights as OUT/epochN.pt (default 0: last.pt and best.pt only)",
+    )
     p.add_argument("--val-max-images", type=int, default=0, help="validate on at most N images (0 = all)")
     p.add_argument("--sigmas", type=_sigmas, default=None, help="training OKS sigmas per keypoint")
     p.add_argument("--reg-max", type=int, default=16, help="DFL bins per box side")
@@ -373,6 +380,8 @@ def _run_train(args: argparse.Namespace) -> int:
         raise UsageError(f"--scale {args.scale!r}: choose from {', '.join(SCALES)}")
     if args.epochs < 1 or args.batch < 1:
         raise UsageError("--epochs and --batch must be at least 1")
+    if args.save_period < 0:
+        raise UsageError(f"--save-period {args.save_period}: must be >= 0 (0: no epochN.pt)")
     require_file(find_data_yaml(args.data), "data.yaml")
     ta = TrainArgs(
         data=str(args.data),
@@ -390,6 +399,7 @@ def _run_train(args: argparse.Namespace) -> int:
         device=args.device,
         workers=args.workers,
         val_every=args.val_every,
+        save_period=args.save_period,
         val_max_images=args.val_max_images,
         sigmas=tuple(args.sigmas) if args.sigmas else None,
         reg_max=args.reg_max,

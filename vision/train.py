@@ -1,5 +1,6 @@
 """Training loop: AdamW/SGD, linear warm-up + cosine schedule, EMA, on-the-fly augmentation,
-atomic checkpoint each epoch (``last.pt``, ``best.pt``), ``--resume``, CSV + PNG of the history.
+atomic checkpoint each epoch (``last.pt``, ``best.pt``; ``epochN.pt`` with ``save_period``),
+``--resume``, CSV + PNG of the history.
 
 DDP when launched by ``torchrun`` (``WORLD_SIZE`` > 1): NCCL on CUDA, gloo with ``--device cpu``
 (the path tested here: each process trains on its share of the set, rank 0 validates and
@@ -46,6 +47,9 @@ class TrainArgs:
     device: str = "cpu"
     workers: int = 0
     val_every: int = 1
+    #: also keep the weights of every N-th epoch as ``epoch{N}.pt`` (0: only last.pt / best.pt), like
+    #: Ultralytics' ``save_period``
+    save_period: int = 0
     val_max_images: int = 0
     sigmas: tuple[float, ...] | None = None
     reg_max: int = 16
@@ -333,12 +337,12 @@ def train(a: TrainArgs) -> dict:
             "sigmas": list(crit.sigmas.tolist()),
         }
         save_checkpoint(out / "last.pt", ck)
+        weights = {k: ck[k] for k in ("config", "model", "epoch", "history", "sigmas", "train_args")}
         if fit > best or not (out / "best.pt").is_file():
             best = max(best, fit)
-            save_checkpoint(
-                out / "best.pt",
-                {k: ck[k] for k in ("config", "model", "epoch", "history", "sigmas", "train_args")},
-            )
+            save_checkpoint(out / "best.pt", weights)
+        if a.save_period > 0 and (epoch + 1) % a.save_period == 0:
+            save_checkpoint(out / f"epoch{epoch + 1}.pt", weights)
         _write_history(out, history)
     if ddp:
         import torch.distributed as dist

@@ -63,7 +63,12 @@ def test_init_fine_tunes_at_the_checkpoints_size_or_at_a_new_imgsz(trained, tmp_
     data, run = trained
     base = ["vision", "train", "--data", str(data), "--epochs", "1", "--init", str(run / "best.pt")]
     assert main([*base, "--out", str(tmp_path / "same"), "--scale", "f", "--batch", "4"]) == 0
-    assert main([*base, "--out", str(tmp_path / "big"), "--imgsz", "96x128", "--batch", "4"]) == 0
+    big_args = ["--imgsz", "96x128", "--batch", "4", "--epochs", "2", "--save-period", "1"]
+    assert main([*base, "--out", str(tmp_path / "big"), *big_args]) == 0
+    assert sorted(p.name for p in (tmp_path / "big").glob("epoch*.pt")) == ["epoch1.pt", "epoch2.pt"]
+    assert not list((tmp_path / "same").glob("epoch*.pt"))  # --save-period 0: last.pt and best.pt only
+    e1 = torch.load(tmp_path / "big" / "epoch1.pt", weights_only=True)
+    assert e1["epoch"] == 0 and Detector.load(tmp_path / "big" / "epoch1.pt").config.imgsz == (128, 96)
     init = torch.load(run / "best.pt", weights_only=True)
     same = torch.load(tmp_path / "same" / "last.pt", weights_only=True)
     big = torch.load(tmp_path / "big" / "last.pt", weights_only=True)
@@ -206,6 +211,15 @@ def test_detect_rejects_a_non_image_array(trained):
 
     with pytest.raises(VisionError, match="expected a uint8 image"):
         Detector.load(run / "best.pt").detect(np.zeros((64, 64), np.float32))
+
+
+def test_negative_save_period_is_a_one_line_error(tmp_path, capsys):
+    data = make_dataset(tmp_path / "ds", 2, 1)
+    out = tmp_path / "run"
+    args = ["vision", "train", "--data", str(data), "--out", str(out), "--save-period", "-1", *TINY]
+    assert main(args) == 2
+    assert "--save-period -1" in _one_line_error(capsys)
+    assert not out.exists()
 
 
 def test_resume_without_last_checkpoint_is_an_error(tmp_path, capsys):
