@@ -22,6 +22,8 @@ examples:
   agilesight fly --scenario case1,case2 --planner apf --perception oracle --episodes 5
   # rendered fisheye frames through a trained detector, pose solvers and tracker
   agilesight fly --scenario case2 --perception detector --model runs/det/best.pt --episodes 3
+  # a one-stage network of one's own behind the shipped second stage
+  agilesight fly --scenario case1 --perception detector --model runs/det/best.pt --refiner shipped
 scenarios: case1 case2 case3 case4 case5 (the paper's), real1 real2 real3 random; a comma list,
 case1..case5 or all
 success = no collision, through the gate opening, final target reached within the time limit;
@@ -175,6 +177,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="detector for --perception detector (.pt/.onnx; default: the shipped detector)",
     )
+    from agilesight.vision.cli import add_refiner_args
+
+    add_refiner_args(p)
     p.add_argument("--episodes", type=int, default=15, help="episodes per case (default 15)")
     p.add_argument("--seed", type=int, default=0, help="random seed (episode k of a case depends on it)")
     p.add_argument("--rate", type=float, default=40.0, help="control rate in Hz, 30-50 (default 40)")
@@ -200,6 +205,7 @@ def run(args: argparse.Namespace) -> int:
 
     from agilesight.cliutil import emit_json
     from agilesight.policy_runtime.fly import FlyOptions, fly, format_table, parse_scenarios, result_json
+    from agilesight.vision.cli import refiner_option
 
     log = logging.getLogger("agilesight.policy_runtime")
     log.setLevel(logging.INFO if args.verbose else logging.ERROR)
@@ -213,6 +219,8 @@ def run(args: argparse.Namespace) -> int:
         time_limit=args.time_limit,
         log_path=args.log,
         model=args.model,
+        refiner=refiner_option(args.refiner),
+        corners=refiner_option(args.corners, "corners"),
     )
     result = fly(opts)
     if not emit_json(args, result_json(result)):

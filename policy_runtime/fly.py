@@ -88,6 +88,10 @@ class FlyOptions:
     time_limit: float | None = None
     log_path: str | None = None
     model: str | None = None
+    #: the detector's second stage and corner model (as ``Detector.load`` takes them: "auto" = the
+    #: shipped ones with the shipped detector, None = without, or a file)
+    refiner: str | None = "auto"
+    corners: str | None = "auto"
 
 
 @dataclass
@@ -141,6 +145,11 @@ def fly(opts: FlyOptions) -> FlyResult:
         raise UsageError(f"--rate must lie in [30, 50] Hz, got {opts.rate_hz}")
     if opts.time_limit is not None and opts.time_limit <= 0:
         raise UsageError(f"--time-limit must be > 0, got {opts.time_limit}")
+    for opt, v in (("--refiner", opts.refiner), ("--corners", opts.corners)):
+        if v != "auto" and opts.perception != "detector":
+            raise UsageError(f"{opt}: only with --perception detector")
+        if v not in ("auto", None) and not Path(v).is_file():
+            raise UsageError(f"{opt} {v}: file not found")
     if opts.perception == "detector" and opts.model is None:
         from agilesight.vision.detect import shipped_model_path
 
@@ -159,7 +168,7 @@ def fly(opts: FlyOptions) -> FlyResult:
     for case, k in progress(jobs, desc="fly", total=len(jobs)):
         rng = _episode_rng(opts.seed, case, k)
         world = load_world(case, rng)
-        perception = make_perception(opts.perception, world, rng, opts.model)
+        perception = make_perception(opts.perception, world, rng, opts.model, opts.refiner, opts.corners)
         seq = TargetSequencer(world.gate_name, world.final_target(0.0))
         sinks: list[Any] = []
         with contextlib.ExitStack() as stack:

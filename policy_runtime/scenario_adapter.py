@@ -325,6 +325,8 @@ class DetectorPerception(_TrackedPerception):
 
     Args:
         model: detector file (.pt / .onnx); None = the shipped detector.
+        refiner, corners: its second stage and corner model as :meth:`Detector.load` takes them
+            ("auto": the shipped ones with the shipped detector, None: without, or a file).
         rate_hz: camera rate (15 Hz by default: rendering and detection dominate the run time).
         mono: render 8-bit grey frames as the T265 (the detector converts channels as it needs).
         sigma_px: keypoint noise assumed by the pose covariances, at least (a detection's own
@@ -352,6 +354,8 @@ class DetectorPerception(_TrackedPerception):
         min_gate_range: float = 2.0,
         close_gate_inflation: float = 25.0,
         min_score: tuple[float, float] = (0.25, 0.08),
+        refiner: str | None = "auto",
+        corners: str | None = "auto",
     ) -> None:
         from agilesight.calib.camera import FisheyeCamera
 
@@ -360,7 +364,7 @@ class DetectorPerception(_TrackedPerception):
         flight = _import("agilesight.datasets.synth.flight", "--perception detector")
         render = _import("agilesight.datasets.synth.render", "--perception detector")
         scene = _import("agilesight.datasets.synth.scene", "--perception detector")
-        self.detector = det.Detector.load(model)
+        self.detector = det.Detector.load(model, refiner=refiner, corners=corners)
         self.camera = FisheyeCamera.t265()
         self._flight_scene = flight.flight_scene
         self.renderer = render.FisheyeRenderer(self.camera)
@@ -416,14 +420,20 @@ class DetectorPerception(_TrackedPerception):
 
 
 def make_perception(
-    kind: str, world: ScenarioWorld, rng: np.random.Generator, model: str | None = None
+    kind: str,
+    world: ScenarioWorld,
+    rng: np.random.Generator,
+    model: str | None = None,
+    refiner: str | None = "auto",
+    corners: str | None = "auto",
 ) -> Any:
     """None for ``truth`` (the simulator reads the true poses), :class:`OraclePerception` for
-    ``oracle``, :class:`DetectorPerception` for ``detector`` (``model`` or the shipped detector)."""
+    ``oracle``, :class:`DetectorPerception` for ``detector`` (``model`` or the shipped detector,
+    behind ``refiner`` / ``corners`` as :meth:`Detector.load` takes them)."""
     if kind == "truth":
         return None
     if kind == "oracle":
         return OraclePerception(world, rng)
     if kind == "detector":
-        return DetectorPerception(world, rng, model)
+        return DetectorPerception(world, rng, model, refiner=refiner, corners=corners)
     raise UsageError(f"--perception: unknown mode {kind!r} (expected truth, oracle or detector)")

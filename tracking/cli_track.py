@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--sigma-px must be > 0 px, got {args.sigma_px}")
     if args.model is not None:
         require_file(args.model, "detector model")
-    refiner, corners = refiner_option(args.refiner), refiner_option(args.corners)
+    refiner, corners = refiner_option(args.refiner), refiner_option(args.corners, "corners")
     for f, what in ((refiner, "refiner"), (corners, "corner model")):
         if f not in (None, "auto"):
             require_file(f, what)

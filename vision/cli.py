@@ -231,14 +231,14 @@ def add_refiner_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--refiner",
         default="auto",
-        help="second-stage refiner (.onnx/.pt); 'none' = one stage; default: the shipped refiner "
-        "with the shipped detector",
+        help="second-stage refiner (.onnx/.pt); 'none' = one stage; 'shipped' = the shipped one behind "
+        "any detector; default: the shipped refiner with the shipped detector",
     )
     p.add_argument(
         "--corners",
         default="auto",
-        help="the refiner's keypoint-crop model (.onnx/.pt); 'none' = without; default: the shipped "
-        "one with the shipped refiner",
+        help="the refiner's keypoint-crop model (.onnx/.pt); 'none' = without; 'shipped' = the shipped "
+        "one; default: the shipped one with the shipped refiner",
     )
 
 
@@ -311,9 +311,23 @@ def apply_candidate_args(det, args: argparse.Namespace) -> None:
     det.set_operating_point(**settings)
 
 
-def refiner_option(value: str):
-    """``--refiner`` value → what :meth:`Detector.load` takes."""
-    return None if value in ("none", "") else value
+def refiner_option(value: str, role: str = "refiner"):
+    """``--refiner`` / ``--corners`` value → what :meth:`Detector.load` takes: ``none`` → None,
+    ``shipped`` → the file shipped in the package (behind any detector; ``role`` "refiner" or
+    "corners"), else the value ("auto" or a path)."""
+    if value in ("none", ""):
+        return None
+    if value == "shipped":
+        from agilesight.errors import UsageError
+        from agilesight.vision.detect import shipped_refiner_path
+
+        path = shipped_refiner_path(role)
+        if path is None:
+            raise UsageError(
+                f"--{'corners' if role == 'corners' else 'refiner'} shipped: none ships with this install"
+            )
+        return str(path)
+    return value
 
 
 def _run_train_refiner(args: argparse.Namespace) -> int:
@@ -463,7 +477,7 @@ def _run_val(args: argparse.Namespace) -> int:
         args.model,
         backend=args.backend,
         refiner=refiner_option(args.refiner),
-        corners=refiner_option(args.corners),
+        corners=refiner_option(args.corners, "corners"),
     )
     apply_candidate_args(det, args)
     ds, ims = load_split(args.data, args.split)

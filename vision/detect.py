@@ -78,15 +78,18 @@ class Detector:
         ``backend`` "onnx" (ONNX Runtime) or "torch"; default: onnx for .onnx files, torch for .pt.
         ``refiner``: a second-stage :mod:`agilesight.vision.refiner` file, ``"auto"`` = the shipped
         refiner with the shipped detector (none with other detectors), ``None`` = one stage only.
-        ``corners``: the refiner's keypoint-crop model, ``"auto"`` = the shipped one with the
-        shipped detector and refiner.
+        ``corners``: the refiner's keypoint-crop model, ``"auto"`` = the shipped one when the
+        refiner is the shipped one (behind any detector), else none.
         """
         ref = None
-        auto = refiner == "auto"
-        if auto:
+        if refiner == "auto":
             refiner = shipped_refiner_path() if path is None else None
-        if corners == "auto":
-            corners = shipped_refiner_path("corners") if auto and refiner is not None else None
+        if corners == "auto":  # the shipped corner model goes with the shipped refiner, however named
+            shipped = shipped_refiner_path()
+            same = (
+                refiner is not None and shipped is not None and Path(refiner).resolve() == shipped.resolve()
+            )
+            corners = shipped_refiner_path("corners") if same else None
         if refiner is not None:
             from agilesight.vision.refiner import load_refiner
 

@@ -119,7 +119,7 @@ def run_detect(args: argparse.Namespace) -> int:
         iou=args.iou,
         refine=args.refine,
         refiner=refiner_option(getattr(args, "refiner", "auto")),
-        corners=refiner_option(getattr(args, "corners", "auto")),
+        corners=refiner_option(getattr(args, "corners", "auto"), "corners"),
     )
     apply_candidate_args(det, args)
     out = Path(args.out) if args.out else None

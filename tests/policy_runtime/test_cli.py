@@ -91,6 +91,12 @@ def test_wrong_layout_policy_exits_2(tmp_path, capsys) -> None:
         (["--episodes", "0"], "--episodes must be >= 1"),
         (["--rate", "100"], "--rate must lie in [30, 50] Hz"),
         (["--perception", "detector", "--model", "missing.onnx"], "missing.onnx"),
+        (["--refiner", "none"], "--refiner: only with --perception detector"),
+        (["--perception", "oracle", "--corners", "shipped"], "--corners: only with --perception detector"),
+        (
+            ["--perception", "detector", "--refiner", "missing_ref.onnx"],
+            "--refiner missing_ref.onnx: file not found",
+        ),
     ],
 )
 def test_bad_options_exit_2(args, msg, capsys) -> None:

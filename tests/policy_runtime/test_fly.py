@@ -159,3 +159,27 @@ def test_shipped_policy_flies_through_the_shipped_detector(capsys) -> None:
     assert main([*args, "--episodes", "1", "--seed", "100", "--json"]) == 0
     case = json.loads(capsys.readouterr().out)["cases"]["case2"]
     assert case["outcomes"] == {"success": 1} and case["time_mean"] < 5.0
+
+
+def test_detector_perception_takes_the_second_stage_options() -> None:
+    """``fly --refiner / --corners`` reach the detector the loop loads (here the shipped one-stage
+    file by path, which alone would run one stage, behind the shipped refiner without corners)."""
+    from agilesight.policy_runtime.scenario_adapter import load_world, make_perception
+    from agilesight.vision.detect import shipped_model_path, shipped_refiner_path
+
+    if shipped_refiner_path() is None:
+        pytest.skip("no shipped second stage")
+    rng = np.random.default_rng(0)
+    world = load_world("case2", rng)
+    stage1 = str(shipped_model_path())
+    for refiner, corners, has_ref, has_corners in (
+        ("auto", "auto", False, False),
+        (str(shipped_refiner_path()), "auto", True, True),
+        (str(shipped_refiner_path()), None, True, False),
+    ):
+        p = make_perception("detector", world, rng, stage1, refiner, corners)
+        try:
+            ref = p.detector.refiner
+            assert (ref is not None, ref is not None and ref.corners is not None) == (has_ref, has_corners)
+        finally:
+            p.close()

@@ -373,3 +373,26 @@ def test_bad_candidate_options_are_one_line_errors_and_write_nothing(
     assert main(["vision", "detect", str(rendered_frames), "--out", str(out), *args]) == 2
     assert message in _one_line_error(capsys)
     assert not out.exists()
+
+
+def test_refiner_shipped_puts_the_shipped_second_stage_behind_any_detector(tmp_path):
+    """``--refiner shipped`` names the package's refiner (and then ``--corners auto`` its corner
+    model) behind another one-stage file; an explicit path to the shipped refiner does the same."""
+    from agilesight.vision.cli import refiner_option
+    from agilesight.vision.detect import shipped_model_path, shipped_refiner_path
+
+    if shipped_refiner_path() is None:
+        pytest.skip("no shipped second stage")
+    other = tmp_path / "stage1.onnx"
+    other.write_bytes(shipped_model_path().read_bytes())
+    assert (
+        Detector.load(other).refiner is None
+    )  # auto: the shipped second stage only with the shipped detector
+    ref = refiner_option("shipped")
+    assert ref == str(shipped_refiner_path()) and refiner_option("shipped", "corners") == str(
+        shipped_refiner_path("corners")
+    )
+    det = Detector.load(other, refiner=ref)
+    assert det.refiner is not None and det.refiner.corners is not None
+    assert Detector.load(other, refiner=ref, corners=None).refiner.corners is None
+    assert refiner_option("none") is None and refiner_option("auto") == "auto"
