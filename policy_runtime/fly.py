@@ -223,7 +223,8 @@ def _log_truth(writer: Any, world: Any, r: EpisodeResult) -> None:
 
 
 def result_json(res: FlyResult) -> dict[str, Any]:
-    """The ``fly`` JSON of DESIGN.md (plus episodes, outcomes and the paper's figures)."""
+    """The ``fly`` JSON of DESIGN.md (plus episodes, outcomes, each episode's result and the paper's
+    figures)."""
     cases = {}
     for case, s in res.cases.items():
         cases[case] = {
@@ -234,6 +235,19 @@ def result_json(res: FlyResult) -> dict[str, Any]:
             "outcomes": s.outcomes,
             "watchdog_events": s.watchdog_events,
             "paper_success_rate_drl": PAPER_SUCCESS_DRL.get(case),
+            # each episode: what ended it (a collision names the object hit), for finding the failures
+            "per_episode": [
+                {
+                    "episode": k,
+                    "outcome": e.outcome,
+                    "time": float(e.time),
+                    "gate_passed": bool(e.gate_passed),
+                    "tracking_error": None if e.tracking_error is None else float(e.tracking_error),
+                    "min_obstacle_distance": float(e.min_obstacle_distance),
+                    "watchdog_events": int(e.watchdog_events),
+                }
+                for k, e in enumerate(res.episodes.get(case, []))
+            ],
         }
     o = res.options
     return {

@@ -148,6 +148,15 @@ def test_same_seed_same_flights() -> None:
     assert result_json(ra) == result_json(rb)
     e0, e1 = ra.episodes["case4"]
     assert e0.min_obstacle_distance != e1.min_obstacle_distance  # the two episodes are different draws
+    js = json.loads(json.dumps(result_json(ra)))["cases"]["case4"]  # JSON-serialisable as it is
+    per = js["per_episode"]
+    assert [p["episode"] for p in per] == [0, 1]
+    assert [p["outcome"] for p in per] == [e0.outcome, e1.outcome]  # collisions keep the object's name
+    counts: dict[str, int] = {}
+    for p in per:
+        counts[p["outcome"].split(":")[0]] = counts.get(p["outcome"].split(":")[0], 0) + 1
+    assert counts == js["outcomes"]
+    assert per[1]["min_obstacle_distance"] == e1.min_obstacle_distance
 
 
 def test_shipped_policy_flies_through_the_shipped_detector(capsys) -> None:
