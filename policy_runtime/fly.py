@@ -89,7 +89,8 @@ class FlyOptions:
     log_path: str | None = None
     model: str | None = None
     #: the detector's second stage and corner model (as ``Detector.load`` takes them: "auto" = the
-    #: shipped ones with the shipped detector, None = without, or a file)
+    #: shipped refiner with the shipped detector and the shipped corner model with the shipped
+    #: refiner, None = without, or a file)
     refiner: str | None = "auto"
     corners: str | None = "auto"
 

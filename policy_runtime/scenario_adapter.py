@@ -326,7 +326,8 @@ class DetectorPerception(_TrackedPerception):
     Args:
         model: detector file (.pt / .onnx); None = the shipped detector.
         refiner, corners: its second stage and corner model as :meth:`Detector.load` takes them
-            ("auto": the shipped ones with the shipped detector, None: without, or a file).
+            ("auto": the shipped refiner with the shipped detector, the shipped corner model with
+            the shipped refiner; None: without; or a file).
         rate_hz: camera rate (15 Hz by default: rendering and detection dominate the run time).
         mono: render 8-bit grey frames as the T265 (the detector converts channels as it needs).
         sigma_px: keypoint noise assumed by the pose covariances, at least (a detection's own
