@@ -79,10 +79,10 @@ def run(args: argparse.Namespace) -> int:
     from agilesight.cliutil import emit_json, progress, require_file
     from agilesight.errors import UsageError
     from agilesight.tracking.pipeline import TrackRunConfig, run_tracking
-    from agilesight.vision.cli import CANDIDATE_OPTIONS, candidate_settings, refiner_option
+    from agilesight.vision.cli import candidate_options_given, candidate_settings, refiner_option
 
     operating_point = candidate_settings(args)
-    given = [o for o, k in CANDIDATE_OPTIONS if getattr(args, k) is not None]
+    given = candidate_options_given(args)
     if args.oracle_noise is not None:
         for opt, v in (("--model", args.model), ("--refiner", args.refiner), ("--corners", args.corners)):
             if v not in (None, "auto"):

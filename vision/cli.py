@@ -273,6 +273,11 @@ CANDIDATE_OPTIONS = (
 )
 
 
+def candidate_options_given(args: argparse.Namespace) -> list[str]:
+    """The options of :func:`add_candidate_args` on the command line, in their order."""
+    return [o for o, k in CANDIDATE_OPTIONS if getattr(args, k, None) is not None]
+
+
 def candidate_settings(args: argparse.Namespace, nc: int | None = None) -> dict:
     """The options of :func:`add_candidate_args` that were given, checked (UsageError naming the
     option), as keyword arguments of :meth:`Detector.set_operating_point`; ``nc``: the detector's
@@ -305,7 +310,7 @@ def apply_candidate_args(det, args: argparse.Namespace) -> None:
     from agilesight.errors import UsageError
 
     settings = candidate_settings(args, det.config.nc)
-    given = [o for o, k in CANDIDATE_OPTIONS if getattr(args, k, None) is not None]
+    given = candidate_options_given(args)
     if given and det.refiner is None:
         raise UsageError(f"{given[0]}: only with a refiner (this detector runs one stage)")
     det.set_operating_point(**settings)

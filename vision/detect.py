@@ -108,19 +108,17 @@ class Detector:
         class (one number or one per class, each >= 1), their lowest score, and the refiner score a
         candidate needs after its first pass to be cropped again (both in [0, 1]). All are checked
         before any is set (VisionError); a one-stage detector takes none of them."""
-        given = {
-            k: v
-            for k, v in (
-                ("max_candidates", max_candidates),
-                ("candidate_conf", candidate_conf),
-                ("second_pass_min", second_pass_min),
-            )
-            if v is not None
-        }
+        named = (
+            ("max_candidates", max_candidates),
+            ("candidate_conf", candidate_conf),
+            ("second_pass_min", second_pass_min),
+        )
+        given = [k for k, v in named if v is not None]
         if not given:
             return
         if self.refiner is None:
-            raise VisionError(f"{next(iter(given))}: only with a refiner (this detector runs one stage)")
+            raise VisionError(f"{given[0]}: only with a refiner (this detector runs one stage)")
+        caps = None
         if max_candidates is not None:
             n = np.atleast_1d(np.asarray(max_candidates))
             nc = self.config.nc
@@ -129,13 +127,12 @@ class Detector:
                     f"max_candidates {max_candidates!r}: one whole number >= 1, or {nc} of them "
                     "(one per class)"
                 )
-        for k in ("candidate_conf", "second_pass_min"):
-            v = given.get(k)
+            caps = int(n[0]) if len(n) == 1 else tuple(int(x) for x in n)
+        for k, v in named[1:]:
             if v is not None and not 0.0 <= float(v) <= 1.0:
                 raise VisionError(f"{k} {v}: must be in [0, 1]")
-        if max_candidates is not None:
-            n = [int(x) for x in np.atleast_1d(max_candidates)]
-            self.max_candidates = n[0] if len(n) == 1 else tuple(n)
+        if caps is not None:
+            self.max_candidates = caps
         if candidate_conf is not None:
             self.candidate_conf = float(candidate_conf)
         if second_pass_min is not None:

@@ -167,11 +167,11 @@ def evaluate_detections(
                 d = np.linalg.norm(pk[vis, :2] - gk[vis, :2], axis=1)
                 cerr += d.tolist()
                 errs_all += d.tolist()
-                h = g[gi].box_xyxy[3] - g[gi].box_xyxy[1]
-                if h >= GOAL_MIN_HEIGHT:
+                if g[gi].box_xyxy[3] - g[gi].box_xyxy[1] >= GOAL_MIN_HEIGHT:
                     errs_24 += d.tolist()
-                bands[_band_of(g[gi])] += d.tolist()
-                band_found[_band_of(g[gi])] += 1
+                band = _band_of(g[gi])
+                bands[band] += d.tolist()
+                band_found[band] += 1
         r_at_p97, thr_p97 = _recall_at_precision(scored, n_gt, 0.97)
         per_class[name] = {
             "precision": tp / (tp + fp) if tp + fp else 0.0,
