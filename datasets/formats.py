@@ -1,4 +1,5 @@
-"""Read any supported keypoint dataset by looking at it (YOLO folder / data.yaml, COCO, Label Studio)."""
+"""Read any supported keypoint dataset by looking at it (YOLO folder / data.yaml, COCO, Label Studio,
+AlphaPilot)."""
 
 from __future__ import annotations
 
@@ -11,10 +12,11 @@ __all__ = ["detect_format", "read_dataset"]
 
 
 def detect_format(path: str | Path) -> str:
-    """ "yolo", "coco", "coco-dir" or "label-studio"; DatasetError when it is none of them.
+    """ "yolo", "coco", "coco-dir", "label-studio" or "alphapilot"; DatasetError when it is none of them.
 
     A folder with a data.yaml (or a .yaml file) is YOLO; a folder of JSON files is COCO; a JSON
-    file is COCO (an object with images/annotations) or Label Studio (a list of tasks).
+    file is COCO (an object with images/annotations), Label Studio (a list of tasks) or
+    AlphaPilot (an object of image names → lists of corner lists).
     """
     from agilesight.datasets.coco import detect_json_kind
 
@@ -30,15 +32,25 @@ def detect_format(path: str | Path) -> str:
     if p.suffix.lower() in (".yaml", ".yml"):
         return "yolo"
     if p.suffix.lower() == ".json":
-        return detect_json_kind(p)
+        try:
+            return detect_json_kind(p)
+        except DatasetError:
+            from agilesight.datasets.alphapilot import is_alphapilot
+            from agilesight.datasets.coco import _load_json
+
+            if is_alphapilot(_load_json(p)):
+                return "alphapilot"
+            raise
     raise DatasetError(f"{p}: not a dataset (expected a folder with data.yaml, a data.yaml or a JSON file)")
 
 
 def read_dataset(path: str | Path, images_dir: str | Path | None = None) -> KeypointDataset:
     """Read a keypoint dataset of any supported format (see :func:`detect_format`)."""
-    from agilesight.datasets import coco, yolo
+    from agilesight.datasets import alphapilot, coco, yolo
 
     kind = detect_format(path)
+    if kind == "alphapilot":
+        return alphapilot.read_alphapilot(path, images_dir=images_dir)
     if kind == "yolo":
         return yolo.read_yolo(path)
     if kind == "coco-dir":

@@ -108,20 +108,41 @@ def register(group: argparse._SubParsersAction) -> None:
 
     p = group.add_parser(
         "convert",
-        help="convert between YOLO-pose and COCO keypoints (reads CVAT and Label Studio exports too)",
+        help="convert between YOLO-pose, COCO keypoints and AlphaPilot corner JSON (reads CVAT and Label "
+        "Studio exports too)",
         description="Convert a keypoint dataset. Reads a YOLO-pose folder or data.yaml, COCO keypoints JSON "
-        "(ours or CVAT's), a folder of COCO JSON files, or a Label Studio JSON export; writes YOLO-pose or "
-        "COCO (one JSON per split, images copied).",
+        "(ours or CVAT's), a folder of COCO JSON files, a Label Studio JSON export, or an AlphaPilot corner "
+        "JSON (gates' 4 inner corners TL TR BR BL in pixels; an empty list: a frame without a gate); writes "
+        "YOLO-pose, COCO (one JSON per split, images copied) or AlphaPilot JSON (images not copied).",
         epilog="examples:\n  agilesight data convert runs/ds --to coco --out runs/ds_coco\n"
         "  agilesight data convert cvat/annotations/person_keypoints_default.json --to yolo --out runs/ds\n"
-        "  agilesight data convert project.json --images ls_images/ --to yolo --out runs/ds",
+        "  agilesight data convert project.json --images ls_images/ --to yolo --out runs/ds\n"
+        "  agilesight data convert --from alphapilot labels.json --images imgs/ --out runs/ds --bar-width 3\n"
+        "  agilesight data convert runs/ds --to alphapilot --out runs/labels.json",
         formatter_class=_RAW,
     )
     p.add_argument("src", help="source dataset (folder or JSON)")
-    p.add_argument("--to", required=True, choices=("yolo", "coco"), help="output format")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--from",
+        dest="src_format",
+        default="auto",
+        choices=("auto", "alphapilot"),
+        help="source format (default: found by looking at it; alphapilot: {image: [[x1, y1, …, x4, y4]]})",
+    )
+    p.add_argument(
+        "--to",
+        choices=("yolo", "coco", "alphapilot"),
+        help="output format (default yolo with --from alphapilot)",
+    )
+    p.add_argument("--out", required=True, help="output folder (--to alphapilot: a .json file or a folder)")
     p.add_argument("--images", help="folder of the images a JSON refers to (default: beside the JSON)")
     p.add_argument("--split", default=None, help="split name for a single JSON source (default train)")
+    p.add_argument(
+        "--bar-width",
+        type=float,
+        help="AlphaPilot source: grow each box by the frame's bar width beyond the corners (pixels, or a "
+        "fraction < 1 of the gate side)",
+    )
     add_json_arg(p)
     p.set_defaults(func=_run_convert)
 
@@ -253,18 +274,35 @@ def _run_augment(args: argparse.Namespace) -> int:
 def _run_convert(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from agilesight.datasets.alphapilot import read_alphapilot, write_alphapilot
     from agilesight.datasets.coco import write_coco
-    from agilesight.datasets.formats import read_dataset
+    from agilesight.datasets.formats import detect_format, read_dataset
     from agilesight.datasets.yolo import write_yolo
+    from agilesight.errors import UsageError
 
-    ds = read_dataset(args.src, images_dir=args.images)
+    alpha = args.src_format == "alphapilot" or (
+        args.src_format == "auto" and detect_format(args.src) == "alphapilot"
+    )
+    to = args.to or ("yolo" if alpha else None)
+    if to is None:
+        raise UsageError("--to: give the output format (yolo, coco or alphapilot)")
+    if args.bar_width is not None and not alpha:
+        raise UsageError("--bar-width: only with an AlphaPilot source (--from alphapilot)")
+    if alpha:
+        ds = read_alphapilot(args.src, args.images, args.bar_width, args.split or "train")
+    else:
+        ds = read_dataset(args.src, images_dir=args.images)
     if args.split:
         for im in ds.images:
             im.meta["split"] = args.split
-    if args.to == "yolo":
+    skipped = 0
+    if to == "yolo":
         written = [write_yolo(ds, args.out)]
-    else:
+    elif to == "coco":
         written = write_coco(ds, args.out)
+    else:
+        f, skipped = write_alphapilot(ds, args.out)
+        written = [f]
     n_obj = sum(len(im.objects) for im in ds.images)
     res = {
         "images": len(ds.images),
@@ -272,8 +310,11 @@ def _run_convert(args: argparse.Namespace) -> int:
         "out": str(Path(args.out)),
         "files": [str(w) for w in written],
     }
+    if to == "alphapilot":
+        res["skipped"] = skipped
     if not emit_json(args, res):
-        print(f"{len(ds.images)} images, {n_obj} objects → {', '.join(map(str, written))}")
+        note = f" ({skipped} objects without all 4 gate corners left out)" if skipped else ""
+        print(f"{len(ds.images)} images, {n_obj} objects → {', '.join(map(str, written))}{note}")
     return 0
 
 

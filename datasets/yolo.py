@@ -491,7 +491,8 @@ class YoloWriter:
         for s in ("train", "val"):
             (self.out / "images" / s).mkdir(parents=True, exist_ok=True)
             (self.out / "labels" / s).mkdir(parents=True, exist_ok=True)
-        d: dict = {"path": str(self.out.resolve()), "train": "images/train", "val": "images/val"}
+        # no ``path:``: Ultralytics then takes the yaml's own folder, so the dataset can be moved
+        d: dict = {"train": "images/train", "val": "images/val"}
         for s in self.counts:
             if s not in ("train", "val"):
                 d[s] = f"images/{s}"
