@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="real2", help="flight scenario (default real2; see 'data flight')")
     p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
     p.add_argument("--seconds", type=float, default=10.0, help="flight length in seconds (default 10)")
-    p.add_argument("--model", help="detector model (default: the one shipped in the package)")
+    p.add_argument("--model", help="detector model folder or file (default: the one shipped in the package)")
     p.add_argument(
         "--oracle-noise",
         type=float,

@@ -175,7 +175,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--model",
         default=None,
         metavar="FILE",
-        help="detector for --perception detector (.pt/.onnx; default: the shipped detector)",
+        help="detector for --perception detector (model folder or .pt/.onnx; default: the shipped one)",
     )
     from agilesight.vision.cli import add_refiner_args
 

@@ -47,7 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("log", metavar="F.mcap", help="input flight log")
     p.add_argument("--out", required=True, metavar="T.mcap", help="output track log (written atomically)")
-    p.add_argument("--model", metavar="M", help="detector model file (default: the shipped detector)")
+    p.add_argument(
+        "--model", metavar="M", help="detector model folder or one-stage file (default: the shipped detector)"
+    )
     from agilesight.vision.cli import add_candidate_args, add_refiner_args
 
     add_refiner_args(p)

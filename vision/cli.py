@@ -158,7 +158,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog="example:\n"
         "  agilesight vision val --model runs/det/best.pt --data runs/heldout/data.yaml --json",
     )
-    p.add_argument("--model", default=None, help="checkpoint (.pt) or ONNX; default: the shipped model")
+    p.add_argument(
+        "--model",
+        default=None,
+        help="model folder, or one stage (.pt/.onnx); default: the shipped model folder",
+    )
     p.add_argument("--data", required=True, help="data.yaml (or its folder)")
     p.add_argument("--split", default="val")
     p.add_argument("--conf", type=float, default=0.25, help="threshold for precision/recall/pixel errors")
@@ -200,7 +204,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "  agilesight vision detect flight.mcap --model det.onnx --conf 0.4 --json dets.json",
     )
     p.add_argument("source", help="image, folder of images, or .mcap flight log")
-    p.add_argument("--model", default=None, help="checkpoint (.pt) or ONNX; default: the shipped model")
+    p.add_argument(
+        "--model",
+        default=None,
+        help="model folder, or one stage (.pt/.onnx); default: the shipped model folder",
+    )
     p.add_argument("--conf", type=float, default=0.25)
     p.add_argument("--iou", type=float, default=0.6)
     p.add_argument("--backend", choices=("onnx", "torch"), default=None)
@@ -232,13 +240,13 @@ def add_refiner_args(p: argparse.ArgumentParser) -> None:
         "--refiner",
         default="auto",
         help="second-stage refiner (.onnx/.pt); 'none' = one stage; 'shipped' = the shipped one behind "
-        "any detector; default: the shipped refiner with the shipped detector",
+        "any detector; default: the model folder's refiner (none behind a single file)",
     )
     p.add_argument(
         "--corners",
         default="auto",
         help="the refiner's keypoint-crop model (.onnx/.pt); 'none' = without; 'shipped' = the shipped "
-        "one; default: the shipped one with the shipped refiner",
+        "one; default: the corner model of the folder whose refiner runs",
     )
 
 

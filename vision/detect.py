@@ -2,7 +2,8 @@
 
 Example::
 
-    det = Detector.load()              # the model shipped in agilesight/vision/weights
+    det = Detector.load()              # the model folder shipped in agilesight/vision/weights
+    det = Detector.load("runs/mine")   # a model folder (vision finetune writes one), or one .onnx/.pt
     objects = det.detect(image_uint8)  # mono H×W or BGR H×W×3, any size
 
 Convention: returned boxes and keypoints are in the pixels of the image passed in (pixel-centre
@@ -20,18 +21,21 @@ import numpy as np
 from agilesight.detection import KeypointObject
 from agilesight.errors import VisionError
 
-__all__ = ["Detector", "shipped_model_path", "shipped_refiner_path"]
+__all__ = ["Detector", "shipped_model_dir", "shipped_model_path", "shipped_refiner_path"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 
+def shipped_model_dir() -> Path:
+    """The shipped model folder (see :mod:`agilesight.vision.model_folder`)."""
+    return WEIGHTS_DIR
+
+
 def shipped_model_path() -> Path:
-    """The shipped model (ONNX preferred, else the .pt checkpoint); VisionError if absent."""
-    for name in ("detector.onnx", "detector.pt"):
-        p = WEIGHTS_DIR / name
-        if p.is_file():
-            return p
-    raise VisionError(f"{WEIGHTS_DIR}: no shipped detector (detector.onnx / detector.pt)")
+    """The shipped model's one-stage network file; VisionError if the package has none."""
+    from agilesight.vision.model_folder import read_model_folder
+
+    return read_model_folder(WEIGHTS_DIR).stages["detector"].path_for(None)
 
 
 class Detector:
@@ -61,6 +65,8 @@ class Detector:
         #: NMS IoU among refined detections: duplicates of one object (from candidates on its
         #: parts) overlap less than stage-1 duplicates; 0.3 chosen on the training set's val split
         self.refined_iou = 0.3
+        #: the model folder it was loaded from (None for a single file)
+        self.folder = None
 
     @staticmethod
     def load(
@@ -73,29 +79,55 @@ class Detector:
         refiner: str | Path | None = "auto",
         corners: str | Path | None = "auto",
     ) -> Detector:
-        """Load a checkpoint (.pt) or an ONNX export; ``None`` = the shipped model.
+        """Load a model folder (:mod:`agilesight.vision.model_folder`), or one stage from a
+        checkpoint (.pt) or an ONNX export; ``None`` = the shipped model folder.
 
-        ``backend`` "onnx" (ONNX Runtime) or "torch"; default: onnx for .onnx files, torch for .pt.
-        ``refiner``: a second-stage :mod:`agilesight.vision.refiner` file, ``"auto"`` = the shipped
-        refiner with the shipped detector (none with other detectors), ``None`` = one stage only.
-        ``corners``: the refiner's keypoint-crop model, ``"auto"`` = the shipped one when the
-        refiner is the shipped one (behind any detector), else none.
+        ``backend`` "onnx" (ONNX Runtime) or "torch"; default: onnx for .onnx files, torch for .pt
+        (a folder's stages: their ``file``; "torch" takes their ``checkpoint``).
+        ``refiner``: a second-stage :mod:`agilesight.vision.refiner` file, ``"auto"`` = the folder's
+        refiner (none behind a single detector file), ``None`` = one stage only.
+        ``corners``: the refiner's keypoint-crop model, ``"auto"`` = the corner model of the folder
+        whose refiner is used (however the refiner was named), else none.
         """
-        ref = None
+        from agilesight.vision.model_folder import read_model_folder
+
+        folder = read_model_folder(WEIGHTS_DIR if path is None else path) if _is_dir(path) else None
+        ref_stage = None
         if refiner == "auto":
-            refiner = shipped_refiner_path() if path is None else None
-        if corners == "auto":  # the shipped corner model goes with the shipped refiner, however named
-            shipped = shipped_refiner_path()
-            same = (
-                refiner is not None and shipped is not None and Path(refiner).resolve() == shipped.resolve()
-            )
-            corners = shipped_refiner_path("corners") if same else None
+            ref_stage = folder.stage("refiner") if folder is not None else None
+            refiner = ref_stage.path_for(backend) if ref_stage is not None else None
+        if corners == "auto":  # the corner model goes with its folder's refiner, however named
+            corners = None
+            if refiner is not None:
+                owner = _folder_of_refiner(refiner, folder)
+                if owner is not None and owner.stage("corners") is not None:
+                    ref_stage = owner.stage("refiner")
+                    corners = owner.stage("corners")
+        ref = None
         if refiner is not None:
             from agilesight.vision.refiner import load_refiner
 
-            ref = load_refiner(refiner, threads, backend, corners=corners)
-        det = Detector._load_stage1(path, backend, conf, iou, refine, threads)
+            corner_stage = corners if not isinstance(corners, (str, Path)) else None
+            corner_path = corner_stage.path_for(backend) if corner_stage is not None else corners
+            ref = load_refiner(refiner, threads, backend, corners=corner_path)
+            if ref_stage is not None:
+                from agilesight.vision.model_folder import check_input
+
+                check_input("refiner", Path(refiner), ref_stage.input, (1, ref.cfg.crop, ref.cfg.crop))
+                if corner_stage is not None:
+                    c = ref.corners.cfg
+                    check_input("corners", Path(corner_path), corner_stage.input, (1, c.crop, c.crop))
+        if folder is not None:
+            from agilesight.vision.model_folder import check_input
+
+            st = folder.stages["detector"]
+            p = st.path_for(backend)
+            det = Detector._load_stage1(p, backend, conf, iou, refine, threads)
+            check_input("detector", p, st.input, (det.config.in_channels, *det.config.imgsz))
+        else:
+            det = Detector._load_stage1(path, backend, conf, iou, refine, threads)
         det.refiner = ref
+        det.folder = folder
         return det
 
     def set_operating_point(
@@ -140,7 +172,9 @@ class Detector:
 
     @staticmethod
     def _load_stage1(path, backend, conf, iou, refine, threads) -> Detector:
-        p = shipped_model_path() if path is None else Path(path)
+        p = Path(path)
+        if p.suffix.lower() not in (".onnx", ".pt") and p.is_file():
+            raise VisionError(f"{p}: not a model file (a model folder, .onnx or .pt)")
         if not p.is_file():
             raise VisionError(f"{p}: model file not found")
         is_onnx = p.suffix.lower() == ".onnx"
@@ -241,10 +275,37 @@ class Detector:
 
 
 def shipped_refiner_path(role: str = "refiner") -> Path | None:
-    """The shipped second-stage refiner (``refiner.onnx``) or its corner model (``corners.onnx``),
-    or None when the package has none."""
-    p = WEIGHTS_DIR / f"{role}.onnx"
-    return p if p.is_file() else None
+    """The shipped second-stage refiner (role ``refiner``) or its corner model (``corners``), or
+    None when the package has none."""
+    from agilesight.vision.model_folder import read_model_folder
+
+    try:
+        st = read_model_folder(WEIGHTS_DIR).stage(role)
+    except VisionError:
+        return None
+    return st.path_for(None) if st is not None else None
+
+
+def _is_dir(path: str | Path | None) -> bool:
+    return path is None or Path(path).is_dir()
+
+
+def _folder_of_refiner(refiner: str | Path, folder):
+    """The model folder (the one loaded, else the shipped one) whose refiner stage is ``refiner``."""
+    from agilesight.vision.model_folder import read_model_folder
+
+    r = Path(refiner).resolve()
+    cands = [folder] if folder is not None else []
+    if folder is None or folder.root.resolve() != WEIGHTS_DIR.resolve():
+        try:
+            cands.append(read_model_folder(WEIGHTS_DIR))
+        except VisionError:
+            pass
+    for fd in cands:
+        st = fd.stage("refiner")
+        if st is not None and any(p is not None and p.resolve() == r for p in (st.file, st.checkpoint)):
+            return fd
+    return None
 
 
 def _onnx_session(model: str | bytes, threads: int, where: str):

@@ -1,1 +1,2 @@
-"""The shipped keypoint detector (data only: ``detector.onnx``, ``detector.pt``, ``MODEL_CARD.md``)."""
+"""The shipped detector model folder (data only: ``model.yaml`` naming the stages detector, refiner and
+corners as ``.onnx`` and ``.pt``, and ``MODEL_CARD.md``)."""
