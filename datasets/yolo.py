@@ -120,7 +120,7 @@ def read_data_yaml(path: str | Path) -> DataYaml:
         raise DatasetError(f"{f}: field kpt_shape must be [nkpt, ndim], got {kpt!r}")
     if kpt[1] not in (2, 3) or kpt[0] < 1:
         raise DatasetError(f"{f}: field kpt_shape {kpt} has ndim {kpt[1]}, expected 2 or 3")
-    need = max(NUM_KEYPOINTS[n] for n in names.values() if n in NUM_KEYPOINTS) if names else 0
+    need = max((NUM_KEYPOINTS[n] for n in names.values() if n in NUM_KEYPOINTS), default=0)
     if kpt[0] < need:
         raise DatasetError(f"{f}: field kpt_shape {kpt} has fewer keypoints than the classes need ({need})")
     flip = d.get("flip_idx", list(range(kpt[0])) if kpt[0] != 4 else list(FLIP_IDX))

@@ -97,6 +97,44 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_train)
 
     p = g.add_parser(
+        "finetune",
+        help="adapt every stage of a model folder to your own labelled frames, with a before/after table",
+        description="Fine-tune the detector (one-stage network, refiner, corner model) of a model folder "
+        "(default: the shipped one) on your labelled frames (YOLO-pose dataset with train and val splits; "
+        "e.g. from 'data convert'), with renders mixed in so that nothing is forgotten, within a time "
+        "budget. Writes a model folder into --out (checkpoints under --out/checkpoints; --resume goes on "
+        "where a run stopped) and a model card with the before/after table on the val split: recall, "
+        "precision and corner error (a gate is found when a detection's corners lie on average within "
+        "10 %% of its diagonal).",
+        formatter_class=_RAW,
+        epilog="examples:\n"
+        "  agilesight vision finetune --data runs/mine/data.yaml --out runs/mine_model --minutes 20\n"
+        "  agilesight vision finetune --data runs/mine/data.yaml --out runs/mine_model --resume\n"
+        "  agilesight vision val --model runs/mine_model --data runs/mine/data.yaml",
+    )
+    p.add_argument("--data", required=True, help="data.yaml (or its folder) with train and val splits")
+    p.add_argument("--out", required=True, help="output model folder (new, or the run to --resume)")
+    p.add_argument("--init", default=None, help="model folder to start from (default: the shipped one)")
+    p.add_argument("--minutes", type=float, default=30.0, help="time budget in minutes (default 30)")
+    p.add_argument(
+        "--renders",
+        default=None,
+        help="rendered dataset (data.yaml) to mix in (default: render a small set into --out/checkpoints)",
+    )
+    p.add_argument(
+        "--n-renders",
+        type=int,
+        default=0,
+        help="frames to render when --renders is not given (default: as many as your train images, 16-200)",
+    )
+    p.add_argument("--resume", action="store_true", help="go on with the run in --out")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--batch", type=int, default=16, help="one-stage batch size (default 16)")
+    add_json_arg(p)
+    p.set_defaults(func=_run_finetune)
+
+    p = g.add_parser(
         "train-refiner",
         help="train the second-stage refiner (re-scores, re-boxes and re-locates keypoints per object)",
         formatter_class=_RAW,
@@ -462,6 +500,17 @@ def _summary(m: dict) -> str:
             f"{name:10s} {c['n_gt']:6d} {c['precision']:7.4f} {c['recall']:7.4f} {c['recall_at_p97']:7.4f} "
             f"{c['conf_at_p97']:7.3f} {c['kpt_px_error_mean']:7.3f} {c['kpt_map50_95']:7.4f}"
         )
+    cm = {k: v for k, v in m.get("corner_match", {}).items() if v["n_gt"] or v["n_det"]}
+    if cm:
+        lines.append("corner match (found: keypoints on average within 10 % of the object's diagonal)")
+        lines.append(
+            f"{'class':10s} {'n_gt':>6s} {'n_det':>6s} {'R':>7s} {'P':>7s} {'err px':>7s} {'@360':>7s}"
+        )
+        for name, c in cm.items():
+            lines.append(
+                f"{name:10s} {c['n_gt']:6d} {c['n_det']:6d} {c['recall']:7.3f} {c['precision']:7.3f} "
+                f"{c['corner_px']:7.2f} {c['corner_px_at_360']:7.2f}"
+            )
     bands = [(name, c["by_height"]) for name, c in m["per_class"].items() if "by_height" in c]
     if bands:
         heads = [f"{b['min_px']}-{b['max_px']}" if b["max_px"] else f">={b['min_px']}" for b in bands[0][1]]
@@ -503,6 +552,54 @@ def _run_val(args: argparse.Namespace) -> int:
     m["n_images"] = len(ims)
     if not emit_json(args, m):
         print(_summary(m))
+    return 0
+
+
+def _finetune_command(args: argparse.Namespace) -> str:
+    """The command line of a fine-tune, for its model card."""
+    import shlex
+
+    parts = ["agilesight", "vision", "finetune", "--data", str(args.data), "--out", str(args.out)]
+    for opt, v, default in (
+        ("--init", args.init, None),
+        ("--minutes", args.minutes, 30.0),
+        ("--renders", args.renders, None),
+        ("--n-renders", args.n_renders, 0),
+        ("--threads", args.threads, 1),
+        ("--seed", args.seed, 0),
+        ("--batch", args.batch, 16),
+    ):
+        if v != default:
+            parts += [opt, f"{v:g}" if isinstance(v, float) else str(v)]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def _run_finetune(args: argparse.Namespace) -> int:
+    import sys
+
+    from agilesight.cliutil import emit_json
+    from agilesight.errors import UsageError
+    from agilesight.vision.finetune import FinetuneArgs, finetune
+
+    if args.threads < 1 or args.batch < 1:
+        raise UsageError("--threads and --batch must be at least 1")
+    fa = FinetuneArgs(
+        data=str(args.data),
+        out=str(args.out),
+        init=args.init,
+        minutes=args.minutes,
+        renders=args.renders,
+        n_renders=args.n_renders,
+        resume=args.resume,
+        threads=args.threads,
+        seed=args.seed,
+        batch=args.batch,
+        command=_finetune_command(args),
+    )
+    res = finetune(fa, log=lambda msg: print(f"finetune: {msg}", file=sys.stderr, flush=True))
+    if not emit_json(args, res):
+        print(res["table"])
+        print(f"model folder: {res['out']} ({res['minutes']:.1f} min)")
     return 0
 
 

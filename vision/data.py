@@ -222,7 +222,8 @@ class PoseDataset:
     """Indexable: ``ds[i] -> (image (C, H, W) uint8, objects array (N, 5 + 3K), Letterbox)``.
 
     The objects array rows are ``cls, x1, y1, x2, y2, kx1, ky1, kv1, …`` in input pixels.
-    All images must share the size of the first (the camera's frame size).
+    All images must share the size of the first (the camera's frame size) unless ``one_size`` is
+    False (a user's frames mixed with renders: each is letterboxed to ``imgsz`` alike).
     """
 
     def __init__(
@@ -234,6 +235,7 @@ class PoseDataset:
         augment: bool = False,
         aug_cfg: AugmentConfig | None = None,
         seed: int = 0,
+        one_size: bool = True,
     ) -> None:
         if not images:
             raise DatasetError("dataset has no images")
@@ -248,12 +250,12 @@ class PoseDataset:
         self.ext_aug = _external_augment() if augment else None
         w0, h0 = images[0].width, images[0].height
         for im in images:
-            if (im.width, im.height) != (w0, h0):
+            if one_size and (im.width, im.height) != (w0, h0):
                 raise DatasetError(
                     f"{im.image_path}: image size {im.width}x{im.height} differs from the dataset's {w0}x{h0}"
                 )
-        if w0 < 32 or h0 < 32:
-            raise DatasetError(f"{images[0].image_path}: image size {w0}x{h0} is under 32 px")
+            if im.width < 32 or im.height < 32:
+                raise DatasetError(f"{im.image_path}: image size {im.width}x{im.height} is under 32 px")
 
     def __len__(self) -> int:
         return len(self.images)

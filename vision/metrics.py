@@ -24,6 +24,7 @@ __all__ = [
     "ULTRALYTICS_SIGMAS",
     "box_iou_matrix",
     "coco_evaluate",
+    "corner_match",
     "eval_keypoints_json",
     "oks_matrix",
 ]
@@ -32,6 +33,12 @@ __all__ = [
 ULTRALYTICS_SIGMAS: tuple[float, ...] = (0.25, 0.25, 0.25, 0.25)
 #: Strict sigmas for corners (COCO's eyes are 0.025).
 STRICT_SIGMAS: tuple[float, ...] = (0.025, 0.025, 0.025, 0.025)
+
+#: the corner-match rule: a labelled object is found when a detection's keypoints lie on average
+#: within this fraction of the object's diagonal
+CORNER_MATCH_FRACTION = 0.1
+#: corner errors are also reported scaled to this image height (px)
+CORNER_REF_HEIGHT = 360.0
 
 IOU_THRS = np.linspace(0.5, 0.95, int(np.round((0.95 - 0.5) / 0.05)) + 1, endpoint=True)
 REC_THRS = np.linspace(0.0, 1.00, int(np.round((1.00 - 0.0) / 0.01)) + 1, endpoint=True)
@@ -274,3 +281,73 @@ def eval_keypoints_json(
     res = coco_evaluate(gt, pr, "keypoints", np.asarray(sigmas, dtype=float))
     res["sigmas"] = list(map(float, sigmas))
     return res
+
+
+def object_diagonal(keypoints: np.ndarray) -> float:
+    """An object's size for the corner-match rule: a gate with its 4 corners labelled, the mean of
+    its two diagonals (TL–BR, TR–BL); otherwise the diagonal of its labelled keypoints' box."""
+    kp = np.asarray(keypoints, float)
+    vis = kp[:, 2] > 0
+    if len(kp) == 4 and vis.all():
+        return float((np.linalg.norm(kp[0, :2] - kp[2, :2]) + np.linalg.norm(kp[1, :2] - kp[3, :2])) / 2)
+    if not vis.any():
+        return 0.0
+    xy = kp[vis, :2]
+    return float(np.linalg.norm(xy.max(0) - xy.min(0)))
+
+
+def corner_match(
+    preds: list[list],
+    gts: list[list],
+    names: dict[int, str],
+    heights: list[int] | None = None,
+    conf: float = 0.25,
+    fraction: float = CORNER_MATCH_FRACTION,
+) -> dict:
+    """Recall, precision and corner error by the corner-match rule, per class.
+
+    A labelled object counts as found when a detection of its class (score ≥ ``conf``) has its
+    keypoints on average within ``fraction`` of the object's diagonal (:func:`object_diagonal`)
+    of the labelled ones (v > 0); one-to-one, detections taken by descending score, each taking the
+    closest unmatched object. ``corner_px``: mean distance of the found objects' labelled
+    keypoints; ``corner_px_at_360``: the same with each image's distances scaled to an image
+    CORNER_REF_HEIGHT px tall (``heights`` per image). Precision is found / detections.
+    """
+    out: dict = {}
+    for c, name in sorted(names.items()):
+        n_gt = n_det = tp = 0
+        errs: list[float] = []
+        errs_ref: list[float] = []
+        for n, (pl, gl) in enumerate(zip(preds, gts, strict=True)):
+            g = [o for o in gl if o.class_id == c and (o.keypoints[:, 2] > 0).any()]
+            p = sorted((o for o in pl if o.class_id == c and o.score >= conf), key=lambda o: -o.score)
+            n_gt += len(g)
+            n_det += len(p)
+            used: set[int] = set()
+            scale = CORNER_REF_HEIGHT / heights[n] if heights is not None else 1.0
+            for o in p:
+                best, bj, bd = None, -1, None
+                for j, t in enumerate(g):
+                    if j in used:
+                        continue
+                    k = min(len(t.keypoints), len(o.keypoints))
+                    vis = t.keypoints[:k, 2] > 0
+                    d = np.linalg.norm(o.keypoints[:k][vis, :2] - t.keypoints[:k][vis, :2], axis=1)
+                    m = float(d.mean())
+                    if m <= fraction * object_diagonal(t.keypoints) and (best is None or m < best):
+                        best, bj, bd = m, j, d
+                if bj >= 0:
+                    used.add(bj)
+                    tp += 1
+                    errs += bd.tolist()
+                    errs_ref += (bd * scale).tolist()
+        out[name] = {
+            "n_gt": n_gt,
+            "n_det": n_det,
+            "found": tp,
+            "recall": tp / n_gt if n_gt else float("nan"),
+            "precision": tp / n_det if n_det else float("nan"),
+            "corner_px": float(np.mean(errs)) if errs else float("nan"),
+            "corner_px_at_360": float(np.mean(errs_ref)) if errs_ref else float("nan"),
+        }
+    return out

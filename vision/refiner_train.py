@@ -76,6 +76,11 @@ class RefinerTrainArgs:
     max_images: int = 0
     init: str | None = None
     resume: bool = False
+    #: take the refiner's config (crop, widths, role, heads) from ``init`` instead of the options
+    init_config: bool = False
+    #: time budget of the training loop in seconds (0: none): the learning rate's cosine runs over
+    #: it instead of over the epochs, and training stops (after the checkpoint) when it is spent
+    max_seconds: float = 0.0
 
 
 def box_iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -372,6 +377,15 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
         role=a.role,
         final_box=a.final_box,
     )
+    if a.init and a.init_config and not a.resume:
+        from agilesight.vision.checkpoint import load_checkpoint
+
+        try:
+            cfg = RefinerConfig.from_dict(load_checkpoint(a.init)["config"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise VisionError(f"{a.init}: field config is invalid ({e})") from None
+        if cfg.role != a.role:
+            raise VisionError(f"{a.init}: a {cfg.role!r} model, not a {a.role!r} one")
     resumed = None
     if a.resume:
         from agilesight.vision.checkpoint import load_checkpoint
@@ -432,15 +446,19 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
         if start >= a.epochs:
             raise VisionError(f"{out / 'last.pt'}: the run is complete ({start} of {a.epochs} epochs)")
     step = start * per_epoch
+    spent = float(resumed.get("elapsed_s", 0.0)) if resumed is not None else 0.0
 
-    def lr_at(i: int) -> float:  # 5 % linear warm-up, cosine to 1 %
-        w = max(1, int(0.05 * steps))
+    def lr_at(i: int, spent: float = 0.0) -> float:  # 5 % linear warm-up, cosine to 1 %
+        w = max(1, int(0.05 * steps)) if a.max_seconds <= 0 else max(1, min(20, per_epoch))
         if i < w:
             return a.lr * (i + 1) / w
-        t = (i - w) / max(1, steps - w)
+        t = spent / a.max_seconds if a.max_seconds > 0 else (i - w) / max(1, steps - w)
         return a.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
 
+    ck = {"kind": "refiner", "config": cfg.to_dict(), "model": model.state_dict(), "epoch": start}
     for ep in range(start, a.epochs):
+        if a.max_seconds > 0 and spent >= a.max_seconds:
+            break
         model.train(not a.head_only)  # head only: the frozen network's batch norm as at inference
         rng = np.random.default_rng([a.seed, ep])
         items = epoch_items(rng)
@@ -453,10 +471,13 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
             total=math.ceil(len(items) / a.batch),
         )
         for s in bar:
+            now = spent + time.time() - t0
+            if a.max_seconds > 0 and nb > 0 and now >= a.max_seconds:
+                break
             batch = _make_batch(samples, items[s : s + a.batch], a, cfg, rng)
             loss, parts = _loss(model, batch, cfg)
             for gr in opt.param_groups:
-                gr["lr"] = lr_at(step)
+                gr["lr"] = lr_at(step, now)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -464,10 +485,11 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
             for k, v in parts.items():
                 sums[k] = sums.get(k, 0.0) + v
             nb += 1
+        spent += time.time() - t0
         row = {
             "epoch": ep + 1,
             **{k: v / nb for k, v in sums.items()},
-            "crops_per_s": len(items) / (time.time() - t0),
+            "crops_per_s": min(len(items), nb * a.batch) / (time.time() - t0),
         }
         history.append(row)
         print(
@@ -475,13 +497,13 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
             flush=True,
         )
         ck = {"kind": "refiner", "config": cfg.to_dict(), "model": model.state_dict(), "epoch": ep + 1}
-        save_checkpoint(out / "last.pt", {**ck, "optimizer": opt.state_dict()})
+        save_checkpoint(out / "last.pt", {**ck, "optimizer": opt.state_dict(), "elapsed_s": spent})
         with open(out / "results.csv", "w", newline="") as f:
             wr = csv.DictWriter(f, fieldnames=list(history[0]))
             wr.writeheader()
             wr.writerows(history)
     save_checkpoint(out / "refiner.pt", ck)
-    return history[-1]
+    return history[-1] if history else {"epoch": start}
 
 
 def _read_history(path: Path) -> list[dict]:

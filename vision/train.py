@@ -57,6 +57,11 @@ class TrainArgs:
     max_train_images: int = 0
     init: str = ""  # a checkpoint to start from (fine-tune)
     threads: int = 1  # torch CPU threads (2 is ~100x slower than 1 on an oversubscribed machine)
+    #: time budget of the training loop in seconds (0: none): the learning rate's cosine runs over
+    #: it instead of over the epochs, and training stops (after validating) when it is spent
+    max_seconds: float = 0.0
+    #: images of different sizes in one run (e.g. a user's frames mixed with renders)
+    mixed_sizes: bool = False
 
 
 class ModelEMA:
@@ -219,8 +224,11 @@ def train(a: TrainArgs) -> dict:
             cfg = replace(cfg, imgsz=tuple(a.imgsz))
     a.imgsz = tuple(cfg.imgsz)
     model = build_model(cfg).to(device)
-    train_ds = PoseDataset(ims_tr, cfg.imgsz, cfg.in_channels, nk, augment=True, seed=a.seed)
-    PoseDataset(ims_va, cfg.imgsz, cfg.in_channels, nk)  # validates sizes
+    one_size = not a.mixed_sizes
+    train_ds = PoseDataset(
+        ims_tr, cfg.imgsz, cfg.in_channels, nk, augment=True, seed=a.seed, one_size=one_size
+    )
+    PoseDataset(ims_va, cfg.imgsz, cfg.in_channels, nk, one_size=one_size)  # validates sizes
 
     from torch.utils.data import DataLoader, DistributedSampler
 
@@ -251,7 +259,9 @@ def train(a: TrainArgs) -> dict:
     warm = max(1, int(a.warmup_epochs * nb)) if a.warmup_epochs > 0 else 0
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
     start_epoch, history, best = 0, [], -1.0
+    spent0 = 0.0  # seconds of training before this process (a resumed run's)
     if resume_ck is not None:
+        spent0 = float(resume_ck.get("elapsed_s", 0.0))
         model.load_state_dict(resume_ck["raw_model"])
         ema.ema.load_state_dict(resume_ck["model"])
         ema.updates = int(resume_ck.get("ema_updates", 0))
@@ -271,16 +281,24 @@ def train(a: TrainArgs) -> dict:
             model, device_ids=[device.index] if device.type == "cuda" else None
         )
 
-    def lr_at(it: int) -> float:
+    def lr_at(it: int, spent: float = 0.0) -> float:
         if it < warm:
             return lr0 * (it + 1) / warm
-        t = (it - warm) / max(1, total_iters - warm)
+        if a.max_seconds > 0:
+            t = min(1.0, spent / a.max_seconds)
+        else:
+            t = (it - warm) / max(1, total_iters - warm)
         return lr0 * (a.lrf + (1 - a.lrf) * 0.5 * (1 + math.cos(math.pi * t)))
+
+    def spent_now() -> float:
+        return spent0 + t_train + (time.perf_counter() - t0)
 
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict = {}
     n_imgs, t_train = 0, 0.0
     for epoch in range(start_epoch, a.epochs):
+        if a.max_seconds > 0 and spent0 + t_train >= a.max_seconds:
+            break
         model.train()
         train_ds.epoch = epoch
         if sampler is not None:
@@ -290,8 +308,10 @@ def train(a: TrainArgs) -> dict:
         bar = progress(loader, f"epoch {epoch + 1}/{a.epochs}", total=nb, disable=True if rank else None)
         for i, (imgs, targets, _) in enumerate(bar):
             it = epoch * nb + i
+            if a.max_seconds > 0 and i > 0 and spent_now() >= a.max_seconds:
+                break
             for gr in opt.param_groups:
-                gr["lr"] = lr_at(it)
+                gr["lr"] = lr_at(it, spent_now())
             imgs = imgs.to(device, non_blocking=True)
             with torch.autocast(device.type, enabled=amp):
                 feats = train_model(imgs)
@@ -310,7 +330,7 @@ def train(a: TrainArgs) -> dict:
         t_train += time.perf_counter() - t0
         if rank != 0:
             continue
-        row: dict = {"epoch": epoch + 1, "lr": lr_at((epoch + 1) * nb - 1)}
+        row: dict = {"epoch": epoch + 1, "lr": lr_at((epoch + 1) * nb - 1, spent0 + t_train)}
         loss_names = ("box_loss", "pose_loss", "kobj_loss", "cls_loss", "dfl_loss")
         for k, v in zip(loss_names, sums / max(nb, 1), strict=True):
             row[k] = float(v)
@@ -333,6 +353,7 @@ def train(a: TrainArgs) -> dict:
             "epoch": epoch,
             "history": history,
             "best_fitness": max(best, fit),
+            "elapsed_s": spent0 + t_train,
             "train_args": {**asdict(a), "imgsz": list(a.imgsz), "world_size": world},
             "sigmas": list(crit.sigmas.tolist()),
         }

@@ -5,6 +5,9 @@ Figures (all computed here, COCO machinery of :mod:`agilesight.vision.metrics`):
 - ``box_map50_95`` / ``box_map50``: COCO box AP (maxDets 100).
 - ``kpt_map50_95`` (+ ``kpt_map50``): OKS AP with Ultralytics' default sigmas (1/K) and its area
   convention (GT box area × 0.53); ``kpt_map50_95_strict`` with :data:`STRICT_SIGMAS`.
+- ``corner_match`` per class: recall, precision and corner error by the corner-match rule
+  (:func:`agilesight.vision.metrics.corner_match`: found when a detection's keypoints lie on
+  average within 10 % of the labelled object's diagonal), on detections above ``conf``.
 - On detections above ``conf`` matched one-to-one to GTs of the same class (IoU ≥ 0.5, greedy by
   score): per-class precision/recall; pixel error of GT keypoints with v = 2
   (``kpt_px_error_mean``/``median``, and ``..._24px`` for objects at least 24 px tall);
@@ -22,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agilesight.detection import KeypointObject
-from agilesight.vision.metrics import STRICT_SIGMAS, ULTRALYTICS_SIGMAS, coco_evaluate
+from agilesight.vision.metrics import STRICT_SIGMAS, ULTRALYTICS_SIGMAS, coco_evaluate, corner_match
 
 __all__ = ["evaluate_detections", "match_objects", "validate"]
 
@@ -128,8 +131,10 @@ def evaluate_detections(
     names: dict[int, str],
     conf: float = 0.25,
     nkpt: int = 4,
+    heights: list[int] | None = None,
 ) -> dict:
-    """All figures of the module docstring for per-image predictions (any conf) and labels."""
+    """All figures of the module docstring for per-image predictions (any conf) and labels
+    (``heights``: each image's height, for the corner error at 360 px)."""
     gt_coco, dts_k, dts_b = _coco(preds, gts, names, nkpt)
     box = coco_evaluate(gt_coco, dts_b, "bbox", max_det=100)
     gt_oks = {
@@ -207,6 +212,7 @@ def evaluate_detections(
         "n_keypoints": int(e.size),
         "conf": conf,
         "per_class": per_class,
+        "corner_match": corner_match(preds, gts, names, heights, conf),
         "sigmas": {"ultralytics": list(ULTRALYTICS_SIGMAS[:nkpt]), "strict": list(STRICT_SIGMAS[:nkpt])},
     }
 
@@ -251,7 +257,7 @@ def validate(detector, images: list, conf: float = 0.25, progress_desc: str | No
 
     old = detector.conf
     detector.conf = 0.001
-    preds, gts = [], []
+    preds, gts, heights = [], [], []
     try:
         it = progress(
             images, progress_desc or "val", total=len(images), disable=None if progress_desc else True
@@ -260,6 +266,7 @@ def validate(detector, images: list, conf: float = 0.25, progress_desc: str | No
             img = read_image(im.image_path, detector.config.in_channels)
             preds.append(detector.detect(img))
             gts.append(list(im.objects))
+            heights.append(im.height)
     finally:
         detector.conf = old
-    return evaluate_detections(preds, gts, detector.config.names, conf, detector.config.kpt_shape[0])
+    return evaluate_detections(preds, gts, detector.config.names, conf, detector.config.kpt_shape[0], heights)

@@ -1,0 +1,500 @@
+"""``vision finetune``: adapt every stage of a model folder to a user's own labelled frames.
+
+Steps, all under ``--out`` (``OUT/checkpoints/`` holds the work, ``OUT/`` the finished model folder):
+
+1. check everything it reads before writing anything: the init model folder (every stage needs its
+   ``.pt`` checkpoint), the dataset (train and val splits with images, readable labels, classes the
+   model knows by name), the renders dataset when given;
+2. normalise the labels as people make them into ``checkpoints/data`` (classes mapped onto the
+   model's by name, boxes missing or not holding the keypoints rebuilt from the keypoints; a
+   missing visibility column is read as v = 2 by the YOLO reader), negatives kept;
+3. mix in renders so that nothing is forgotten: ``--renders DATA.yaml``, else a small set rendered
+   with PyBullet into ``checkpoints/renders`` (as many as the user's train images, 16–200);
+4. the before figures (the init model on the val split, and on the renders' val split);
+5. train the one-stage network (:mod:`agilesight.vision.train`), then the refiner and the corner
+   model (:mod:`agilesight.vision.refiner_train`, candidates from the new one-stage network), each
+   from the init's weights, within its share of the time budget (:data:`STAGE_SHARE`), with a
+   checkpoint each epoch; ``--resume`` goes on where a run stopped, stages done stay done;
+6. write the model folder (``.pt`` and float ``.onnx`` per stage, ``model.yaml``) and its model
+   card with the before/after table: recall, precision and corner error by the corner-match rule
+   (:func:`agilesight.vision.metrics.corner_match`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agilesight.errors import DatasetError, UsageError, VisionError
+
+__all__ = ["FinetuneArgs", "STAGE_SHARE", "finetune", "normalise_objects"]
+
+#: each stage's share of the training time
+STAGE_SHARE = {"detector": 0.5, "refiner": 0.3, "corners": 0.2}
+STATE = "state.json"
+
+
+@dataclass
+class FinetuneArgs:
+    data: str
+    out: str
+    init: str | None = None  # a model folder; None: the shipped one
+    minutes: float = 30.0
+    renders: str | None = None  # a rendered dataset to mix in; None: render ``n_renders``
+    n_renders: int = 0  # 0: as many as the user's train images, 16–200
+    resume: bool = False
+    threads: int = 1
+    seed: int = 0
+    batch: int = 16
+    command: str = ""  # the command line, for the model card
+
+
+def _model_names(names: dict[int, str]) -> dict[str, int]:
+    return {str(v).lower(): int(k) for k, v in names.items()}
+
+
+def _check_classes(ds, model_names: dict[int, str], where: str) -> dict[int, int]:
+    """Dataset class id → the model's, by name; DatasetError naming a class the model lacks."""
+    known = _model_names(model_names)
+    out = {}
+    for cid, name in sorted(ds.names.items()):
+        key = str(name).lower()
+        if key not in known:
+            raise DatasetError(
+                f"{where}: class {cid} {name!r} is not one the model knows "
+                f"({', '.join(model_names.values())})"
+            )
+        out[int(cid)] = known[key]
+    return out
+
+
+def normalise_objects(objects: list, class_map: dict[int, int], width: int, height: int) -> list:
+    """Labels as people make them → what training wants: the model's class ids; a box that is
+    missing (degenerate) or does not hold the labelled keypoints is grown to hold them."""
+    from agilesight.datasets.labels import make_object
+    from agilesight.detection import box_from_keypoints
+
+    out = []
+    for o in objects:
+        kp = np.array(o.keypoints, float)
+        vis = kp[:, 2] > 0
+        if not vis.any():
+            continue
+        kb = box_from_keypoints(kp)
+        b = np.asarray(o.box_xyxy, float)
+        if b[2] - b[0] < 1 or b[3] - b[1] < 1:
+            b = kb
+        else:
+            b = np.array([min(b[0], kb[0]), min(b[1], kb[1]), max(b[2], kb[2]), max(b[3], kb[3])])
+        b = np.clip(b, -0.5, [width - 0.5, height - 0.5, width - 0.5, height - 0.5])
+        out.append(make_object(class_map[o.class_id], kp, b, name=o.name))
+    return out
+
+
+def _read(data: str, model_names: dict[int, str], need_val: bool = True):
+    """(dataset, class map, train images, val images) of a YOLO dataset, checked."""
+    from agilesight.datasets.yolo import find_data_yaml, read_yolo
+
+    yml = find_data_yaml(data)
+    ds = read_yolo(yml, read_meta=False)
+    cmap = _check_classes(ds, model_names, str(yml))
+    tr, va = ds.split("train"), ds.split("val")
+    if not tr:
+        raise DatasetError(f"{yml}: split 'train' has no images")
+    if need_val and not va:
+        raise DatasetError(f"{yml}: split 'val' has no images (the before/after table is measured on it)")
+    for im in tr + va:
+        if im.width < 32 or im.height < 32:
+            raise DatasetError(f"{im.image_path}: image size {im.width}x{im.height} is under 32 px")
+    return ds, cmap, tr, va
+
+
+def _init_folder(init: str | None):
+    from agilesight.vision.detect import Detector, shipped_model_dir
+    from agilesight.vision.model_folder import read_model_folder
+
+    root = Path(init) if init is not None else shipped_model_dir()
+    folder = read_model_folder(root)
+    for role in ("detector", "refiner", "corners"):
+        st = folder.stage(role)
+        if st is None:
+            raise VisionError(f"{root / 'model.yaml'}: no {role} stage (finetune adapts all three)")
+        if st.checkpoint is None and (st.file is None or st.file.suffix.lower() != ".pt"):
+            raise VisionError(f"{root / 'model.yaml'}: stage {role} has no checkpoint (.pt) to train from")
+    det = Detector.load(root, threads=1)  # checks every stage against model.yaml
+    return root, folder, det
+
+
+def _ckpt(folder, role: str) -> Path:
+    st = folder.stage(role)
+    return st.checkpoint if st.checkpoint is not None else st.file
+
+
+def _state(ck: Path) -> dict:
+    f = ck / STATE
+    return json.loads(f.read_text()) if f.is_file() else {}
+
+
+def _save_state(ck: Path, state: dict) -> None:
+    from agilesight.fileio import atomic_write_text
+
+    atomic_write_text(ck / STATE, json.dumps(state, indent=1) + "\n")
+
+
+def _trainer_spent(last: Path) -> float:
+    """Training seconds recorded in a trainer's ``last.pt`` (0 when there is none)."""
+    if not last.is_file():
+        return 0.0
+    from agilesight.vision.checkpoint import load_checkpoint
+
+    return float(load_checkpoint(last).get("elapsed_s", 0.0))
+
+
+def _start_stage(state: dict, role: str, ck: Path, elapsed: float) -> tuple[bool, float]:
+    """(resume the stage's trainer?, seconds it has trained already); records the stage as the
+    current one in ``state``."""
+    last = ck / role / "last.pt"
+    if state.get("current") != role:
+        state["current"], state["current_started"] = role, elapsed
+    return last.is_file(), _trainer_spent(last)
+
+
+def _end_stage(state: dict, role: str, seconds: float) -> None:
+    state["stage_seconds"][role] = seconds
+    state["done"].append(role)
+    state.pop("current", None)
+    state.pop("current_started", None)
+
+
+def _figures(det, ims: list) -> dict:
+    from agilesight.vision.val import validate
+
+    m = validate(det, ims, progress_desc=None)
+    return {"corner_match": m["corner_match"], "kpt_px_error_mean": m["kpt_px_error_mean"]}
+
+
+def _render(ck: Path, n: int, seed: int, mono: bool, log) -> Path:
+    from agilesight.cliutil import progress
+    from agilesight.datasets.synth.dataset_writer import RenderJob, default_camera, render_dataset
+    from agilesight.datasets.synth.sampler import SamplerConfig
+
+    out = ck / "renders"
+    job = RenderJob(
+        out=out,
+        n_images=n,
+        config=SamplerConfig(seed=seed, mono=mono, seq_len=2, val_fraction=0.2),
+        camera=default_camera(),
+    )
+    log(f"rendering {n} synthetic frames to mix in → {out}")
+    render_dataset(job, progress=lambda it, total: progress(it, "render", total))
+    return out / "data.yaml"
+
+
+def _write_mix(ck: Path, data_yaml: Path, renders_yaml: Path, names: dict[int, str]) -> Path:
+    import yaml
+
+    from agilesight.datasets.yolo import read_data_yaml
+    from agilesight.fileio import atomic_write_text
+    from agilesight.objects import FLIP_IDX, KPT_SHAPE
+
+    mine, rend = read_data_yaml(data_yaml), read_data_yaml(renders_yaml)
+    d = {
+        "train": [str(p.resolve()) for p in mine.splits["train"] + rend.splits.get("train", [])],
+        "val": [str(p.resolve()) for p in mine.splits["val"]],
+        "names": {int(k): v for k, v in names.items()},
+        "kpt_shape": list(KPT_SHAPE),
+        "flip_idx": list(FLIP_IDX),
+    }
+    f = ck / "mix.yaml"
+    atomic_write_text(f, yaml.safe_dump(d, sort_keys=False, default_flow_style=None))
+    return f
+
+
+def _export(ck: Path, out: Path) -> dict:
+    """Copy each stage's trained checkpoint into ``out``, export it to float ONNX beside it,
+    write model.yaml; returns the stages (role → file, checkpoint, input)."""
+    from agilesight.fileio import atomic_write_bytes
+    from agilesight.vision.checkpoint import load_model
+    from agilesight.vision.export import export_onnx_bytes
+    from agilesight.vision.refiner import export_refiner_onnx_bytes, load_refiner_checkpoint
+
+    stages: dict[str, dict] = {}
+    src = ck / "detector" / "best.pt"
+    model, _ = load_model(src)
+    atomic_write_bytes(out / "detector.pt", src.read_bytes())
+    atomic_write_bytes(out / "detector.onnx", export_onnx_bytes(model))
+    c = model.cfg
+    stages["detector"] = {
+        "file": "detector.onnx",
+        "checkpoint": "detector.pt",
+        "input": [c.in_channels, *c.imgsz],
+    }
+    for role in ("refiner", "corners"):
+        src = ck / role / "refiner.pt"
+        m, cfg = load_refiner_checkpoint(src)
+        atomic_write_bytes(out / f"{role}.pt", src.read_bytes())
+        atomic_write_bytes(out / f"{role}.onnx", export_refiner_onnx_bytes(m, cfg))
+        stages[role] = {"file": f"{role}.onnx", "checkpoint": f"{role}.pt", "input": [1, cfg.crop, cfg.crop]}
+    return stages
+
+
+def _row(name: str, f: dict) -> str:
+    g = f["corner_match"].get("gate", next(iter(f["corner_match"].values())))
+    return (
+        f"| {name} | {g['n_gt']} | {g['recall']:.3f} | {g['precision']:.3f} | {g['corner_px']:.2f} | "
+        f"{g['corner_px_at_360']:.2f} |"
+    )
+
+
+def table(state: dict) -> str:
+    """The before/after table (Markdown) of a run's state."""
+    lines = [
+        "| model, split | gates | recall | precision | corner error px | at 360 px height |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for key, label in (("val", "val"), ("renders_val", "renders val")):
+        for when in ("before", "after"):
+            f = state.get(when, {}).get(key)
+            if f:
+                lines.append(_row(f"{when}, {label}", f))
+    return "\n".join(lines)
+
+
+def _card(a: FinetuneArgs, init_root: Path, state: dict) -> str:
+    s = state
+    t = s.get("stage_seconds", {})
+    return f"""# agilesight detector, fine-tuned
+
+What: the detector of `{init_root}` (one-stage network, refiner and corner model) adapted to the
+frames of `{a.data}` by `agilesight vision finetune`: every stage trained on from its weights, with
+rendered frames mixed in so that the synthetic figures stay. `Detector.load(DIR)` and every `--model DIR`
+take this folder; `model.yaml` names the stages (`.onnx` for inference, `.pt` checkpoints; float ONNX).
+
+## Data
+
+- fine-tuning frames: {s["n_train"]} train images ({s["n_train_objects"]} objects), val split
+  {s["n_val"]} images ({s["n_val_objects"]} objects), from `{a.data}`
+- renders mixed in: {s["n_renders_train"]} train images from `{s["renders"]}`
+
+## Command
+
+```
+{a.command or "agilesight vision finetune --data " + a.data + " --out " + a.out}
+```
+
+Time budget {a.minutes:g} min; used: detector {t.get("detector", 0):.0f} s,
+refiner {t.get("refiner", 0):.0f} s, corner model {t.get("corners", 0):.0f} s,
+{s.get("elapsed_s", 0) / 60:.1f} min in all (torch threads {a.threads}).
+
+## Figures
+
+Corner-match rule: a labelled gate counts as found when a detected gate's corners lie on average
+within 10 % of its diagonal; precision = found / detections (score ≥ 0.25); corner error = mean
+distance of the found gates' corners, in the images' pixels and scaled to a 360 px tall image.
+
+{table(s)}
+"""
+
+
+def finetune(a: FinetuneArgs, log=print) -> dict:
+    """Run a fine-tune (see the module docstring); returns the before/after figures and paths."""
+    from agilesight.cliutil import progress_bar
+    from agilesight.datasets.yolo import YoloWriter
+    from agilesight.fileio import atomic_write_text
+    from agilesight.vision.detect import Detector, shipped_model_dir
+
+    t_start = time.perf_counter()
+    if not a.minutes > 0:
+        raise UsageError(f"--minutes {a.minutes}: must be > 0")
+    if a.n_renders < 0:
+        raise UsageError(f"--n-renders {a.n_renders}: must be >= 0")
+    out = Path(a.out)
+    ck = out / "checkpoints"
+    init_root, folder, det0 = _init_folder(a.init)
+    for protected in (init_root, shipped_model_dir()):
+        if out.resolve() == protected.resolve():
+            raise UsageError(f"--out {out}: is the model folder it starts from; choose another --out")
+    if a.resume:
+        if not (ck / STATE).is_file():
+            raise UsageError(f"{ck / STATE}: nothing to resume (no fine-tune run in --out)")
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise UsageError(f"--out {out}: exists and is not empty (another --out, or --resume to go on)")
+    names = det0.config.names
+    ds, cmap, tr, va = _read(a.data, names)
+    renders_yaml = None
+    if a.renders is not None:
+        from agilesight.datasets.yolo import find_data_yaml
+
+        renders_yaml = find_data_yaml(a.renders)
+        _read(str(renders_yaml), names, need_val=False)
+    # everything read is checked: from here on, write into OUT
+    ck.mkdir(parents=True, exist_ok=True)
+    state = _state(ck) if a.resume else {}
+    if not state:
+        state = {"args": asdict(a), "done": [], "elapsed_s": 0.0, "stage_seconds": {}}
+        _save_state(ck, state)
+    spent0 = float(state["elapsed_s"])
+    cur = state.get("current")
+    if cur is not None:  # stopped inside a stage: its trainer's checkpoint knows the time it spent
+        spent0 = max(spent0, float(state["current_started"]) + _trainer_spent(ck / cur / "last.pt"))
+
+    def elapsed() -> float:
+        return spent0 + time.perf_counter() - t_start
+
+    def checkpoint_state() -> None:
+        state["elapsed_s"] = elapsed()
+        _save_state(ck, state)
+
+    total_s = a.minutes * 60.0
+    bar = progress_bar(int(total_s), "finetune (s)", initial=int(min(spent0, total_s)))
+
+    def tick() -> None:
+        bar.n = int(min(elapsed(), total_s))
+        bar.refresh()
+
+    data_dir = ck / "data"
+    if "data" not in state["done"]:
+        if data_dir.exists():
+            shutil.rmtree(data_dir)
+        with YoloWriter(data_dir, names) as w:
+            for im in tr + va:
+                objs = normalise_objects(im.objects, cmap, im.width, im.height)
+                w.add(im.split, im.stem, im.image_path, objs, size=(im.width, im.height))
+        state["n_train"], state["n_val"] = len(tr), len(va)
+        state["n_train_objects"] = sum(len(im.objects) for im in tr)
+        state["n_val_objects"] = sum(len(im.objects) for im in va)
+        state["done"].append("data")
+        checkpoint_state()
+    if "renders" not in state["done"]:
+        if renders_yaml is None:
+            n = a.n_renders or int(np.clip(len(tr), 16, 200))
+            renders_yaml = _render(ck, n, a.seed + 1000, det0.config.in_channels == 1, log)
+        state["renders"] = str(renders_yaml)
+        from agilesight.datasets.yolo import read_yolo
+
+        rd = read_yolo(renders_yaml, read_meta=False)
+        state["n_renders_train"] = len(rd.split("train"))
+        state["done"].append("renders")
+        checkpoint_state()
+    renders_yaml = Path(state["renders"])
+    mix = _write_mix(ck, data_dir / "data.yaml", renders_yaml, names)
+    tick()
+
+    from agilesight.datasets.yolo import read_yolo
+
+    val_ims = read_yolo(data_dir / "data.yaml", read_meta=False).split("val")
+    rval = read_yolo(renders_yaml, read_meta=False).split("val")
+    if "before" not in state:
+        t0 = time.perf_counter()
+        log(
+            f"before: {init_root} on {len(val_ims)} val images"
+            + (f" and {len(rval)} renders" if rval else "")
+        )
+        state["before"] = {"val": _figures(det0, val_ims)}
+        if rval:
+            state["before"]["renders_val"] = _figures(det0, rval)
+        state["eval_s"] = time.perf_counter() - t0
+        checkpoint_state()
+    tick()
+    reserve = 1.5 * state["eval_s"] + 20.0  # the after figures and the export
+
+    def budget(role: str) -> float:
+        """The stage's share of the time left (stages before it may have overrun theirs); a
+        resumed stage's own time so far is already spent."""
+        left = [r for r in STAGE_SHARE if r not in state["done"]]
+        share = STAGE_SHARE[role] / sum(STAGE_SHARE[r] for r in left)
+        return max(share * (total_s - elapsed() - reserve), 1.0)
+
+    from agilesight.vision.refiner_train import RefinerTrainArgs, train_refiner
+    from agilesight.vision.train import TrainArgs, train
+
+    stage1 = ck / "detector" / "best.pt"
+    if "detector" not in state["done"]:
+        resume, before = _start_stage(state, "detector", ck, elapsed())
+        checkpoint_state()
+        b = budget("detector")
+        log(f"detector: fine-tuning the one-stage network ({b:.0f} s)")
+        ta = TrainArgs(
+            data=str(mix),
+            out=str(ck / "detector"),
+            epochs=100000,
+            batch=a.batch,
+            lr=0.0005,
+            warmup_epochs=0.2,
+            init="" if resume else str(_ckpt(folder, "detector")),
+            resume=resume,
+            threads=a.threads,
+            seed=a.seed,
+            max_seconds=before + b,
+            mixed_sizes=True,
+        )
+        with contextlib.redirect_stdout(sys.stderr):  # stdout is for the table (or --json)
+            train(ta)
+        state.pop("after", None)
+        _end_stage(state, "detector", elapsed() - state["current_started"])
+        checkpoint_state()
+    tick()
+    for role, batch, lr in (("refiner", 64, 5e-4), ("corners", 64, 5e-4)):
+        if role in state["done"]:
+            continue
+        rout = ck / role
+        resume, before = _start_stage(state, role, ck, elapsed())
+        checkpoint_state()
+        what = "refiner" if role == "refiner" else "corner model"
+        b = budget(role)
+        log(f"{role}: fine-tuning the {what} ({b:.0f} s)")
+        ra = RefinerTrainArgs(
+            data=str(mix),
+            out=str(rout),
+            detector=str(stage1),
+            epochs=100000,
+            batch=batch,
+            lr=lr,
+            threads=a.threads,
+            seed=a.seed,
+            role="object" if role == "refiner" else "corners",
+            init=None if resume else str(_ckpt(folder, role)),
+            init_config=True,
+            resume=resume,
+            max_seconds=before + b,
+        )
+        with contextlib.redirect_stdout(sys.stderr):
+            train_refiner(ra)
+        state.pop("after", None)  # measured anew on the model the stages now make
+        _end_stage(state, role, elapsed() - state["current_started"])
+        checkpoint_state()
+        tick()
+    stages = _export(ck, out)
+    from agilesight.vision.model_folder import write_model_yaml
+
+    if "after" not in state:
+        # the card comes last; model.yaml names it, so a placeholder makes the folder loadable first
+        atomic_write_text(out / "MODEL_CARD.md", "# agilesight detector, fine-tuned (being measured)\n")
+        write_model_yaml(out, stages)
+        det1 = Detector.load(out, threads=1)
+        log(f"after: {out} on the same images")
+        state["after"] = {"val": _figures(det1, val_ims)}
+        if rval:
+            state["after"]["renders_val"] = _figures(det1, rval)
+    checkpoint_state()
+    write_model_yaml(out, stages)
+    atomic_write_text(out / "MODEL_CARD.md", _card(a, init_root, state))
+    checkpoint_state()
+    tick()
+    bar.close()
+    return {
+        "out": str(out),
+        "init": str(init_root),
+        "before": state["before"],
+        "after": state["after"],
+        "stage_seconds": state["stage_seconds"],
+        "minutes": state["elapsed_s"] / 60.0,
+        "table": table(state),
+    }
