@@ -138,6 +138,14 @@ def register(group: argparse._SubParsersAction) -> None:
     p.add_argument("--images", help="folder of the images a JSON refers to (default: beside the JSON)")
     p.add_argument("--split", default=None, help="split name for a single JSON source (default train)")
     p.add_argument(
+        "--val",
+        type=float,
+        default=None,
+        metavar="FRACTION",
+        help="put the last FRACTION of the images in file-name order (the end of a sequence) into val, "
+        "the rest into train",
+    )
+    p.add_argument(
         "--bar-width",
         type=float,
         help="AlphaPilot source: grow each box by the frame's bar width beyond the corners (pixels, or a "
@@ -292,6 +300,16 @@ def _run_convert(args: argparse.Namespace) -> int:
         ds = read_alphapilot(args.src, args.images, args.bar_width, args.split or "train")
     else:
         ds = read_dataset(args.src, images_dir=args.images)
+    if args.val is not None:
+        if not 0.0 < args.val < 1.0:
+            raise UsageError(f"--val {args.val}: must be in (0, 1)")
+        if args.split:
+            raise UsageError("--val and --split exclude each other")
+        order = sorted(ds.images, key=lambda im: im.image_path.name)
+        n_val = max(1, round(args.val * len(order)))
+        for i, im in enumerate(order):
+            im.meta["split"] = "val" if i >= len(order) - n_val else "train"
+        ds.images = [im for im in order if im.split == "train"] + [im for im in order if im.split == "val"]
     if args.split:
         for im in ds.images:
             im.meta["split"] = args.split

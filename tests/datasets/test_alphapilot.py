@@ -107,6 +107,17 @@ def test_bad_inputs_one_line_exit_2(tmp_path, capsys, content, message):
     assert not out.exists()  # nothing half-written
 
 
+def test_val_takes_the_end_of_the_sequence(small, tmp_path, capsys):
+    f, imgs, _ = small
+    out = tmp_path / "ds"
+    args = ["data", "convert", "--from", "alphapilot", str(f), "--images", str(imgs), "--out", str(out)]
+    assert main([*args, "--val", "0.3"]) == 0
+    assert sorted(p.name for p in (out / "images/val").iterdir()) == ["c.png"]
+    assert sorted(p.name for p in (out / "images/train").iterdir()) == ["a.png", "b.png"]
+    assert main([*args[:-1], str(tmp_path / "ds2"), "--val", "1.5"]) == 2
+    assert "--val 1.5: must be in (0, 1)" in capsys.readouterr().err
+
+
 def test_bar_width_needs_alphapilot_source(make_yolo, tmp_path, capsys):
     src = make_yolo(1, 1)
     rc = main(["data", "convert", str(src), "--to", "coco", "--out", str(tmp_path / "c"), "--bar-width", "2"])
