@@ -324,7 +324,7 @@ class DetectorPerception(_TrackedPerception):
     ``vision.detect.Detector`` → pose solvers → tracker → estimates, at ``rate_hz``.
 
     Args:
-        model: detector file (.pt / .onnx); None = the shipped detector.
+        model: detector model folder or one-stage file (.pt / .onnx); None = the shipped detector.
         refiner, corners: its second stage and corner model as :meth:`Detector.load` takes them
             ("auto": the shipped refiner with the shipped detector, the shipped corner model with
             the shipped refiner; None: without; or a file).

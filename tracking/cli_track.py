@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--oracle-noise must be >= 0 px, got {args.oracle_noise}")
     if args.sigma_px is not None and not args.sigma_px > 0:
         raise UsageError(f"--sigma-px must be > 0 px, got {args.sigma_px}")
-    if args.model is not None:
+    if args.model is not None and not Path(args.model).is_dir():  # a model folder, or one file
         require_file(args.model, "detector model")
     refiner, corners = refiner_option(args.refiner), refiner_option(args.corners, "corners")
     for f, what in ((refiner, "refiner"), (corners, "corner model")):

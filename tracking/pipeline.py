@@ -169,7 +169,7 @@ def _detector(
     except ImportError as e:  # pragma: no cover - depends on the vision package being installed
         raise TrackingError(f"the detector is not available ({e}); use --oracle-noise PX") from None
     for f, what in ((model, "detector model"), (refiner, "refiner"), (corners, "corner model")):
-        if f not in (None, "auto") and not Path(f).is_file():
+        if f not in (None, "auto") and not (Path(f).is_file() or (f is model and Path(f).is_dir())):
             raise TrackingError(f"{f}: {what} not found")
     try:
         det = Detector.load(model, refiner=refiner, corners=corners)

@@ -136,3 +136,21 @@ def test_vision_val_takes_a_folder(folder, tmp_path, capsys):
     assert main(["vision", "val", "--data", str(data), "--json"]) == 0
     shipped = json.loads(capsys.readouterr().out)
     assert mine["per_class"] == shipped["per_class"] and mine["corners"] is not None
+
+
+def test_track_takes_a_folder(folder, tmp_path, capsys):
+    """`agilesight track --model DIR` (the path `demo --model` takes too) runs the folder's stages."""
+    import json
+
+    from agilesight.tracking.simulate import LinearObject, write_flight_log
+
+    log = tmp_path / "f.mcap"
+    write_flight_log(
+        str(log), [LinearObject("gate_1", "gate", (1.0, 0.0, 1.5), (0.0, 0.2, 0.0))], seconds=0.5
+    )
+    res = []
+    for extra in (["--model", str(folder)], []):
+        out = tmp_path / f"t{len(res)}.mcap"
+        assert main(["track", str(log), "--out", str(out), "--json", *extra]) == 0
+        res.append(json.loads(capsys.readouterr().out))
+    assert res[0]["tracks"] == res[1]["tracks"] and res[0]["frames"] == res[1]["frames"] > 0
