@@ -212,7 +212,8 @@ class Detector:
         if img.shape[0] < 8 or img.shape[1] < 8:
             raise VisionError(f"image of {img.shape[1]}x{img.shape[0]} px is too small (at least 8×8)")
         H, W = self.config.imgsz
-        if img.shape[0] > 4 * H or img.shape[1] > 4 * W:
+        # a camera's full frame (1920×1080 at a 256 px input) letterboxes fine; beyond 8× it is not a frame
+        if img.shape[0] > 8 * H or img.shape[1] > 8 * W:
             raise VisionError(
                 f"image of {img.shape[1]}x{img.shape[0]} px is far larger than the model input {W}x{H}"
             )

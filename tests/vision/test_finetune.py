@@ -69,6 +69,13 @@ def test_normalise_objects_rebuilds_missing_boxes_and_maps_classes():
     assert normalise_objects([make_object(1, np.zeros((3, 3)))], {1: 1}, 100, 80) == []
 
 
+def test_full_hd_colour_frames_are_detected():
+    """Users' frames of any size: a 1920×1080 colour frame at the shipped 256 px input."""
+    img, _ = draw_scene(np.random.default_rng(1), 1920, 1080)
+    objs = Detector.load(conf=0.05).detect(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+    assert isinstance(objs, list)
+
+
 @pytest.mark.slow
 def test_finetune_writes_a_model_folder_with_a_table_and_resumes(tmp_path, capsys):
     data = people_dataset(tmp_path / "mine")
