@@ -105,7 +105,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "budget. Writes a model folder into --out (checkpoints under --out/checkpoints; --resume goes on "
         "where a run stopped) and a model card with the before/after table on the val split: recall, "
         "precision and corner error (a gate is found when a detection's corners lie on average within "
-        "10 %% of its diagonal).",
+        "10 % of its diagonal).",
         formatter_class=_RAW,
         epilog="examples:\n"
         "  agilesight vision finetune --data runs/mine/data.yaml --out runs/mine_model --minutes 20\n"
