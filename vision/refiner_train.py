@@ -78,7 +78,7 @@ class RefinerTrainArgs:
     resume: bool = False
     #: take the refiner's config (crop, widths, role, heads) from ``init`` instead of the options
     init_config: bool = False
-    #: time budget of the training loop in seconds (0: none): the learning rate's cosine runs over
+    #: time budget in wall seconds, set-up included (0: none): the learning rate's cosine runs over
     #: it instead of over the epochs, and training stops (after the checkpoint) when it is spent
     max_seconds: float = 0.0
 
@@ -354,6 +354,7 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     from agilesight.vision.data import load_split
     from agilesight.vision.detect import Detector
 
+    t_fn = time.time()  # the time budget counts the set-up (images, candidates) too
     if a.final_box and a.role != "object":
         raise VisionError("--final-box: object refiners only (a corner model has no box)")
     if a.head_only and not a.final_box:
@@ -447,6 +448,7 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
             raise VisionError(f"{out / 'last.pt'}: the run is complete ({start} of {a.epochs} epochs)")
     step = start * per_epoch
     spent = float(resumed.get("elapsed_s", 0.0)) if resumed is not None else 0.0
+    spent += time.time() - t_fn
 
     def lr_at(i: int, spent: float = 0.0) -> float:  # 5 % linear warm-up, cosine to 1 %
         w = max(1, int(0.05 * steps)) if a.max_seconds <= 0 else max(1, min(20, per_epoch))

@@ -57,8 +57,9 @@ class TrainArgs:
     max_train_images: int = 0
     init: str = ""  # a checkpoint to start from (fine-tune)
     threads: int = 1  # torch CPU threads (2 is ~100x slower than 1 on an oversubscribed machine)
-    #: time budget of the training loop in seconds (0: none): the learning rate's cosine runs over
-    #: it instead of over the epochs, and training stops (after validating) when it is spent
+    #: time budget of the epoch loop in wall seconds, validation and checkpoints included (0: none):
+    #: the learning rate's cosine runs over it instead of over the epochs, and training stops (after
+    #: validating) when it is spent
     max_seconds: float = 0.0
     #: images of different sizes in one run (e.g. a user's frames mixed with renders)
     mixed_sizes: bool = False
@@ -259,7 +260,7 @@ def train(a: TrainArgs) -> dict:
     warm = max(1, int(a.warmup_epochs * nb)) if a.warmup_epochs > 0 else 0
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
     start_epoch, history, best = 0, [], -1.0
-    spent0 = 0.0  # seconds of training before this process (a resumed run's)
+    spent0 = 0.0  # wall seconds of the epoch loop before this process (a resumed run's)
     if resume_ck is not None:
         spent0 = float(resume_ck.get("elapsed_s", 0.0))
         model.load_state_dict(resume_ck["raw_model"])
@@ -291,13 +292,15 @@ def train(a: TrainArgs) -> dict:
         return lr0 * (a.lrf + (1 - a.lrf) * 0.5 * (1 + math.cos(math.pi * t)))
 
     def spent_now() -> float:
-        return spent0 + t_train + (time.perf_counter() - t0)
+        """Wall seconds of the epoch loop so far (validation and checkpoints included): the budget's."""
+        return spent0 + time.perf_counter() - t_loop
 
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict = {}
     n_imgs, t_train = 0, 0.0
+    t_loop = time.perf_counter()
     for epoch in range(start_epoch, a.epochs):
-        if a.max_seconds > 0 and spent0 + t_train >= a.max_seconds:
+        if a.max_seconds > 0 and spent_now() >= a.max_seconds:
             break
         model.train()
         train_ds.epoch = epoch
@@ -330,7 +333,7 @@ def train(a: TrainArgs) -> dict:
         t_train += time.perf_counter() - t0
         if rank != 0:
             continue
-        row: dict = {"epoch": epoch + 1, "lr": lr_at((epoch + 1) * nb - 1, spent0 + t_train)}
+        row: dict = {"epoch": epoch + 1, "lr": lr_at((epoch + 1) * nb - 1, spent_now())}
         loss_names = ("box_loss", "pose_loss", "kobj_loss", "cls_loss", "dfl_loss")
         for k, v in zip(loss_names, sums / max(nb, 1), strict=True):
             row[k] = float(v)
@@ -353,7 +356,7 @@ def train(a: TrainArgs) -> dict:
             "epoch": epoch,
             "history": history,
             "best_fitness": max(best, fit),
-            "elapsed_s": spent0 + t_train,
+            "elapsed_s": spent_now(),
             "train_args": {**asdict(a), "imgsz": list(a.imgsz), "world_size": world},
             "sigmas": list(crit.sigmas.tolist()),
         }
