@@ -113,13 +113,16 @@ class FlightLogWriter:
             self._schemas[name] = s
         return s
 
-    def _write(self, topic: str, type_name: str, msg: dict[str, Any], stamp_ns: int) -> None:
+    def _write(
+        self, topic: str, type_name: str, msg: dict[str, Any], stamp_ns: int, log_time_ns: int | None = None
+    ) -> None:
         if self._closed:
             raise ValueError(f"{self.path}: writer is closed")
         t = int(stamp_ns)
         if t < 0:
             raise ValueError(f"stamp_ns must be >= 0, got {t}")
-        self._writer.write_message(topic, self._schema(type_name), msg, log_time=t, publish_time=t)
+        lt = t if log_time_ns is None else int(log_time_ns)
+        self._writer.write_message(topic, self._schema(type_name), msg, log_time=lt, publish_time=lt)
 
     def close(self) -> None:
         """Finish the file and move it into place (atomically)."""
@@ -254,6 +257,49 @@ class FlightLogWriter:
         fmt_name = "jpeg" if ext == ".jpg" else "png"
         msg = {"header": header(stamp_ns, frame_id), "format": fmt_name, "data": buf.tobytes()}
         self._write(topic, "sensor_msgs/msg/CompressedImage", msg, stamp_ns)
+
+    def raw_image(
+        self,
+        stamp_ns: int,
+        img: np.ndarray,
+        topic: str,
+        frame_id: str = "camera",
+        log_time_ns: int | None = None,
+    ) -> None:
+        """``sensor_msgs/msg/Image`` of a uint8 mono (``mono8``) or BGR (``bgr8``) image, as
+        realsense-ros publishes its fisheye streams; ``log_time_ns`` is when the recorder got it."""
+        img = np.ascontiguousarray(img)
+        if img.ndim == 3 and img.shape[2] == 1:
+            img = img[:, :, 0]
+        if img.dtype != np.uint8 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
+            raise ValueError(f"image must be uint8 H×W or H×W×3, got {img.dtype} {img.shape}")
+        h, w = img.shape[:2]
+        channels = 1 if img.ndim == 2 else 3
+        msg = {
+            "header": header(stamp_ns, frame_id),
+            "height": h,
+            "width": w,
+            "encoding": "mono8" if channels == 1 else "bgr8",
+            "is_bigendian": 0,
+            "step": w * channels,
+            "data": img.tobytes(),
+        }
+        self._write(topic, "sensor_msgs/msg/Image", msg, stamp_ns, log_time_ns)
+
+    def transform(
+        self,
+        stamp_ns: int,
+        T_parent_child: np.ndarray,
+        topic: str,
+        parent: str = "world",
+        child: str = "body",
+        log_time_ns: int | None = None,
+    ) -> None:
+        """``geometry_msgs/msg/TransformStamped`` on ``topic``, as vicon_bridge publishes a body
+        (``/vicon/<body>/<body>``); ``log_time_ns`` is when the recorder got it."""
+        T = _check_T(T_parent_child, "T_parent_child")
+        msg = {"header": header(stamp_ns, parent), "child_frame_id": child, "transform": transform_dict(T)}
+        self._write(topic, "geometry_msgs/msg/TransformStamped", msg, stamp_ns, log_time_ns)
 
     def pose(self, stamp_ns: int, T_W_X: np.ndarray, name: str = "drone", frame_id: str = "world") -> None:
         """Mocap pose of body ``name`` on ``/mocap/<name>`` (``geometry_msgs/msg/PoseStamped``)."""

@@ -112,6 +112,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument(
         "--gate-size", type=float, default=1.5, metavar="M", help="gate opening side in m (default 1.5)"
     )
+    f.add_argument(
+        "--lab",
+        action="store_true",
+        help="write the log the way a lab records it: raw images on /camera/fisheye1/image_raw "
+        "(realsense-ros), each body as a TransformStamped on /vicon/<body>/<body> (vicon_bridge) with its "
+        "marker frame off the object frame, no camera info, /tf_static, metadata or true keypoints; the "
+        "log profile and camera file (Kalibr) that read it are written beside it as OUT_profile.yaml and "
+        "OUT_camera.yaml",
+    )
     add_json_arg(f)
     f.set_defaults(func=run_flight)
 
@@ -224,13 +233,37 @@ def run_flight(args: argparse.Namespace) -> int:
         mocap_latency=args.mocap_latency,
         jpeg_quality=args.jpeg_quality,
         gate_size=args.gate_size,
+        lab=args.lab,
     )
-    summary = render_flight(
-        Path(args.out), cfg, camera, progress=lambda it, total: progress(it, "flight", total)
-    )
+    out = Path(args.out)
+    summary = render_flight(out, cfg, camera, progress=lambda it, total: progress(it, "flight", total))
+    if args.lab:
+        summary.update(_write_lab_profile(out, cfg, camera))
     if not emit_json(args, summary):
         print(
             f"{args.out}: {summary['images']} images, {summary['seconds']:.1f} s, "
             f"reached target: {summary['reached_target']}, passed gate: {summary['passed_gate']}"
         )
+        if args.lab:
+            print(f"read it with --profile {summary['profile']} (camera: {summary['camera']})")
     return 0
+
+
+def _write_lab_profile(out, cfg, camera) -> dict:
+    """Write OUT_profile.yaml and OUT_camera.yaml beside a lab-style log; their paths."""
+    import numpy as np
+    import yaml
+
+    from agilesight.datasets.synth.dynamics import DroneModel
+    from agilesight.datasets.synth.flight import lab_profile
+    from agilesight.datasets.synth.scenarios import make_scenario
+    from agilesight.fileio import atomic_write_text
+
+    stem = out.with_suffix("")
+    cam_path = stem.parent / f"{stem.name}_camera.yaml"
+    prof_path = stem.parent / f"{stem.name}_profile.yaml"
+    camera.save(cam_path, fmt="kalibr")
+    scenario = make_scenario(cfg.scenario, np.random.default_rng([cfg.seed, 0]), cfg.gate_size)
+    prof = lab_profile(scenario, DroneModel().T_B_C, cam_path.name)
+    atomic_write_text(prof_path, yaml.safe_dump(prof, sort_keys=False, default_flow_style=None))
+    return {"profile": str(prof_path), "camera": str(cam_path)}

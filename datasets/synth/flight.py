@@ -7,6 +7,13 @@ camera info, ``/tf_static`` body→camera, mocap poses of the drone and every ob
 (``mocap_rate``, optional Gaussian noise and latency), ``/cmd_vel``, and the true keypoints of
 every frame on ``/truth/keypoints``.
 
+With ``FlightConfig.lab`` the log is written the way a lab records one instead
+(:func:`lab_profile` describes it): raw ``sensor_msgs/msg/Image`` frames on realsense-ros's
+``/camera/fisheye1/image_raw``, each body as vicon_bridge's ``TransformStamped`` on
+``/vicon/<body>/<body>`` with its marker frame away from the object frame (see :data:`LAB_T_O_M`),
+received a few milliseconds after their stamps, and no camera info, ``/tf_static``, metadata,
+commands or true keypoints: a log profile and a camera file (Kalibr) are what read it.
+
 Convention: stamps are int64 nanoseconds from the flight's start (t = 0 → stamp
 ``t0_ns``); mocap latency means the pose stamped t is the true pose at t − latency.
 """
@@ -31,6 +38,7 @@ __all__ = [
     "FlightTrajectory",
     "ScenarioRenderer",
     "flight_scene",
+    "lab_profile",
     "render_flight",
     "simulate_flight",
 ]
@@ -50,6 +58,7 @@ class FlightConfig:
     mocap_noise: float = 0.0
     mocap_latency: float = 0.0
     jpeg_quality: int = 90
+    lab: bool = False
     sim_rate: float = 600.0
     cmd_rate: float = 50.0
     t0_ns: int = 1_000_000_000
@@ -185,6 +194,55 @@ class ScenarioRenderer:
         return np.ascontiguousarray(img), objs
 
 
+#: Where a lab's mocap marker frame M sits in the object frame O, by class (``T_O_M``): a gate's
+#: body on its top bar, turned 90° about z; a cylinder's on its top. The profile's ``T_M_O``
+#: is the inverse.
+LAB_T_O_M = {
+    "gate": lambda o: _T(0.0, 0.0, o.size / 2.0 + 0.05, yaw=np.pi / 2.0),
+    "cylinder": lambda o: _T(0.0, 0.0, o.length, yaw=0.0),
+}
+LAB_IMAGE_TOPIC = "/camera/fisheye1/image_raw"
+_LAB_IMAGE_DELAY_NS = 6_000_000
+_LAB_MOCAP_DELAY_NS = 2_000_000
+
+
+def _T(x: float, y: float, z: float, yaw: float) -> np.ndarray:
+    T = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def _vicon_topic(name: str) -> str:
+    return f"/vicon/{name}/{name}"
+
+
+def lab_profile(scenario: Scenario, T_B_C: np.ndarray, camera_file: str) -> dict[str, Any]:
+    """The log profile that reads a lab-style flight log of ``scenario`` (see the module doc)."""
+    from agilesight.geometry import pose7_from_T
+
+    def seven(T: np.ndarray) -> list[float]:
+        return [round(float(v), 12) + 0.0 for v in pose7_from_T(T)]
+
+    objects = []
+    for o in scenario.object_infos():
+        entry: dict[str, Any] = {"name": o.name, "topic": _vicon_topic(o.name), "class": o.cls}
+        if o.cls == "gate":
+            entry["size"] = o.size
+        else:
+            entry.update(length=o.length, diameter=o.diameter)
+        entry["T_M_O"] = seven(np.linalg.inv(LAB_T_O_M[o.cls](o)))
+        objects.append(entry)
+    return {
+        "image_topic": LAB_IMAGE_TOPIC,
+        "camera": camera_file,
+        "T_B_C": seven(T_B_C),
+        "drone": _vicon_topic("drone"),
+        "objects": objects,
+    }
+
+
 def render_flight(
     out: Path,
     config: FlightConfig,
@@ -231,6 +289,10 @@ def render_flight(
     except OSError as e:
         raise RenderError(f"{out}: cannot write ({e.strerror})") from None
     n_images = 0
+    if config.lab:
+        with writer as w, ScenarioRenderer(scenario, camera, config.seed, config.mono) as sr:
+            n_images = _write_lab(w, sr, scenario, config, traj, model, ns, seconds, progress)
+        return _summary(out, n_images, seconds, traj, scenario)
     with writer as w, ScenarioRenderer(scenario, camera, config.seed, config.mono) as sr:
         w.set_metadata(
             scenario=scenario.name,
@@ -278,6 +340,10 @@ def render_flight(
             w.image(st, img, quality=config.jpeg_quality)
             w.keypoints(st, objs)
             n_images += 1
+    return _summary(out, n_images, seconds, traj, scenario)
+
+
+def _summary(out: Path, n_images: int, seconds: float, traj: FlightTrajectory, scenario: Scenario) -> dict:
     return {
         "out": str(out),
         "images": n_images,
@@ -286,3 +352,48 @@ def render_flight(
         "passed_gate": bool(traj.passed_gate),
         "scenario": scenario.name,
     }
+
+
+def _write_lab(w, sr, scenario, config, traj, model, ns, seconds, progress) -> int:
+    """The lab-style records of a flight (see the module doc); returns the image count."""
+    t_moc = np.arange(0.0, seconds + 1e-9, 1.0 / config.mocap_rate)
+    t_img = np.arange(0.0, seconds + 1e-9, 1.0 / config.fps)
+    T_moc = traj.pose_at(np.maximum(t_moc - config.mocap_latency, 0.0))
+    T_img = traj.pose_at(t_img)
+    noise_rng = np.random.default_rng([config.seed, 2])
+    T_O_M = {o.name: LAB_T_O_M[o.cls](o) for o in scenario.object_infos()}
+
+    def body(T: np.ndarray) -> np.ndarray:
+        if config.mocap_noise <= 0:
+            return T
+        T = T.copy()
+        T[:3, 3] += noise_rng.normal(0.0, config.mocap_noise, 3)
+        return T
+
+    for k, t in enumerate(t_moc):
+        st = ns(float(t))
+        w.transform(
+            st, body(T_moc[k]), _vicon_topic("drone"), child="drone", log_time_ns=st + _LAB_MOCAP_DELAY_NS
+        )
+        for name, T_o in scenario.object_poses(max(float(t) - config.mocap_latency, 0.0)).items():
+            w.transform(
+                st,
+                body(T_o @ T_O_M[name]),
+                _vicon_topic(name),
+                child=name,
+                log_time_ns=st + _LAB_MOCAP_DELAY_NS,
+            )
+    n = 0
+    wrap = progress or (lambda it, total: it)
+    for k, t in wrap(list(enumerate(t_img)), len(t_img)):
+        img, _ = sr.render(float(t), T_img[k] @ model.T_B_C)
+        st = ns(float(t))
+        w.raw_image(
+            st,
+            img,
+            LAB_IMAGE_TOPIC,
+            frame_id="camera_fisheye1_optical_frame",
+            log_time_ns=st + _LAB_IMAGE_DELAY_NS,
+        )
+        n += 1
+    return n

@@ -170,3 +170,64 @@ def test_every_scenario_writes_a_log(tmp_path, small_camera):
         log = FlightLog.read(out)
         assert log.metadata["scenario"] == name
         assert set(log.poses) == {"drone", *(o.name for o in log.objects)}
+
+
+def test_lab_style_log_reads_through_its_profile_as_the_contract_log(tmp_path, small_camera, capsys):
+    """``data flight --lab``: realsense/vicon topics, raw images, marker frames off the object
+    frames, no camera info, /tf_static, metadata or true keypoints; read through the profile and
+    camera file written beside it, it gives the same images and object poses as the contract log of
+    the same flight, and ``data annotate`` labels it as the renderer's own truth."""
+    from mcap.reader import make_reader
+
+    from agilesight.datasets.yolo import read_yolo
+    from agilesight.flightlog_read import read_pose_topic
+    from agilesight.profile import LogProfile
+
+    common = [
+        "--scenario",
+        "case2",
+        "--seed",
+        "4",
+        "--seconds",
+        "0.3",
+        "--camera",
+        str(small_camera),
+        "--mono",
+    ]
+    ours, lab = tmp_path / "ours.mcap", tmp_path / "lab.mcap"
+    assert main(["data", "flight", "--out", str(ours), *common]) == 0
+    capsys.readouterr()
+    assert main(["data", "flight", "--out", str(lab), *common, "--lab", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["profile"] == str(tmp_path / "lab_profile.yaml")
+    with open(lab, "rb") as f:
+        summary = make_reader(f).get_summary()
+    types = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert types["/camera/fisheye1/image_raw"] == "sensor_msgs/msg/Image"
+    assert types["/vicon/gate_1/gate_1"] == "geometry_msgs/msg/TransformStamped"
+    assert not {"/truth/keypoints", "/camera/camera_info", "/tf_static"} & set(types)
+
+    ref = FlightLog.read(ours)
+    log = FlightLog.read(lab, profile=LogProfile.load(res["profile"]))
+    assert log.camera.fx == pytest.approx(ref.camera.fx) and log.camera.width == ref.camera.width
+    np.testing.assert_allclose(log.T_B_C, ref.T_B_C, atol=1e-9)
+    np.testing.assert_array_equal(log.image_stamps_ns, ref.image_stamps_ns)
+    for name in ("drone", "gate_1", "cylinder_1"):
+        np.testing.assert_allclose(log.poses[name].T, ref.poses[name].T, atol=1e-9)
+    raw = read_pose_topic(lab, "/vicon/gate_1/gate_1")  # the marker frame, not the object frame
+    assert np.linalg.norm(raw.T[0][:3, 3] - ref.poses["gate_1"].T[0][:3, 3]) > 0.5
+    (_, a), (_, b) = next(iter(log.iter_images())), next(iter(ref.iter_images()))
+    assert a.shape == b.shape and np.abs(a.astype(int) - b.astype(int)).mean() < 2.0  # raw vs JPEG
+
+    assert (
+        main(["data", "annotate", str(lab), "--profile", res["profile"], "--out", str(tmp_path / "d")]) == 0
+    )
+    truth = ref.keypoints("/truth/keypoints")
+    n = 0
+    for im in read_yolo(tmp_path / "d").images:
+        t = {o.name: o for o in truth[im.meta["stamp_ns"]]}
+        for o in im.objects:
+            sel = o.keypoints[:, 2] > 0
+            assert np.abs(o.keypoints[sel, :2] - t[o.name].keypoints[sel, :2]).max() <= 0.5
+            n += int(sel.sum())
+    assert n > 10
