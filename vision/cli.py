@@ -197,7 +197,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="detect gates and cylinders in an image, a folder of images or a flight log (MCAP)",
         formatter_class=_RAW,
         epilog="examples:\n  agilesight vision detect frame.png --out runs/det_out\n"
-        "  agilesight vision detect flight.mcap --model det.onnx --conf 0.4 --json dets.json",
+        "  agilesight vision detect flight.mcap --model det.onnx --conf 0.4 --json dets.json\n"
+        "  agilesight vision detect runs/ds_coco/images/val --coco-gt runs/ds_coco/val.json --conf 0.01 "
+        "--out runs/dets",
     )
     p.add_argument("source", help="image, folder of images, or .mcap flight log")
     p.add_argument("--model", default=None, help="checkpoint (.pt) or ONNX; default: the shipped model")
@@ -207,6 +209,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="folder for annotated images and detections.json")
     p.add_argument("--refine", action="store_true", help="sub-pixel refinement of gate corners on the image")
     p.add_argument("--profile", default=None, help="log profile YAML for other people's MCAP logs")
+    p.add_argument(
+        "--coco-gt",
+        default=None,
+        metavar="GT.json",
+        help="COCO keypoints ground truth of these images (e.g. from data convert --to coco): also write "
+        "OUT/coco_results.json with its image and category ids, for vision eval-keypoints",
+    )
     add_refiner_args(p)
     add_candidate_args(p)
     add_json_arg(p)

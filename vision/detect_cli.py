@@ -101,6 +101,71 @@ def draw_detections(image: np.ndarray, objs: list[KeypointObject]) -> np.ndarray
     return img
 
 
+class _CocoIds:
+    """Image and category ids of a COCO ground-truth file, to write detections as COCO results."""
+
+    def __init__(self, path: Path) -> None:
+        try:
+            gt = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise UsageError(f"{path}: --coco-gt file not found") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise UsageError(f"{path}: corrupt JSON ({e})") from None
+        if not isinstance(gt, dict) or not isinstance(gt.get("images"), list):
+            raise UsageError(f"{path}: not a COCO file (no 'images' list)")
+        self.path = path
+        self.ids: dict[str, int] = {}
+        for im in gt["images"]:
+            name = Path(str(im.get("file_name", ""))).name
+            if name in self.ids:
+                raise UsageError(f"{path}: two images named {name!r}; detect one split at a time")
+            self.ids[name] = int(im["id"])
+        cats = gt.get("categories", [])
+        self.cats = {str(c.get("name")): int(c["id"]) for c in cats}
+        self.n_kpts = {str(c.get("name")): len(c.get("keypoints", [])) for c in cats}
+
+    def check_source(self, source: Path) -> None:
+        """Refuse a source with an image the ground truth does not name (before anything is written)."""
+        from agilesight.datasets.labels import IMAGE_SUFFIXES
+
+        if source.is_dir():
+            names = [f.name for f in source.rglob("*") if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file()]
+        elif source.suffix.lower() in IMAGE_SUFFIXES:
+            names = [source.name]
+        else:
+            raise UsageError(f"{source}: --coco-gt takes an image or a folder of images")
+        missing = sorted(n for n in names if n not in self.ids)
+        if missing:
+            raise UsageError(
+                f"{self.path}: no image named {missing[0]!r} ({len(missing)} of the source's missing)"
+            )
+
+    def results(self, images: list[dict]) -> list[dict]:
+        """COCO results (``image_id``, ``category_id``, ``keypoints`` [x, y, v]*K with the origin at
+        the image's top-left corner, ``bbox``, ``score``) of ``run_detect``'s per-image entries."""
+        from agilesight.datasets.labels import FILE_OFFSET
+
+        out = []
+        for r in images:
+            name = Path(r["source"]).name
+            for d in r["detections"]:
+                if d["class"] not in self.cats:
+                    continue
+                kp = np.asarray(d["keypoints"], float).reshape(-1, 3)[: self.n_kpts[d["class"]] or None]
+                kp[:, :2] += FILE_OFFSET
+                x1, y1, x2, y2 = (np.asarray(d["box_xyxy"], float) + FILE_OFFSET).tolist()
+                out.append(
+                    {
+                        "image_id": self.ids[name],
+                        "category_id": self.cats[d["class"]],
+                        "keypoints": [round(float(v), 3) for v in kp.ravel()],
+                        "bbox": [x1, y1, x2 - x1, y2 - y1],
+                        "score": d["score"],
+                    }
+                )
+        return out
+
+
 def run_detect(args: argparse.Namespace) -> int:
     import cv2
 
@@ -123,6 +188,12 @@ def run_detect(args: argparse.Namespace) -> int:
     )
     apply_candidate_args(det, args)
     out = Path(args.out) if args.out else None
+    coco_gt = getattr(args, "coco_gt", None)
+    if coco_gt is not None and out is None:
+        raise UsageError("--coco-gt writes OUT/coco_results.json: give --out")
+    coco = _CocoIds(Path(coco_gt)) if coco_gt is not None else None
+    if coco is not None:
+        coco.check_source(Path(args.source))
     results = []
     n = 0
     for name, stamp, img in progress(iter_source(args.source, args.profile), "detect"):
@@ -141,6 +212,8 @@ def run_detect(args: argparse.Namespace) -> int:
     res = {"model": str(args.model or "shipped"), "images": results}
     if out is not None:
         atomic_write_text(out / "detections.json", json.dumps(res, indent=1) + "\n")
+    if coco is not None:
+        atomic_write_text(out / "coco_results.json", json.dumps(coco.results(results)) + "\n")
     if not emit_json(args, res):
         for r in results:
             desc = ", ".join(f"{d['class']} {d['score']:.2f}" for d in r["detections"]) or "-"

@@ -396,3 +396,67 @@ def test_refiner_shipped_puts_the_shipped_second_stage_behind_any_detector(tmp_p
     assert det.refiner is not None and det.refiner.corners is not None
     assert Detector.load(other, refiner=ref, corners=None).refiner.corners is None
     assert refiner_option("none") is None and refiner_option("auto") == "auto"
+
+
+def test_detect_writes_coco_results_for_a_coco_ground_truth(tmp_path, capsys):
+    """``vision detect --coco-gt``: results with the ground truth's image and category ids, each
+    category's own keypoint count, COCO's pixel origin; the shipped model's gate corners land on the
+    labelled ones. A source image the ground truth does not name is refused before anything is written."""
+    ds, coco_dir, out = tmp_path / "ds", tmp_path / "coco", tmp_path / "dets"
+    render = ["data", "render", "--out", str(ds), "--images", "30", "--seed", "2", "--mono"]
+    assert main([*render, "--val-fraction", "1"]) == 0
+    assert main(["data", "convert", str(ds), "--to", "coco", "--out", str(coco_dir)]) == 0
+    gt_path = coco_dir / "val.json"
+    src = coco_dir / "images" / "val"
+    args = ["vision", "detect", str(src), "--coco-gt", str(gt_path), "--conf", "0.3", "--out", str(out)]
+    assert main(args) == 0
+    gt = json.loads(gt_path.read_text())
+    res = json.loads((out / "coco_results.json").read_text())
+    dets = json.loads((out / "detections.json").read_text())["images"]
+    cats = {c["id"]: c for c in gt["categories"]}
+    ids = {im["id"] for im in gt["images"]}
+    assert len(res) == sum(len(d["detections"]) for d in dets) > 0
+    assert all(
+        r["image_id"] in ids and len(r["keypoints"]) == 3 * len(cats[r["category_id"]]["keypoints"])
+        for r in res
+    )
+    gate = next(c["id"] for c in gt["categories"] if c["name"] == "gate")
+
+    def corner_errors(shift: float) -> list[float]:
+        """Per visible corner, against the detection nearest to each labelled gate that was found."""
+        errs: list[float] = []
+        for a in (a for a in gt["annotations"] if a["category_id"] == gate):
+            g = np.reshape(a["keypoints"], (4, 3))
+            vis = g[:, 2] > 0
+            mine = (r for r in res if r["image_id"] == a["image_id"] and r["category_id"] == gate)
+            cand = [
+                np.linalg.norm(np.reshape(r["keypoints"], (4, 3))[vis, :2] + shift - g[vis, :2], axis=1)
+                for r in mine
+            ]
+            best = min(cand, key=np.mean, default=None)
+            if best is not None and best.mean() < 10.0:  # found (misses are the detector's business)
+                errs += list(best)
+        return errs
+
+    errs = corner_errors(0.0)
+    assert len(errs) >= 40 and np.median(errs) < 1.5
+    assert np.median(errs) < min(
+        np.median(corner_errors(-0.5)), np.median(corner_errors(0.5))
+    )  # COCO's origin
+
+    capsys.readouterr()
+    (tmp_path / "more").mkdir()
+    cv2.imwrite(str(tmp_path / "more" / "stranger.png"), np.zeros((40, 40), np.uint8))
+    bad = [
+        "vision",
+        "detect",
+        str(tmp_path / "more"),
+        "--coco-gt",
+        str(gt_path),
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    assert main(bad) == 2
+    assert "stranger.png" in _one_line_error(capsys) and not (tmp_path / "o").exists()
+    assert main(["vision", "detect", str(src), "--coco-gt", str(gt_path)]) == 2
+    assert "--out" in _one_line_error(capsys)
