@@ -180,6 +180,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     from agilesight.vision.cli import add_refiner_args
 
     add_refiner_args(p)
+    p.add_argument(
+        "--no-track-hints",
+        dest="track_hints",
+        action="store_false",
+        help="--perception detector: hand the second stage only the first stage's candidates (by default "
+        "it also gets where each confirmed track projects)",
+    )
     p.add_argument("--episodes", type=int, default=15, help="episodes per case (default 15)")
     p.add_argument("--seed", type=int, default=0, help="random seed (episode k of a case depends on it)")
     p.add_argument("--rate", type=float, default=40.0, help="control rate in Hz, 30-50 (default 40)")
@@ -221,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
         model=args.model,
         refiner=refiner_option(args.refiner),
         corners=refiner_option(args.corners, "corners"),
+        track_hints=args.track_hints,
     )
     result = fly(opts)
     if not emit_json(args, result_json(result)):

@@ -93,6 +93,8 @@ class FlyOptions:
     #: refiner, None = without, or a file)
     refiner: str | None = "auto"
     corners: str | None = "auto"
+    #: hand the detector's second stage where each confirmed track projects (``--perception detector``)
+    track_hints: bool = True
 
 
 @dataclass
@@ -169,7 +171,9 @@ def fly(opts: FlyOptions) -> FlyResult:
     for case, k in progress(jobs, desc="fly", total=len(jobs)):
         rng = _episode_rng(opts.seed, case, k)
         world = load_world(case, rng)
-        perception = make_perception(opts.perception, world, rng, opts.model, opts.refiner, opts.corners)
+        perception = make_perception(
+            opts.perception, world, rng, opts.model, opts.refiner, opts.corners, opts.track_hints
+        )
         seq = TargetSequencer(world.gate_name, world.final_target(0.0))
         sinks: list[Any] = []
         with contextlib.ExitStack() as stack:

@@ -357,6 +357,7 @@ class DetectorPerception(_TrackedPerception):
         min_score: tuple[float, float] = (0.25, 0.08),
         refiner: str | None = "auto",
         corners: str | None = "auto",
+        track_hints: bool = True,
     ) -> None:
         from agilesight.calib.camera import FisheyeCamera
 
@@ -377,6 +378,7 @@ class DetectorPerception(_TrackedPerception):
         self.close_gate_inflation = float(close_gate_inflation)
         self.min_score = (float(min_score[0]), float(min_score[1]))
         self.detector.conf = min(self.min_score)
+        self.track_hints = bool(track_hints)
         self._app_seed = int(rng.integers(0, 2**31 - 1))
 
     def close(self) -> None:
@@ -396,11 +398,22 @@ class DetectorPerception(_TrackedPerception):
         # detections per class, best score first (a pole next to the gate, taken for a second gate,
         # would otherwise become a gate track the sequencer may pick).
         left = {c: sum(o.cls == c for o in self.world.objects) for c in sizes}
-        from agilesight.tracking.pipeline import object_sigma_px
+        from agilesight.tracking.pipeline import object_sigma_px, track_hints
 
+        hints = []
+        if self.track_hints:
+            g, c = sizes.get("gate"), sizes.get("cylinder")
+            live = [tk for tk in self.tracker.tracks(t) if tk.is_confirmed]
+            hints = track_hints(
+                live, self.camera, invert_T(T_W_C), g.size if g else 1.5, c.length if c else 1.0
+            )
         ms = []
         dets = sorted(
-            (d for d in self.detector.detect(img) if d.score >= self.min_score[min(int(d.class_id), 1)]),
+            (
+                d
+                for d in self.detector.detect(img, hints)
+                if d.score >= self.min_score[min(int(d.class_id), 1)]
+            ),
             key=lambda d: -float(d.score),
         )
         for k, obj in enumerate(dets):
@@ -427,14 +440,18 @@ def make_perception(
     model: str | None = None,
     refiner: str | None = "auto",
     corners: str | None = "auto",
+    track_hints: bool = True,
 ) -> Any:
     """None for ``truth`` (the simulator reads the true poses), :class:`OraclePerception` for
     ``oracle``, :class:`DetectorPerception` for ``detector`` (``model`` or the shipped detector,
-    behind ``refiner`` / ``corners`` as :meth:`Detector.load` takes them)."""
+    behind ``refiner`` / ``corners`` as :meth:`Detector.load` takes them; ``track_hints``: its second
+    stage also handed where each confirmed track projects)."""
     if kind == "truth":
         return None
     if kind == "oracle":
         return OraclePerception(world, rng)
     if kind == "detector":
-        return DetectorPerception(world, rng, model, refiner=refiner, corners=corners)
+        return DetectorPerception(
+            world, rng, model, refiner=refiner, corners=corners, track_hints=track_hints
+        )
     raise UsageError(f"--perception: unknown mode {kind!r} (expected truth, oracle or detector)")

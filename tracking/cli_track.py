@@ -69,6 +69,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="YAML of tracker settings (TrackerConfig fields; nested 'gate:' / 'cylinder:' for the "
         "motion models, e.g. 'gate: {q_xy: 0.5}')",
     )
+    p.add_argument(
+        "--no-track-hints",
+        dest="track_hints",
+        action="store_false",
+        help="hand the detector's second stage only the first stage's candidates (by default it also gets "
+        "where each confirmed track projects, and finds tracked objects the first stage misses)",
+    )
     add_json_arg(p)
     p.set_defaults(func=run)
 
@@ -122,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         sigma_px=args.sigma_px,
         tracker=tracker,
         operating_point=operating_point,
+        track_hints=args.track_hints,
     )
     res = run_tracking(log, out, config, profile=profile, progress=progress)
     if emit_json(args, res.to_dict()):

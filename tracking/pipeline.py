@@ -46,6 +46,7 @@ __all__ = [
     "replay",
     "run_tracking",
     "score_against_truth",
+    "track_hints",
 ]
 
 TRUTH_TOPIC = "/truth/keypoints"
@@ -75,6 +76,9 @@ class TrackRunConfig:
         operating_point: keyword arguments of
             :meth:`agilesight.vision.detect.Detector.set_operating_point` (what the refiner is
             handed: ``max_candidates``, ``candidate_conf``, ``second_pass_min``); empty: the defaults.
+        track_hints: hand the detector's second stage, besides the first stage's candidates, where
+            each confirmed track projects in the image (:func:`track_hints`), so that a tracked
+            object the first stage misses can still be found.
     """
 
     oracle_noise_px: float | None = None
@@ -89,6 +93,7 @@ class TrackRunConfig:
     min_score: float = 0.25
     upright: bool = True
     operating_point: dict = field(default_factory=dict)
+    track_hints: bool = True
 
 
 @dataclass(frozen=True)
@@ -181,6 +186,52 @@ def _detector(
     return det.detect
 
 
+def track_hints(
+    tracks: Iterable[Track],
+    camera: Any,
+    T_C_W: np.ndarray,
+    gate_size: float = 1.5,
+    cylinder_length: float = 1.0,
+    margin: float = 0.15,
+) -> list[KeypointObject]:
+    """Where each confirmed track's object projects in the image, as second-stage candidates.
+
+    Per track: its object's keypoints (gate corners in the order seen from the camera, cylinder
+    top / middle / bottom) at the track's pose, projected through ``camera``; a track with a
+    keypoint behind the camera or fewer than two inside the image gives none. The box holds the
+    projected keypoints, grown by ``margin`` of its larger side (and by 4 px) on each side.
+    Hints are named after their track, score 0, ``meta["hint"]`` True.
+    """
+    from agilesight.objects import cylinder_keypoints, gate_keypoints_seen_from
+
+    W, H = int(camera.width), int(camera.height)
+    out = []
+    for tk in tracks:
+        if not tk.is_confirmed:
+            continue
+        T_C_O = T_C_W @ tk.T_W_O()
+        if tk.class_name == "gate":
+            P_O = gate_keypoints_seen_from(invert_T(T_C_O)[:3, 3], gate_size)
+            cls = 0
+        else:
+            P_O = cylinder_keypoints(cylinder_length)
+            cls = 1
+        P_C = P_O @ T_C_O[:3, :3].T + T_C_O[:3, 3]
+        if (P_C[:, 2] <= 0.05).any():
+            continue
+        uv = camera.project(P_C)
+        inside = np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1)
+        inside &= (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+        if inside.sum() < 2:
+            continue
+        lo, hi = np.nanmin(uv, axis=0), np.nanmax(uv, axis=0)
+        grow = margin * float(max(hi - lo)) + 4.0
+        box = np.clip(np.r_[lo - grow, hi + grow], 0.0, [W - 1, H - 1, W - 1, H - 1])
+        kp = np.c_[uv, np.where(inside, 2.0, 0.0)]
+        out.append(KeypointObject(cls, box, kp, score=0.0, name=tk.id, meta={"hint": True}))
+    return out
+
+
 class _Frames:
     """Yields ``(stamp_ns, keypoint objects)`` per image in stamp order."""
 
@@ -212,17 +263,20 @@ class _Frames:
         }
 
     def __iter__(self):
+        """``(stamp_ns, keypoints)`` with ``keypoints(hints)`` the frame's keypoint objects, the
+        detector's second stage also handed ``hints`` (oracle keypoints ignore them)."""
         c = self.config
         if c.oracle_noise_px is not None:
             truth = self._truth()
             rng = np.random.default_rng(c.seed)
             stamps = sorted(set(truth) | {int(s) for s in self.log.image_stamps_ns})
             for s in stamps:
-                yield s, noisy_keypoints(truth.get(s, []), c.oracle_noise_px, rng)
+                objs = noisy_keypoints(truth.get(s, []), c.oracle_noise_px, rng)
+                yield s, (lambda hints, objs=objs: objs)
             return
         detect = _detector(c.model, c.refiner, c.corners, c.operating_point)
         for s, img in self.log.iter_images():
-            yield int(s), [o for o in detect(img) if o.score >= c.min_score]
+            yield int(s), (lambda hints, img=img: [o for o in detect(img, hints) if o.score >= c.min_score])
 
 
 def _sizes(log: Any) -> tuple[dict[str, float], float, dict[str, float], float]:
@@ -285,15 +339,17 @@ def replay(log: Any, config: TrackRunConfig | None = None, tracker: MultiObjectT
     gate_size, gate_size0, cyl_len, cyl_len0 = _sizes(log)
     tracker = tracker or MultiObjectTracker(c.tracker)
     camera, T_B_C = log.camera, log.T_B_C
-    for stamp, objects in _Frames(log, c):
+    for stamp, keypoints in _Frames(log, c):
         T_W_Cs, valid = pose.camera_poses_at(drone, T_B_C, np.array([stamp], dtype=np.int64))
         if not bool(valid[0]):
-            yield FrameResult(stamp, objects, [], [], None)
+            yield FrameResult(stamp, keypoints(()), [], [], None)
             continue
         T_W_C = T_W_Cs[0]
         T_C_W = invert_T(T_W_C)
         t = stamp * 1e-9
         live = [tk for tk in tracker.tracks(t) if tk.is_confirmed]
+        hints = track_hints(live, camera, T_C_W, gate_size0, cyl_len0) if c.track_hints else []
+        objects = keypoints(hints)
         ms: list[Any] = []
         fails: list[str] = []
         for o in objects:
@@ -362,6 +418,7 @@ def run_tracking(
                 "model": c.model,
                 "refiner": c.refiner,
                 "corners": c.corners,
+                "track_hints": c.track_hints and c.oracle_noise_px is None,
                 **({"operating_point": c.operating_point} if c.operating_point else {}),
             },
         )

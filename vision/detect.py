@@ -13,6 +13,7 @@ The predicted visibility probability is in ``meta["kpt_conf"]``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -191,11 +192,18 @@ class Detector:
         x, _ = self.preprocess(image)
         return self._run(x)[0]
 
-    def detect(self, image: np.ndarray) -> list[KeypointObject]:
-        """Detections in image pixels, best first (see the module docstring for conventions)."""
+    def detect(self, image: np.ndarray, hints: Sequence[KeypointObject] = ()) -> list[KeypointObject]:
+        """Detections in image pixels, best first (see the module docstring for conventions).
+
+        ``hints``: more candidates for the second stage, e.g. where a tracker predicts its confirmed
+        objects (:func:`agilesight.tracking.pipeline.track_hints`); the refiner scores and places each
+        as it does the first stage's, so a hint with nothing there is dropped. A hint of a class
+        whose first-stage candidate already covers it (box IoU ≥ ``HINT_IOU``) is skipped; a
+        one-stage detector ignores hints.
+        """
         objs = self._candidates(image)
         if self.refiner is not None:
-            objs = self.refiner.apply(image, objs, self.conf, self.refined_iou)
+            objs = self.refiner.apply(image, objs + _new_hints(objs, hints), self.conf, self.refined_iou)
         if self.refine:
             from agilesight.vision.refine import refine_gate_corners
 
@@ -238,6 +246,21 @@ class Detector:
                 KeypointObject(cls, box, kp[:n], score=float(r[4]), meta={"kpt_conf": kconf[:n].tolist()})
             )
         return objs
+
+
+#: A hint whose box overlaps a first-stage candidate of its class this much adds nothing.
+HINT_IOU = 0.5
+
+
+def _new_hints(candidates: list[KeypointObject], hints: Sequence[KeypointObject]) -> list[KeypointObject]:
+    from agilesight.vision.nms import box_iou_matrix
+
+    out = []
+    for h in hints:
+        same = [c.box_xyxy for c in candidates if c.class_id == h.class_id]
+        if not same or float(box_iou_matrix(h.box_xyxy, np.array(same)).max()) < HINT_IOU:
+            out.append(h)
+    return out
 
 
 def shipped_refiner_path(role: str = "refiner") -> Path | None:

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from agilesight.errors import VisionError
+from agilesight.vision.nms import box_iou_matrix
 from agilesight.vision.refiner import (
     CHANNEL_FLIP,
     CORNER_MIN_HEIGHT,
@@ -76,18 +77,6 @@ class RefinerTrainArgs:
     max_images: int = 0
     init: str | None = None
     resume: bool = False
-
-
-def box_iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, M) IoU of xyxy boxes."""
-    a = np.asarray(a, float).reshape(-1, 4)
-    b = np.asarray(b, float).reshape(-1, 4)
-    iw = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    ih = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = iw * ih
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    return inter / (area_a[:, None] + area_b[None, :] - inter + 1e-9)
 
 
 def _jitter(box: np.ndarray, rng: np.random.Generator, n: int) -> np.ndarray:
