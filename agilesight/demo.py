@@ -43,6 +43,7 @@ class DemoConfig:
         oracle_noise: use the true keypoints plus this pixel noise instead of the detector.
         planner: ``apf``, ``policy`` (the shipped policy) or ``policy:PATH``.
         image_stride: log every N-th image into the rerun recording.
+        track_hints: also hand the detector's second stage where each confirmed track projects.
     """
 
     scenario: str = "real2"
@@ -52,6 +53,7 @@ class DemoConfig:
     oracle_noise: float | None = None
     planner: str = "policy"
     image_stride: int = 1
+    track_hints: bool = False
 
 
 @dataclass(frozen=True)
@@ -171,7 +173,7 @@ def run_demo(
     result = run_tracking(
         flight_path,
         tracks_path,
-        TrackRunConfig(model=c.model, oracle_noise_px=c.oracle_noise, seed=c.seed),
+        TrackRunConfig(model=c.model, oracle_noise_px=c.oracle_noise, seed=c.seed, track_hints=c.track_hints),
         progress=progress,
         on_frame=replay,
     )

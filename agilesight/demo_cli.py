@@ -44,6 +44,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="policy (default: the shipped PPO policy), policy:PATH or apf (the potential-field baseline)",
     )
     p.add_argument("--image-stride", type=int, default=1, help="log every N-th image into demo.rrd")
+    p.add_argument(
+        "--track-hints",
+        action="store_true",
+        help="also hand the detector's second stage where each confirmed track projects (see 'track')",
+    )
     add_json_arg(p)
     p.set_defaults(func=run)
 
@@ -65,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         oracle_noise=args.oracle_noise,
         planner=args.planner,
         image_stride=args.image_stride,
+        track_hints=args.track_hints,
     )
     quiet = args.json == "-"
     res = run_demo(args.out, cfg, progress=progress, log=(lambda s: None) if quiet else print)

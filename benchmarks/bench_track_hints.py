@@ -2,7 +2,7 @@
 
 Renders synthetic flights (``data flight``, mono T265 frames with true keypoints), runs the
 shipped two-stage detector → pose → tracker over each twice: with the second stage also handed
-where every confirmed track projects (``TrackRunConfig.track_hints``, the default) and without.
+where every confirmed track projects (``TrackRunConfig.track_hints``, ``--track-hints``) and without.
 An object counts as *tracked* in a frame when a confirmed track of its class lies within 0.5 m of
 its true position; it is *found* when a detection of its class matches it by corners (the mean
 distance of its visible true keypoints to the detection's is within 10 % of their bounding box's

@@ -181,11 +181,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     add_refiner_args(p)
     p.add_argument(
-        "--no-track-hints",
-        dest="track_hints",
-        action="store_false",
-        help="--perception detector: hand the second stage only the first stage's candidates (by default "
-        "it also gets where each confirmed track projects)",
+        "--track-hints",
+        action="store_true",
+        help="--perception detector: also hand the second stage where each confirmed track projects",
     )
     p.add_argument("--episodes", type=int, default=15, help="episodes per case (default 15)")
     p.add_argument("--seed", type=int, default=0, help="random seed (episode k of a case depends on it)")

@@ -94,7 +94,7 @@ class FlyOptions:
     refiner: str | None = "auto"
     corners: str | None = "auto"
     #: hand the detector's second stage where each confirmed track projects (``--perception detector``)
-    track_hints: bool = True
+    track_hints: bool = False
 
 
 @dataclass

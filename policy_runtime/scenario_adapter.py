@@ -357,7 +357,7 @@ class DetectorPerception(_TrackedPerception):
         min_score: tuple[float, float] = (0.25, 0.08),
         refiner: str | None = "auto",
         corners: str | None = "auto",
-        track_hints: bool = True,
+        track_hints: bool = False,
     ) -> None:
         from agilesight.calib.camera import FisheyeCamera
 
@@ -440,7 +440,7 @@ def make_perception(
     model: str | None = None,
     refiner: str | None = "auto",
     corners: str | None = "auto",
-    track_hints: bool = True,
+    track_hints: bool = False,
 ) -> Any:
     """None for ``truth`` (the simulator reads the true poses), :class:`OraclePerception` for
     ``oracle``, :class:`DetectorPerception` for ``detector`` (``model`` or the shipped detector,

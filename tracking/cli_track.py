@@ -70,11 +70,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "motion models, e.g. 'gate: {q_xy: 0.5}')",
     )
     p.add_argument(
-        "--no-track-hints",
-        dest="track_hints",
-        action="store_false",
-        help="hand the detector's second stage only the first stage's candidates (by default it also gets "
-        "where each confirmed track projects, and finds tracked objects the first stage misses)",
+        "--track-hints",
+        action="store_true",
+        help="also hand the detector's second stage where each confirmed track projects, so that it can find "
+        "a tracked object the first stage misses (off by default: see benchmarks/bench_track_hints.py)",
     )
     add_json_arg(p)
     p.set_defaults(func=run)

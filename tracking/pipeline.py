@@ -78,7 +78,9 @@ class TrackRunConfig:
             handed: ``max_candidates``, ``candidate_conf``, ``second_pass_min``); empty: the defaults.
         track_hints: hand the detector's second stage, besides the first stage's candidates, where
             each confirmed track projects in the image (:func:`track_hints`), so that a tracked
-            object the first stage misses can still be found.
+            object the first stage misses can still be found. Off by default: on rendered flights
+            it finds nothing more (the objects still missed are the refiner's misses, not the first
+            stage's) and a false track's hints keep it alive (``benchmarks/bench_track_hints.py``).
     """
 
     oracle_noise_px: float | None = None
@@ -93,7 +95,7 @@ class TrackRunConfig:
     min_score: float = 0.25
     upright: bool = True
     operating_point: dict = field(default_factory=dict)
-    track_hints: bool = True
+    track_hints: bool = False
 
 
 @dataclass(frozen=True)
