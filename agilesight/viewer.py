@@ -3,19 +3,30 @@
 rerun's Pinhole has no fisheye model, so keypoints are drawn in image space (``camera/image``)
 and objects in 3D world space (``world/...``); the two are linked by time only.
 
-Entity layout (timeline ``time``, seconds since the first image):
+Entity layout (timeline ``time``, seconds since the log's first image or pose):
 
-- ``camera/image`` the fisheye frame; ``camera/image/truth`` true keypoints (green),
-  ``camera/image/detections`` detected keypoints and boxes (orange).
-- ``world/drone`` drone pose, ``world/drone/path`` its trajectory; ``world/truth/<name>`` gates
-  (square opening) and cylinders from the mocap truth.
-- ``world/tracks/<id>`` track position with its 3σ covariance ellipsoid and id label.
+- ``camera/image`` the fisheye frame; ``camera/image/truth/{points,outline}`` the true keypoints
+  (the log's ``/truth/keypoints``, else the mocap objects' keypoints projected through the
+  camera as ``data annotate`` labels them, else none), one colour per object;
+  ``camera/image/detections/{points,outline,boxes}`` detected keypoints and boxes (orange).
+  Each logged image replaces both sets; an image without any clears them (``rr.Clear``).
+- ``world/drone`` drone pose with its axes (x red, y green, z blue), ``world/drone/path`` its
+  trajectory; ``world/truth/<name>`` gates (square opening) and cylinders from the mocap
+  truth, with their axes, one colour per object.
+- ``world/tracks/<id>`` track position with its 3σ covariance ellipsoid and id label, one
+  colour per track id; ``world/tracks/<id>/pose`` its pose axes. A track is cleared at the
+  first frame of the track log (its ``/detections`` stamps) at which it is no longer published
+  (without ``/detections``: two sample intervals after a sample followed by a longer gap).
 - ``cmd/vel/{x,y,z}`` velocity commands; ``error/<object>/position`` per-object error (m).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import colorsys
+import re
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,13 +35,54 @@ from agilesight.detection import KeypointObject
 from agilesight.fileio import default_file_mode
 from agilesight.objects import cylinder_keypoints, gate_corners
 
-__all__ = ["blueprint", "error_series", "write_recording"]
+__all__ = [
+    "RecordingSummary",
+    "blueprint",
+    "error_series",
+    "object_color",
+    "truth_keypoints",
+    "write_recording",
+]
 
 TRUTH_COLOR = (60, 200, 80)
 DETECTION_COLOR = (255, 150, 30)
-GATE_COLOR = (230, 60, 60)
-CYLINDER_COLOR = (60, 120, 230)
-TRACK_COLOR = (250, 220, 40)
+TRUTH_TOPIC = "/truth/keypoints"
+DETECTIONS_TOPIC = "/detections"
+_NEVER = np.iinfo(np.int64).max
+
+
+def object_color(name: str) -> tuple[int, int, int]:
+    """A colour of its own for each object or track id, the same in every recording.
+
+    The hue steps by the golden ratio with the number ending the name (``gate_1``, ``gate_2``
+    … get well separated hues), offset by a hash of the rest (CRC-32, not Python's salted hash).
+    """
+    m = re.search(r"(\d+)$", name)
+    stem, num = (name[: m.start()], int(m.group(1))) if m else (name, 0)
+    hue = (0.618033988749895 * num + (zlib.crc32(stem.encode()) % 997) / 997) % 1.0
+    r, g, b = colorsys.hsv_to_rgb(hue, 0.75, 0.95)
+    return int(r * 255), int(g * 255), int(b * 255)
+
+
+@dataclass(frozen=True)
+class RecordingSummary:
+    """What :func:`write_recording` wrote.
+
+    Attributes:
+        path: the .rrd file. images: images logged. truth: where the true keypoints came from
+        (``/truth/keypoints``, ``mocap`` or ``none``) and ``truth_note`` why none.
+        truth_images / detection_images: logged images with true / detected keypoints.
+        tracks: tracks drawn. clears: ``rr.Clear`` calls logged (ended detections and tracks).
+    """
+
+    path: Path
+    images: int
+    truth: str
+    truth_note: str
+    truth_images: int
+    detection_images: int
+    tracks: int
+    clears: int
 
 
 def blueprint():
@@ -57,38 +109,88 @@ def blueprint():
 RERUN_PIXEL_OFFSET = 0.5
 
 
-def _keypoint_entities(rr, path: str, objects: Iterable[KeypointObject], color: tuple[int, int, int]) -> None:
-    pts, labels, strips, boxes = [], [], [], []
+def truth_keypoints(flight) -> tuple[Callable[[int], list[KeypointObject]], str, str]:
+    """True keypoints of a flight log's images, and where they come from.
+
+    From the log's ``/truth/keypoints`` when it has that topic; else the mocap objects'
+    keypoints projected through the camera, as ``data annotate`` labels them, when the log (or
+    its profile) gives the camera model, the extrinsics and the drone's and objects' mocap
+    poses; else none.
+
+    Returns:
+        ``(keypoints_at, source, note)``: ``keypoints_at(image_stamp_ns)`` the objects of one
+        image (projected when first asked for); source ``/truth/keypoints``, ``mocap`` or
+        ``none``; note says why there are none.
+    """
+    if TRUTH_TOPIC in flight.topics:
+        kps = flight.keypoints(TRUTH_TOPIC)
+        return (lambda stamp: kps.get(int(stamp), [])), TRUTH_TOPIC, ""
+    from agilesight.datasets.annotate import mocap_scene
+    from agilesight.errors import DatasetError
+
+    stamps = np.asarray(flight.image_stamps_ns, dtype=np.int64)
+    if len(stamps) == 0:
+        return (lambda stamp: []), "none", "no images"
+    try:
+        scene = mocap_scene(flight, stamps)
+    except DatasetError as e:
+        return (lambda stamp: []), "none", str(e).split(": ", 1)[-1]
+    index_of = {int(s): i for i, s in enumerate(stamps)}
+
+    def at(stamp: int) -> list[KeypointObject]:
+        i = index_of.get(int(stamp))
+        return [] if i is None else scene.labels(i)
+
+    return at, "mocap", ""
+
+
+def _keypoint_entities(
+    rr, path: str, objects: list[KeypointObject], color: tuple[int, int, int] | None, boxes: bool
+) -> bool:
+    """Log one image's keypoint objects under ``path`` (a colour per object name unless
+    ``color``); with no object, clear ``path``. Returns True when it cleared."""
+    if not objects:
+        rr.log(path, rr.Clear(recursive=True))
+        return True
+    pts, pcols, strips, scols, slabels, bx, bcols = [], [], [], [], [], [], []
     for o in objects:
+        col = color or (object_color(o.name) if o.name else TRUTH_COLOR)
         vis = o.keypoints[:, 2] > 0
         kp = o.keypoints[:, :2] + RERUN_PIXEL_OFFSET
         pts.extend(kp[vis].tolist())
-        labels.extend(f"{o.class_name}{i}" for i in np.nonzero(vis)[0])
+        pcols.extend([col] * int(vis.sum()))
+        strip = None
         if o.class_id == 0 and vis.all():
-            strips.append(np.vstack([kp, kp[:1]]))
+            strip = np.vstack([kp, kp[:1]])
         elif o.class_id == 1 and vis.sum() >= 2:
-            strips.append(kp[vis])
-        if o.score < 1.0:
-            boxes.append(o.box_xyxy + RERUN_PIXEL_OFFSET)
-    rr.log(f"{path}/points", rr.Points2D(np.asarray(pts).reshape(-1, 2), colors=color, radii=2.0))
-    rr.log(f"{path}/outline", rr.LineStrips2D(strips, colors=color, radii=0.7))
+            strip = kp[vis]
+        if strip is not None:
+            strips.append(strip)
+            scols.append(col)
+            slabels.append(o.name or o.class_name)
+        bx.append(o.box_xyxy + RERUN_PIXEL_OFFSET)
+        bcols.append(col)
+    rr.log(f"{path}/points", rr.Points2D(np.asarray(pts).reshape(-1, 2), colors=pcols, radii=2.0))
+    rr.log(f"{path}/outline", rr.LineStrips2D(strips, colors=scols, labels=slabels, radii=0.7))
     if boxes:
-        b = np.asarray(boxes)
-        rr.log(f"{path}/boxes", rr.Boxes2D(array=b, array_format=rr.Box2DFormat.XYXY, colors=color))
+        rr.log(
+            f"{path}/boxes",
+            rr.Boxes2D(array=np.asarray(bx).reshape(-1, 4), array_format=rr.Box2DFormat.XYXY, colors=bcols),
+        )
+    return False
 
 
 def _object_geometry(rr, entity: str, info) -> None:
     """Static geometry of a truth object in its own frame."""
+    col = object_color(info.name)
     if info.cls == "gate":
         c = gate_corners(info.size)
-        rr.log(entity, rr.LineStrips3D([np.vstack([c, c[:1]])], colors=GATE_COLOR, radii=0.03), static=True)
+        rr.log(entity, rr.LineStrips3D([np.vstack([c, c[:1]])], colors=col, radii=0.03), static=True)
     else:
         k = cylinder_keypoints(info.length)
         rr.log(
             entity,
-            rr.Cylinders3D(
-                lengths=[info.length], radii=[info.diameter / 2], centers=[k[1]], colors=CYLINDER_COLOR
-            ),
+            rr.Cylinders3D(lengths=[info.length], radii=[info.diameter / 2], centers=[k[1]], colors=col),
             static=True,
         )
 
@@ -101,6 +203,26 @@ def _transform(rr, T: np.ndarray):
     )
 
 
+def end_stamps(stamps_ns: np.ndarray, clock_ns: np.ndarray | None = None) -> np.ndarray:
+    """Stamps (ns) at which something seen at ``stamps_ns`` is no longer there.
+
+    With a ``clock`` (the frames at which it could have been seen): the first clock tick after
+    a stamp that comes before the next stamp. Without: two median sample intervals after each
+    stamp followed by a longer gap, and after the last.
+    """
+    s = np.unique(np.asarray(stamps_ns, dtype=np.int64))
+    if len(s) == 0:
+        return s
+    nxt = np.append(s[1:], _NEVER)
+    if clock_ns is not None and len(clock_ns):
+        c = np.unique(np.asarray(clock_ns, dtype=np.int64))
+        j = np.searchsorted(c, s, side="right")
+        tick = np.where(j < len(c), c[np.minimum(j, len(c) - 1)], _NEVER)
+        return tick[(tick < nxt) & (tick != _NEVER)]
+    tol = max(1, int(2 * np.median(np.diff(s)))) if len(s) > 1 else 100_000_000
+    return (s + tol)[nxt - s > tol]
+
+
 def write_recording(
     flight,
     out: str | Path,
@@ -111,13 +233,15 @@ def write_recording(
     jpeg_quality: int = 80,
     spawn: bool = False,
     until_s: float | None = None,
-) -> Path:
+) -> RecordingSummary:
     """Write a rerun recording of a flight (and optionally its tracks) to ``out`` (.rrd).
 
     Args:
-        flight: a :class:`agilesight.flightlog.FlightLog` (images, truth, extrinsics).
+        flight: a :class:`agilesight.flightlog.FlightLog` (images, truth, extrinsics), read with
+            the log's profile if it has one.
         out: the .rrd path (written atomically).
-        tracks: an optional FlightLog with ``/estimates/*`` and ``/detections`` (and ``/cmd_vel``).
+        tracks: an optional FlightLog with ``/estimates/*`` and ``/detections`` (and ``/cmd_vel``);
+            without it, the flight's own estimates, detections and commands are drawn.
         errors: optional per-object error series ``{name: (stamps_ns, error_m)}``.
         max_images / image_stride: limit and subsample the images logged.
         spawn: also open a viewer (needs a display).
@@ -137,7 +261,7 @@ def write_recording(
     try:
         with rec:
             rec.save(tmp, default_blueprint=blueprint())
-            _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality, until_s)
+            counts = _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality, until_s)
             rec.flush()
         rec.disconnect()
         os.chmod(tmp, default_file_mode())
@@ -148,14 +272,21 @@ def write_recording(
         raise
     if spawn:
         rr.spawn(connect=False)
-    return out
+    return RecordingSummary(out, **counts)
 
 
-def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality, until_s) -> None:
+def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality, until_s) -> dict:
+    src = tracks if tracks is not None else flight
     stamps = np.asarray(flight.image_stamps_ns, dtype=np.int64)
-    all_stamps = [stamps] + [s.stamps_ns for s in flight.poses.values()]
-    t0 = int(min(int(s[0]) for s in all_stamps if len(s)))
-    end = np.iinfo(np.int64).max if until_s is None else t0 + int(until_s * 1e9)
+    all_stamps = (
+        [stamps]
+        + [s.stamps_ns for s in flight.poses.values()]
+        + [s.stamps_ns for s in src.estimates.values()]
+    )
+    firsts = [int(s[0]) for s in all_stamps if len(s)]
+    t0 = min(firsts) if firsts else 0
+    end = _NEVER if until_s is None else t0 + int(until_s * 1e9)
+    clears = 0
 
     def at(stamp_ns: int) -> None:
         rr.set_time("time", duration=(int(stamp_ns) - t0) * 1e-9)
@@ -168,23 +299,28 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
         if name in infos:
             _object_geometry(rr, f"world/truth/{name}/shape", infos[name])
             ent = f"world/truth/{name}"
+            rr.log(ent, rr.TransformAxes3D(0.5), static=True)
         else:
             ent = f"world/{name}"
-            rr.log(
-                f"{ent}/path",
-                rr.LineStrips3D([series.positions_xyz[::stride]], colors=(200, 200, 200)),
-                static=True,
-            )
-            rr.log(
-                f"{ent}/body", rr.Boxes3D(half_sizes=[0.15, 0.15, 0.04], colors=(220, 220, 220)), static=True
-            )
+            rr.log(ent, rr.TransformAxes3D(0.3), static=True)
+            if name == flight.drone:
+                rr.log(
+                    f"{ent}/path",
+                    rr.LineStrips3D([series.positions_xyz[::stride]], colors=(200, 200, 200)),
+                    static=True,
+                )
+                rr.log(
+                    f"{ent}/body",
+                    rr.Boxes3D(half_sizes=[0.15, 0.15, 0.04], colors=(220, 220, 220)),
+                    static=True,
+                )
         for i in range(0, int(np.searchsorted(series.stamps_ns, end, side="right")), stride):
             at(series.stamps_ns[i])
             rr.log(ent, _transform(rr, series.T[i]))
-    # Images with true keypoints.
-    truth_kp = flight.keypoints("/truth/keypoints")
-    det_kp = tracks.keypoints("/detections") if tracks is not None else {}
-    n = 0
+    # Images with true and detected keypoints.
+    truth_at, truth_src, truth_note = truth_keypoints(flight)
+    det_kp = src.keypoints(DETECTIONS_TOPIC) if DETECTIONS_TOPIC in src.topics else None
+    n = n_truth = n_det = 0
     for k, (stamp, img) in enumerate(flight.iter_images()):
         if k % image_stride:
             continue
@@ -195,48 +331,69 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
         rr.log(
             "camera/image", rr.Image(img, color_model="L" if img.ndim == 2 else "BGR").compress(jpeg_quality)
         )
-        _keypoint_entities(rr, "camera/image/truth", truth_kp.get(int(stamp), []), TRUTH_COLOR)
-        if tracks is not None:
-            _keypoint_entities(rr, "camera/image/detections", det_kp.get(int(stamp), []), DETECTION_COLOR)
-    # Tracks with covariance ellipsoids.
-    if tracks is not None:
-        covs = tracks.estimate_covariances
-        for name, series in tracks.estimates.items():
-            cov = covs.get(name)
-            for i in range(int(np.searchsorted(series.stamps_ns, end, side="right"))):
-                at(series.stamps_ns[i])
-                p = series.positions_xyz[i]
-                half = np.full(3, 0.05)
-                rot = None
-                if cov is not None and np.all(np.isfinite(cov[i][:3, :3])):
-                    w, V = np.linalg.eigh(cov[i][:3, :3])
-                    half = 3.0 * np.sqrt(np.clip(w, 1e-8, None))
-                    if np.linalg.det(V) < 0:
-                        V[:, 0] *= -1
-                    from scipy.spatial.transform import Rotation
+        objs = truth_at(stamp)
+        n_truth += bool(objs)
+        clears += _keypoint_entities(rr, "camera/image/truth", objs, None, boxes=False)
+        if det_kp is not None:
+            objs = det_kp.get(int(stamp), [])
+            n_det += bool(objs)
+            clears += _keypoint_entities(rr, "camera/image/detections", objs, DETECTION_COLOR, boxes=True)
+    # Tracks with covariance ellipsoids and pose axes, cleared when they end.
+    from scipy.spatial.transform import Rotation
 
-                    rot = [rr.Quaternion(xyzw=Rotation.from_matrix(V).as_quat())]
-                rr.log(
-                    f"world/tracks/{name}",
-                    rr.Ellipsoids3D(
-                        centers=[p],
-                        half_sizes=[half],
-                        quaternions=rot,
-                        colors=TRACK_COLOR,
-                        labels=[name],
-                        show_labels=True,
-                    ),
-                )
-        cs, v, _ = tracks.cmd_vel
-        for i in range(int(np.searchsorted(cs, end, side="right"))):
-            at(cs[i])
-            for j, axis in enumerate("xyz"):
-                rr.log(f"cmd/vel/{axis}", rr.Scalars(v[i, j]))
+    covs = src.estimate_covariances
+    clock = np.array(sorted(det_kp), dtype=np.int64) if det_kp else None
+    for name, series in src.estimates.items():
+        cov = covs.get(name)
+        col = object_color(name)
+        ent = f"world/tracks/{name}"
+        for i in range(int(np.searchsorted(series.stamps_ns, end, side="right"))):
+            at(series.stamps_ns[i])
+            p = series.positions_xyz[i]
+            half = np.full(3, 0.05)
+            rot = None
+            if cov is not None and np.all(np.isfinite(cov[i][:3, :3])) and np.any(cov[i][:3, :3]):
+                w, V = np.linalg.eigh(cov[i][:3, :3])
+                half = 3.0 * np.sqrt(np.clip(w, 1e-8, None))
+                if np.linalg.det(V) < 0:
+                    V[:, 0] *= -1
+                rot = [rr.Quaternion(xyzw=Rotation.from_matrix(V).as_quat())]
+            rr.log(
+                ent,
+                rr.Ellipsoids3D(
+                    centers=[p],
+                    half_sizes=[half],
+                    quaternions=rot,
+                    colors=col,
+                    labels=[name],
+                    show_labels=True,
+                ),
+            )
+            rr.log(f"{ent}/pose", _transform(rr, series.T[i]), rr.TransformAxes3D(0.4))
+        for s in end_stamps(series.stamps_ns, clock):
+            if s <= end:
+                at(s)
+                rr.log(ent, rr.Clear(recursive=True))
+                clears += 1
+    cs, v, _ = src.cmd_vel if len(src.cmd_vel[0]) else flight.cmd_vel
+    for i in range(int(np.searchsorted(cs, end, side="right"))):
+        at(cs[i])
+        for j, axis in enumerate("xyz"):
+            rr.log(f"cmd/vel/{axis}", rr.Scalars(v[i, j]))
     for name, (s, e) in (errors or {}).items():
         for i in range(int(np.searchsorted(s, end, side="right"))):
             if np.isfinite(e[i]):
                 at(s[i])
                 rr.log(f"error/{name}/position", rr.Scalars(e[i]))
+    return {
+        "images": n,
+        "truth": truth_src,
+        "truth_note": truth_note,
+        "truth_images": n_truth,
+        "detection_images": n_det,
+        "tracks": len(src.estimates),
+        "clears": clears,
+    }
 
 
 def error_series(flight, tracks) -> dict[str, tuple[np.ndarray, np.ndarray]]:

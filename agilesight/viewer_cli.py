@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from agilesight.cliutil import require_file
 
@@ -10,8 +11,16 @@ __all__ = ["register"]
 
 EPILOG = """examples:
   agilesight view runs/demo/flight.mcap --tracks runs/demo/tracks.mcap --out runs/demo/view.rrd
-  agilesight view my_flight.mcap --profile my_lab.yaml --out flight.rrd --spawn
+  # a lab's own log (realsense-ros images, vicon_bridge bodies) and its tracks
+  agilesight track my_flight.mcap --profile my_lab.yaml --out tracks.mcap
+  agilesight view my_flight.mcap --profile my_lab.yaml --tracks tracks.mcap --out flight.rrd --spawn
+  # a closed-loop flight (mocap truth and commands)
+  agilesight fly --scenario case1 --episodes 1 --log fly.mcap && agilesight view fly.mcap --out fly.rrd
   rerun runs/demo/view.rrd          # open it
+
+True keypoints come from the log's /truth/keypoints, else from the mocap objects projected through
+the camera (profile 'camera' and 'T_B_C', or CameraInfo and /tf_static), else are left out.
+Without --tracks, the log's own /estimates/* and /detections are drawn.
 """
 
 
@@ -26,7 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("flight", help="flight log (MCAP)")
-    p.add_argument("--tracks", help="tracks log written by 'agilesight track' (MCAP)")
+    p.add_argument(
+        "--tracks", help="tracks log written by 'agilesight track' (MCAP; default: the flight log's own)"
+    )
     p.add_argument("--out", required=True, help="output recording (.rrd)")
     p.add_argument("--profile", help="log profile YAML mapping your topics onto the contract")
     p.add_argument("--max-images", type=int, default=None, help="log at most N images")
@@ -51,11 +62,17 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: a rerun recording must end in .rrd")
     if args.image_stride < 1:
         raise UsageError("--image-stride must be >= 1")
-    profile = LogProfile.load(require_file(args.profile, "profile")) if args.profile else None
-    flight = FlightLog.read(require_file(args.flight, "flight log"), profile=profile)
+    if args.max_images is not None and args.max_images < 0:
+        raise UsageError("--max-images must be >= 0")
+    flight_path = require_file(args.flight, "flight log")
+    if Path(args.out).is_dir():
+        raise UsageError(f"--out {args.out}: is a directory")
+    profile = LogProfile.load(require_file(args.profile, "log profile")) if args.profile else None
+    flight = FlightLog.read(flight_path, profile=profile)
     tracks = FlightLog.read(require_file(args.tracks, "tracks log")) if args.tracks else None
-    errors = _errors(flight, tracks) if tracks is not None else None
-    out = write_recording(
+    has_estimates = (tracks if tracks is not None else flight).estimates
+    errors = _errors(flight, tracks if tracks is not None else flight) if has_estimates else None
+    res = write_recording(
         flight,
         args.out,
         tracks=tracks,
@@ -65,7 +82,12 @@ def run(args: argparse.Namespace) -> int:
         spawn=args.spawn,
         until_s=args.until,
     )
-    print(f"wrote {out}")
+    truth = {"mocap": "projected from the mocap objects", "none": f"none ({res.truth_note})"}
+    print(
+        f"wrote {res.path}: {res.images} images, true keypoints "
+        f"{truth.get(res.truth, 'from ' + res.truth)} on {res.truth_images}, detections on "
+        f"{res.detection_images}, {res.tracks} tracks"
+    )
     return 0
 
 

@@ -35,7 +35,15 @@ from agilesight.objects import CLASS_IDS, cylinder_keypoints, gate_keypoints_see
 if TYPE_CHECKING:
     from agilesight.calib import Camera
 
-__all__ = ["SceneBody", "annotate_frame", "annotate_log", "outline_points", "ray_hits"]
+__all__ = [
+    "MocapScene",
+    "SceneBody",
+    "annotate_frame",
+    "annotate_log",
+    "mocap_scene",
+    "outline_points",
+    "ray_hits",
+]
 
 
 @dataclass(frozen=True)
@@ -217,6 +225,73 @@ def annotate_frame(
     return out
 
 
+@dataclass(frozen=True)
+class MocapScene:
+    """The camera and the known objects of a flight log at given image stamps.
+
+    Attributes:
+        stamps_ns: (N,) the image stamps; ``ok`` (N,) where every pose could be interpolated.
+        T_W_C: (N, 4, 4) camera poses ``T_W_B(t) · T_B_C`` (undefined where not ``ok``).
+        camera: the log's camera model. infos: the objects (gate / cylinder).
+        T_W_O: object name → (N, 4, 4) poses.
+    """
+
+    stamps_ns: np.ndarray
+    ok: np.ndarray
+    T_W_C: np.ndarray
+    camera: Camera
+    infos: tuple
+    T_W_O: dict
+
+    def bodies(self, i: int) -> list[SceneBody]:
+        """The objects at stamp ``i``."""
+        return [
+            SceneBody(o.name, o.cls, self.T_W_O[o.name][i], size=o.size, length=o.length, diameter=o.diameter)
+            for o in self.infos
+        ]
+
+    def labels(self, i: int, min_keypoints: int = 1, keep_occluded: bool = False) -> list[KeypointObject]:
+        """The projected keypoint labels at stamp ``i`` (empty where not ``ok``)."""
+        if not self.ok[i]:
+            return []
+        return annotate_frame(
+            self.T_W_C[i],
+            self.camera,
+            self.bodies(i),
+            min_keypoints=min_keypoints,
+            keep_occluded=keep_occluded,
+        )
+
+
+def mocap_scene(log, stamps_ns: np.ndarray, time_offset: float = 0.0) -> MocapScene:
+    """Camera and object poses of ``log`` (a :class:`~agilesight.flightlog.FlightLog`) at the
+    stamps ``stamps_ns + time_offset``; raises :class:`DatasetError` (one line) when the log
+    lacks the camera model, the extrinsics, the drone's or an object's mocap poses."""
+    path = log.path
+    if log.camera is None:
+        raise DatasetError(f"{path}: no camera model (no CameraInfo; give one with --profile)")
+    if log.T_B_C is None:
+        raise DatasetError(f"{path}: no camera extrinsics T_B_C (no /tf_static; give T_B_C with --profile)")
+    if log.drone not in log.poses:
+        raise DatasetError(f"{path}: no mocap poses of the drone {log.drone!r}")
+    infos = tuple(o for o in log.objects if o.cls in ("gate", "cylinder"))
+    missing = [o.name for o in infos if o.name not in log.poses]
+    if not infos:
+        raise DatasetError(f"{path}: no objects (gate/cylinder) in the metadata or profile")
+    if missing:
+        raise DatasetError(f"{path}: no mocap poses for object(s) {', '.join(missing)}")
+    stamps = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+    t_query = stamps + int(round(time_offset * 1e9))
+    T_B, ok = log.poses[log.drone].interpolate(t_query)
+    ok = np.asarray(ok, dtype=bool).copy()
+    T_W_O = {}
+    for o in infos:
+        T, v = log.poses[o.name].interpolate(t_query)
+        T_W_O[o.name] = T
+        ok &= np.asarray(v, dtype=bool)
+    return MocapScene(stamps, ok, np.asarray(T_B) @ log.T_B_C, log.camera, infos, T_W_O)
+
+
 def annotate_log(
     log_path: str | Path,
     out: str | Path,
@@ -244,32 +319,10 @@ def annotate_log(
 
     prof = LogProfile.load(profile) if profile else None
     log = FlightLog.read(log_path, profile=prof)
-    if log.camera is None:
-        raise DatasetError(f"{log_path}: no camera model (no CameraInfo; give one with --profile)")
-    if log.T_B_C is None:
-        raise DatasetError(
-            f"{log_path}: no camera extrinsics T_B_C (no /tf_static; give T_B_C with --profile)"
-        )
-    if log.drone not in log.poses:
-        raise DatasetError(f"{log_path}: no mocap poses of the drone {log.drone!r}")
-    infos = [o for o in log.objects if o.cls in ("gate", "cylinder")]
-    missing = [o.name for o in infos if o.name not in log.poses]
-    if not infos:
-        raise DatasetError(f"{log_path}: no objects (gate/cylinder) in the metadata or profile")
-    if missing:
-        raise DatasetError(f"{log_path}: no mocap poses for object(s) {', '.join(missing)}")
-    if len(log.image_stamps_ns) == 0:
-        raise DatasetError(f"{log_path}: no images")
-    off_ns = int(round(time_offset * 1e9))
     stamps = np.asarray(log.image_stamps_ns, dtype=np.int64)
-    t_query = stamps + off_ns
-    T_B, ok_all = log.poses[log.drone].interpolate(t_query)
-    ok_all = np.asarray(ok_all, dtype=bool).copy()
-    body_T = {}
-    for o in infos:
-        T, ok = log.poses[o.name].interpolate(t_query)
-        body_T[o.name] = T
-        ok_all &= np.asarray(ok, dtype=bool)
+    scene = mocap_scene(log, stamps, time_offset)
+    if len(stamps) == 0:
+        raise DatasetError(f"{log_path}: no images")
     index_of = {int(s): i for i, s in enumerate(stamps)}
     out = Path(out)
     seq = Path(log_path).stem
@@ -283,14 +336,10 @@ def annotate_log(
             if k % max(1, every):
                 continue
             i = index_of.get(int(stamp))
-            if i is None or not ok_all[i]:
+            if i is None or not scene.ok[i]:
                 skipped += 1
                 continue
-            T_W_C = T_B[i] @ log.T_B_C
-            bodies = [
-                SceneBody(o.name, o.cls, body_T[o.name][i], size=o.size, length=o.length, diameter=o.diameter)
-                for o in infos
-            ]
+            T_W_C, bodies = scene.T_W_C[i], scene.bodies(i)
             objs = annotate_frame(
                 T_W_C, log.camera, bodies, min_keypoints=min_keypoints, keep_occluded=keep_occluded
             )

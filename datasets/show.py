@@ -29,6 +29,7 @@ CYLINDER_RGB = (30, 144, 255)
 OCCLUDED_RGB = (160, 160, 160)
 KP_LABELS = {0: ["TL", "TR", "BR", "BL"], 1: ["top", "mid", "bottom"]}
 RERUN_OFFSET = 0.5
+TRUTH_TOPIC = "/truth/keypoints"
 
 
 def _rgb(cls: int) -> tuple[int, int, int]:
@@ -88,19 +89,32 @@ def draw_overlay(image: np.ndarray, objects: list[KeypointObject]) -> np.ndarray
 
 
 def iter_source(
-    src: str | Path, topic: str = "/truth/keypoints", profile: str | Path | None = None
+    src: str | Path, topic: str = TRUTH_TOPIC, profile: str | Path | None = None
 ) -> tuple[int, Iterator[tuple[str, int | None, np.ndarray, list[KeypointObject]]]]:
-    """(count, iterator of (name, stamp_ns or None, image, objects)) of a dataset or a flight log."""
+    """(count, iterator of (name, stamp_ns or None, image, objects)) of a dataset or a flight log.
+
+    A flight log's objects are those of its keypoint ``topic``; for ``/truth/keypoints`` in a
+    log without that topic, the mocap objects projected through the camera (see
+    :func:`agilesight.viewer.truth_keypoints`), or none when the log cannot give them.
+    """
     p = Path(src)
     if p.suffix.lower() == ".mcap":
         from agilesight.flightlog import FlightLog, LogProfile
 
         log = FlightLog.read(p, profile=LogProfile.load(profile) if profile else None)
-        kps = log.keypoints(topic) if topic in log.topics else {}
+        if topic == TRUTH_TOPIC:
+            from agilesight.viewer import truth_keypoints
+
+            objects_at = truth_keypoints(log)[0]
+        else:
+            kps = log.keypoints(topic)
+
+            def objects_at(stamp: int) -> list[KeypointObject]:
+                return kps.get(int(stamp), [])
 
         def gen_log():
             for stamp, img in log.iter_images():
-                yield f"{stamp}", int(stamp), img, list(kps.get(int(stamp), []))
+                yield f"{stamp}", int(stamp), img, list(objects_at(stamp))
 
         return len(log.image_stamps_ns), gen_log()
     from agilesight.datasets.augment_dataset import load_image
@@ -155,7 +169,7 @@ def show(
     rrd: str | Path | None = None,
     png_dir: str | Path | None = None,
     max_images: int = 0,
-    topic: str = "/truth/keypoints",
+    topic: str = TRUTH_TOPIC,
     profile: str | Path | None = None,
     jpeg_quality: int = 80,
     progress: Callable | None = None,
@@ -165,6 +179,7 @@ def show(
     Returns:
         ``{"images", "objects", "files"}`` (the .rrd and the PNG folder when written).
     """
+    import contextlib
     import os
     import tempfile
 
@@ -188,30 +203,34 @@ def show(
     n_img = n_obj = 0
     t0 = None
     try:
-        if rec is not None:
-            rec.save(tmp)
-        for k, (name, stamp, img, objs) in enumerate(it):
-            if max_images > 0 and k >= max_images:
-                break
+        # One context for the whole recording: leaving it finalises the file sink.
+        with rec if rec is not None else contextlib.nullcontext():
             if rec is not None:
-                with rec:
+                rec.save(tmp)
+            for k, (name, stamp, img, objs) in enumerate(it):
+                if max_images > 0 and k >= max_images:
+                    break
+                if rec is not None:
                     rr.set_time("frame", sequence=k)
                     if stamp is not None:
                         t0 = stamp if t0 is None else t0
                         rr.set_time("time", duration=(stamp - t0) / 1e9)
                     _log_frame(rr, img, objs, name, jpeg_quality)
-            if png_dir is not None:
-                ok, buf = cv2.imencode(".png", draw_overlay(img, objs))
-                stem = name.replace("/", "_").rsplit(".", 1)[0]
-                atomic_write_bytes(Path(png_dir) / f"{k:06d}_{stem}.png", buf.tobytes())
-            n_img += 1
-            n_obj += len(objs)
+                if png_dir is not None:
+                    ok, buf = cv2.imencode(".png", draw_overlay(img, objs))
+                    stem = name.replace("/", "_").rsplit(".", 1)[0]
+                    atomic_write_bytes(Path(png_dir) / f"{k:06d}_{stem}.png", buf.tobytes())
+                n_img += 1
+                n_obj += len(objs)
+            if rec is not None:
+                rec.flush()
         if rec is not None:
-            rec.flush()
             rec.disconnect()
             os.replace(tmp, out)
             files.append(str(out))
     except BaseException:
+        if rec is not None:
+            rec.disconnect()
         if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
         raise
