@@ -82,12 +82,13 @@ def run(args: argparse.Namespace) -> int:
         spawn=args.spawn,
         until_s=args.until,
     )
-    truth = {"mocap": "projected from the mocap objects", "none": f"none ({res.truth_note})"}
-    print(
-        f"wrote {res.path}: {res.images} images, true keypoints "
-        f"{truth.get(res.truth, 'from ' + res.truth)} on {res.truth_images}, detections on "
-        f"{res.detection_images}, {res.tracks} tracks"
-    )
+    print(f"wrote {res.path}: {res.images} images, {res.tracks} tracks")
+    if res.truth == "none":
+        print(f"  true keypoints: none ({res.truth_note})")
+    else:
+        how = "projected from the mocap objects" if res.truth == "mocap" else f"from {res.truth}"
+        print(f"  true keypoints: {how}, on {res.truth_images} images")
+    print(f"  detections: on {res.detection_images} images")
     return 0
 
 

@@ -15,7 +15,7 @@ from agilesight.detection import KeypointObject, box_from_keypoints
 from agilesight.flightlog import FlightLog, FlightLogWriter, ObjectInfo
 from agilesight.geometry import R_B_C_FORWARD, invert_T, make_T, transform_points
 from agilesight.objects import gate_keypoints_seen_from
-from agilesight.viewer import error_series
+from agilesight.viewer import end_stamps, error_series, object_color
 
 
 def _write_flight(path: Path, with_estimates: bool, noisy_images: bool = False) -> None:
@@ -99,3 +99,189 @@ def test_until_leaves_out_later_data(tmp_path: Path) -> None:
     assert main(["view", str(flight), "--tracks", str(flight), "--out", str(cut), "--until", "0.1"]) == 0
     _verify(cut)
     assert cut.stat().st_size < 0.6 * full.stat().st_size
+
+
+# ---------------------------------------------------------------- a lab's own log, through --profile
+CAM = FisheyeCamera.t265()
+LAB_T_B_C = make_T(R_B_C_FORWARD, [0.1, 0, 0])
+LAB_GATE = make_T(np.eye(3), [4.0, 0.0, 1.5])
+T0 = 1_700_000_000_000_000_000
+N_IMAGES = 10
+
+
+def _lab_T_W_B(t_ns: int) -> np.ndarray:
+    return make_T(np.eye(3), [0.5 * (t_ns - T0) / 1e9, 0.0, 1.5])
+
+
+def _image_stamp(j: int) -> int:
+    return T0 + 5_000_000 + j * 33_333_333
+
+
+def _expected_truth(stamp: int) -> np.ndarray:
+    """The gate's 4 keypoints (pixels) seen from the drone at ``stamp``, computed directly."""
+    T_C_G = invert_T(_lab_T_W_B(stamp) @ LAB_T_B_C) @ LAB_GATE
+    return CAM.project(transform_points(T_C_G, gate_keypoints_seen_from(invert_T(T_C_G)[:3, 3])))
+
+
+def _write_lab_log(tmp_path: Path, camera: bool = True) -> tuple[Path, Path]:
+    """realsense-ros raw mono8 images and vicon_bridge TransformStamped bodies; no CameraInfo,
+    no /tf_static, no metadata, no truth keypoints. Returns (log, profile)."""
+    import yaml
+    from mcap_ros2.writer import Writer
+
+    from agilesight.flightlog_msgs import header, msgdef, transform_dict
+    from agilesight.geometry import pose7_from_T
+
+    path = tmp_path / "lab.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        ts = w.register_msgdef(
+            "geometry_msgs/msg/TransformStamped", msgdef("geometry_msgs/msg/TransformStamped")
+        )
+        im = w.register_msgdef("sensor_msgs/msg/Image", msgdef("sensor_msgs/msg/Image"))
+        for k in range(40):
+            t = T0 + k * 10_000_000
+            for body, T in (("drone", _lab_T_W_B(t)), ("gate_1", LAB_GATE)):
+                msg = {"header": header(t, "world"), "child_frame_id": body, "transform": transform_dict(T)}
+                w.write_message(f"/vicon/{body}/{body}", ts, msg, log_time=t)
+        for j in range(N_IMAGES):
+            t = _image_stamp(j)
+            img = {
+                "header": header(t, "camera_fisheye1_optical_frame"),
+                "height": CAM.height,
+                "width": CAM.width,
+                "encoding": "mono8",
+                "is_bigendian": 0,
+                "step": CAM.width,
+                "data": np.full((CAM.height, CAM.width), 30 + 10 * j, np.uint8).tobytes(),
+            }
+            w.write_message("/camera/fisheye1/image_raw", im, img, log_time=t + 1)
+        w.finish()
+    prof = {
+        "image_topic": "/camera/fisheye1/image_raw",
+        "drone": "/vicon/drone/drone",
+        "objects": [{"name": "gate_1", "topic": "/vicon/gate_1/gate_1", "class": "gate", "size": 1.5}],
+    }
+    if camera:
+        CAM.save(tmp_path / "cam.yaml")
+        prof.update(camera="cam.yaml", T_B_C=[float(v) for v in pose7_from_T(LAB_T_B_C)])
+    (tmp_path / "lab.yaml").write_text(yaml.safe_dump(prof))
+    return path, tmp_path / "lab.yaml"
+
+
+def _write_tracks(path: Path) -> None:
+    """What 'agilesight track' writes: /detections every image (a detection in images 0-4, none
+    after), track gate_1 published in images 0-5, track gate_2 in images 2-9."""
+    with FlightLogWriter(path) as w:
+        for j in range(N_IMAGES):
+            s = _image_stamp(j)
+            kp = np.hstack([_expected_truth(s), np.full((4, 1), 2.0)])
+            dets = [KeypointObject(0, box_from_keypoints(kp), kp, score=0.8)] if j < 5 else []
+            w.keypoints(s, dets, topic="/detections")
+            if j <= 5:
+                w.estimate(s, "gate_1", LAB_GATE, np.eye(6) * 0.01)
+            if j >= 2:
+                w.estimate(s, "gate_2", LAB_GATE @ make_T(np.eye(3), [0, 1, 0]), np.eye(6) * 0.02)
+
+
+def _packed(rgb: tuple[int, int, int]) -> int:
+    r, g, b = rgb
+    return (r << 24) | (g << 16) | (b << 8) | 0xFF
+
+
+def test_lab_log_with_profile_and_tracks(tmp_path: Path, capsys, read_rrd) -> None:
+    log, prof = _write_lab_log(tmp_path)
+    tracks, rrd = tmp_path / "tracks.mcap", tmp_path / "lab.rrd"
+    _write_tracks(tracks)
+    argv = ["view", str(log), "--profile", str(prof), "--tracks", str(tracks), "--out", str(rrd)]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "10 images, 2 tracks" in out and "projected from the mocap objects, on 10 images" in out
+    _verify(rrd)
+    r = read_rrd(rrd)
+    t = r.times("/camera/image", "EncodedImage:blob")
+    assert len(t) == N_IMAGES
+    assert {
+        "/world/drone",
+        "/world/truth/gate_1",
+        "/world/tracks/gate_1",
+        "/world/tracks/gate_2",
+    } <= r.entities
+    # true keypoints: the gate's corners projected from the mocap poses (+0.5: rerun's pixel centres)
+    for j in (0, 3, 9):
+        got = np.asarray(r.latest("/camera/image/truth/points", "Points2D:positions", t[j]))
+        np.testing.assert_allclose(got, _expected_truth(_image_stamp(j)) + 0.5, atol=1e-3)
+    # the detection seen in images 0-4 is gone from image 5 on
+    box = "Boxes2D:half_sizes"
+    assert r.latest("/camera/image/detections/boxes", box, t[4]) is not None
+    for j in (5, 6, 9):
+        assert r.latest("/camera/image/detections/boxes", box, t[j]) is None
+        assert r.latest("/camera/image/detections/points", "Points2D:positions", t[j]) is None
+    # track gate_1 ends after image 5; gate_2 runs to the end
+    ell = "Ellipsoids3D:centers"
+    assert r.latest("/world/tracks/gate_1", ell, t[5]) is not None
+    assert r.latest("/world/tracks/gate_1", ell, t[6]) is None
+    assert r.latest("/world/tracks/gate_1/pose", "TransformAxes3D:axis_length", t[8]) is None
+    assert r.latest("/world/tracks/gate_2", ell, t[9]) is not None
+    # one colour per track id, and pose axes on the drone and the objects
+    c1 = r.latest("/world/tracks/gate_1", "Ellipsoids3D:colors", t[0])
+    c2 = r.latest("/world/tracks/gate_2", "Ellipsoids3D:colors", t[9])
+    assert c1 == [_packed(object_color("gate_1"))] and c2 == [_packed(object_color("gate_2"))] and c1 != c2
+    for e in ("/world/drone", "/world/truth/gate_1"):
+        assert r.latest(e, "TransformAxes3D:axis_length", 0.0) is not None
+
+
+def test_lab_log_without_camera_leaves_truth_out(tmp_path: Path, capsys, read_rrd) -> None:
+    log, prof = _write_lab_log(tmp_path, camera=False)
+    rrd = tmp_path / "lab.rrd"
+    assert main(["view", str(log), "--profile", str(prof), "--out", str(rrd)]) == 0
+    assert "true keypoints: none (no camera model" in capsys.readouterr().out
+    _verify(rrd)
+    r = read_rrd(rrd)
+    assert len(r.times("/camera/image", "EncodedImage:blob")) == N_IMAGES
+    assert r.times("/camera/image/truth/points", "Points2D:positions") == []
+
+
+def test_fly_log_of_mocap_and_commands(tmp_path: Path, read_rrd) -> None:
+    """What 'agilesight fly --log' writes: metadata, mocap poses and /cmd_vel, no images."""
+    log, rrd = tmp_path / "fly.mcap", tmp_path / "fly.rrd"
+    with FlightLogWriter(log) as w:
+        w.set_metadata(scenario="case1", seed=0, drone="drone", objects=[ObjectInfo("gate_1", "gate")])
+        for k in range(50):
+            s = T0 + k * 25_000_000
+            w.pose(s, _lab_T_W_B(s), name="drone")
+            w.pose(s, LAB_GATE, name="gate_1")
+            w.cmd_vel(s, np.array([0.5, 0.0, 0.1 * k]))
+    assert main(["view", str(log), "--out", str(rrd)]) == 0
+    _verify(rrd)
+    r = read_rrd(rrd)
+    assert len(r.times("/cmd/vel/z", "Scalars:scalars")) == 50
+    assert r.latest("/cmd/vel/z", "Scalars:scalars", 10.0) == pytest.approx([4.9])
+    assert len(r.times("/world/drone", "Transform3D:translation")) == 50
+    assert not any(e.startswith("/camera") for e in r.entities)
+
+
+def test_without_tracks_the_logs_own_estimates_are_drawn(tmp_path: Path, read_rrd) -> None:
+    flight, rrd = tmp_path / "f.mcap", tmp_path / "v.rrd"
+    _write_flight(flight, with_estimates=True)
+    assert main(["view", str(flight), "--out", str(rrd)]) == 0
+    r = read_rrd(rrd)
+    assert len(r.times("/world/tracks/gate_1", "Ellipsoids3D:centers")) == 10
+    assert len(r.times("/camera/image/detections/boxes", "Boxes2D:half_sizes")) == 10
+
+
+def test_end_stamps_with_and_without_a_frame_clock() -> None:
+    clock = np.arange(10) * 100
+    np.testing.assert_array_equal(end_stamps([0, 100, 200, 600, 700], clock), [300, 800])
+    np.testing.assert_array_equal(end_stamps([700, 800, 900], clock), [])
+    np.testing.assert_array_equal(end_stamps([0, 10, 20, 30, 100, 110]), [50, 130])
+
+
+def test_object_colors_are_stable_and_tell_ids_apart() -> None:
+    for stem in ("gate_", "cylinder_", "pole_"):
+        names = [f"{stem}{i}" for i in range(10)]
+        a = np.asarray([object_color(n) for n in names], float)
+        assert [object_color(n) for n in names] == [tuple(int(v) for v in c) for c in a]
+        d = np.linalg.norm(a[:, None] - a[None], axis=2)
+        assert d[np.triu_indices(len(a), 1)].min() > 40  # ids 0-9 of one class: far apart in RGB
+    assert object_color("gate_1") != object_color("cylinder_1")
