@@ -101,3 +101,105 @@ class RrdContents:
 def read_rrd():
     """``read_rrd(path) -> RrdContents``."""
     return RrdContents
+
+
+class LabLog:
+    """A flight log written the way a lab records it, and its log profile: realsense-ros raw
+    mono8 images on ``/camera/fisheye1/image_raw``, vicon_bridge ``TransformStamped`` bodies
+    ``/vicon/<body>/<body>`` (100 Hz), no CameraInfo, no ``/tf_static``, no metadata, no true
+    keypoints. The drone flies at 0.5 m/s along x towards a gate at (4, 0, 1.5)."""
+
+    T0 = 1_700_000_000_000_000_000
+    N = 10  #: images, 30 Hz
+
+    @staticmethod
+    def camera():
+        from agilesight.calib import FisheyeCamera
+
+        return FisheyeCamera.t265()
+
+    @staticmethod
+    def T_B_C() -> np.ndarray:
+        from agilesight.geometry import R_B_C_FORWARD, make_T
+
+        return make_T(R_B_C_FORWARD, [0.1, 0, 0])
+
+    GATE = np.array([[1.0, 0, 0, 4.0], [0, 1, 0, 0.0], [0, 0, 1, 1.5], [0, 0, 0, 1]])
+
+    @classmethod
+    def T_W_B(cls, t_ns: int) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, 3] = (0.5 * (t_ns - cls.T0) / 1e9, 0.0, 1.5)
+        return T
+
+    @classmethod
+    def stamp(cls, j: int) -> int:
+        """Exposure stamp of image ``j``."""
+        return cls.T0 + 5_000_000 + j * 33_333_333
+
+    @classmethod
+    def expected_truth(cls, stamp: int) -> np.ndarray:
+        """The gate's 4 keypoints (pixels) seen from the drone at ``stamp``, computed directly."""
+        from agilesight.geometry import invert_T, transform_points
+        from agilesight.objects import gate_keypoints_seen_from
+
+        T_C_G = invert_T(cls.T_W_B(stamp) @ cls.T_B_C()) @ cls.GATE
+        P = transform_points(T_C_G, gate_keypoints_seen_from(invert_T(T_C_G)[:3, 3]))
+        return cls.camera().project(P)
+
+    @classmethod
+    def write(cls, folder: Path, camera: bool = True) -> tuple[Path, Path]:
+        """Write ``lab.mcap`` and ``lab.yaml`` (with ``camera: cam.yaml`` and ``T_B_C`` unless
+        not ``camera``) into ``folder``; returns both paths."""
+        import yaml
+        from mcap_ros2.writer import Writer
+
+        from agilesight.flightlog_msgs import header, msgdef, transform_dict
+        from agilesight.geometry import pose7_from_T
+
+        cam = cls.camera()
+        path = folder / "lab.mcap"
+        with open(path, "wb") as f:
+            w = Writer(f)
+            ts = w.register_msgdef(
+                "geometry_msgs/msg/TransformStamped", msgdef("geometry_msgs/msg/TransformStamped")
+            )
+            im = w.register_msgdef("sensor_msgs/msg/Image", msgdef("sensor_msgs/msg/Image"))
+            for k in range(40):
+                t = cls.T0 + k * 10_000_000
+                for body, T in (("drone", cls.T_W_B(t)), ("gate_1", cls.GATE)):
+                    msg = {
+                        "header": header(t, "world"),
+                        "child_frame_id": body,
+                        "transform": transform_dict(T),
+                    }
+                    w.write_message(f"/vicon/{body}/{body}", ts, msg, log_time=t)
+            for j in range(cls.N):
+                t = cls.stamp(j)
+                img = {
+                    "header": header(t, "camera_fisheye1_optical_frame"),
+                    "height": cam.height,
+                    "width": cam.width,
+                    "encoding": "mono8",
+                    "is_bigendian": 0,
+                    "step": cam.width,
+                    "data": np.full((cam.height, cam.width), 30 + 10 * j, np.uint8).tobytes(),
+                }
+                w.write_message("/camera/fisheye1/image_raw", im, img, log_time=t + 1)
+            w.finish()
+        prof = {
+            "image_topic": "/camera/fisheye1/image_raw",
+            "drone": "/vicon/drone/drone",
+            "objects": [{"name": "gate_1", "topic": "/vicon/gate_1/gate_1", "class": "gate", "size": 1.5}],
+        }
+        if camera:
+            cam.save(folder / "cam.yaml")
+            prof.update(camera="cam.yaml", T_B_C=[float(v) for v in pose7_from_T(cls.T_B_C())])
+        (folder / "lab.yaml").write_text(yaml.safe_dump(prof))
+        return path, folder / "lab.yaml"
+
+
+@pytest.fixture
+def lab_log() -> type[LabLog]:
+    """The :class:`LabLog` writer (``lab_log.write(tmp_path)``) and its expected truth."""
+    return LabLog

@@ -102,86 +102,19 @@ def test_until_leaves_out_later_data(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- a lab's own log, through --profile
-CAM = FisheyeCamera.t265()
-LAB_T_B_C = make_T(R_B_C_FORWARD, [0.1, 0, 0])
-LAB_GATE = make_T(np.eye(3), [4.0, 0.0, 1.5])
-T0 = 1_700_000_000_000_000_000
-N_IMAGES = 10
-
-
-def _lab_T_W_B(t_ns: int) -> np.ndarray:
-    return make_T(np.eye(3), [0.5 * (t_ns - T0) / 1e9, 0.0, 1.5])
-
-
-def _image_stamp(j: int) -> int:
-    return T0 + 5_000_000 + j * 33_333_333
-
-
-def _expected_truth(stamp: int) -> np.ndarray:
-    """The gate's 4 keypoints (pixels) seen from the drone at ``stamp``, computed directly."""
-    T_C_G = invert_T(_lab_T_W_B(stamp) @ LAB_T_B_C) @ LAB_GATE
-    return CAM.project(transform_points(T_C_G, gate_keypoints_seen_from(invert_T(T_C_G)[:3, 3])))
-
-
-def _write_lab_log(tmp_path: Path, camera: bool = True) -> tuple[Path, Path]:
-    """realsense-ros raw mono8 images and vicon_bridge TransformStamped bodies; no CameraInfo,
-    no /tf_static, no metadata, no truth keypoints. Returns (log, profile)."""
-    import yaml
-    from mcap_ros2.writer import Writer
-
-    from agilesight.flightlog_msgs import header, msgdef, transform_dict
-    from agilesight.geometry import pose7_from_T
-
-    path = tmp_path / "lab.mcap"
-    with open(path, "wb") as f:
-        w = Writer(f)
-        ts = w.register_msgdef(
-            "geometry_msgs/msg/TransformStamped", msgdef("geometry_msgs/msg/TransformStamped")
-        )
-        im = w.register_msgdef("sensor_msgs/msg/Image", msgdef("sensor_msgs/msg/Image"))
-        for k in range(40):
-            t = T0 + k * 10_000_000
-            for body, T in (("drone", _lab_T_W_B(t)), ("gate_1", LAB_GATE)):
-                msg = {"header": header(t, "world"), "child_frame_id": body, "transform": transform_dict(T)}
-                w.write_message(f"/vicon/{body}/{body}", ts, msg, log_time=t)
-        for j in range(N_IMAGES):
-            t = _image_stamp(j)
-            img = {
-                "header": header(t, "camera_fisheye1_optical_frame"),
-                "height": CAM.height,
-                "width": CAM.width,
-                "encoding": "mono8",
-                "is_bigendian": 0,
-                "step": CAM.width,
-                "data": np.full((CAM.height, CAM.width), 30 + 10 * j, np.uint8).tobytes(),
-            }
-            w.write_message("/camera/fisheye1/image_raw", im, img, log_time=t + 1)
-        w.finish()
-    prof = {
-        "image_topic": "/camera/fisheye1/image_raw",
-        "drone": "/vicon/drone/drone",
-        "objects": [{"name": "gate_1", "topic": "/vicon/gate_1/gate_1", "class": "gate", "size": 1.5}],
-    }
-    if camera:
-        CAM.save(tmp_path / "cam.yaml")
-        prof.update(camera="cam.yaml", T_B_C=[float(v) for v in pose7_from_T(LAB_T_B_C)])
-    (tmp_path / "lab.yaml").write_text(yaml.safe_dump(prof))
-    return path, tmp_path / "lab.yaml"
-
-
-def _write_tracks(path: Path) -> None:
+def _write_tracks(path: Path, lab_log) -> None:
     """What 'agilesight track' writes: /detections every image (a detection in images 0-4, none
     after), track gate_1 published in images 0-5, track gate_2 in images 2-9."""
     with FlightLogWriter(path) as w:
-        for j in range(N_IMAGES):
-            s = _image_stamp(j)
-            kp = np.hstack([_expected_truth(s), np.full((4, 1), 2.0)])
+        for j in range(lab_log.N):
+            s = lab_log.stamp(j)
+            kp = np.hstack([lab_log.expected_truth(s), np.full((4, 1), 2.0)])
             dets = [KeypointObject(0, box_from_keypoints(kp), kp, score=0.8)] if j < 5 else []
             w.keypoints(s, dets, topic="/detections")
             if j <= 5:
-                w.estimate(s, "gate_1", LAB_GATE, np.eye(6) * 0.01)
+                w.estimate(s, "gate_1", lab_log.GATE, np.eye(6) * 0.01)
             if j >= 2:
-                w.estimate(s, "gate_2", LAB_GATE @ make_T(np.eye(3), [0, 1, 0]), np.eye(6) * 0.02)
+                w.estimate(s, "gate_2", lab_log.GATE @ make_T(np.eye(3), [0, 1, 0]), np.eye(6) * 0.02)
 
 
 def _packed(rgb: tuple[int, int, int]) -> int:
@@ -189,10 +122,10 @@ def _packed(rgb: tuple[int, int, int]) -> int:
     return (r << 24) | (g << 16) | (b << 8) | 0xFF
 
 
-def test_lab_log_with_profile_and_tracks(tmp_path: Path, capsys, read_rrd) -> None:
-    log, prof = _write_lab_log(tmp_path)
+def test_lab_log_with_profile_and_tracks(tmp_path: Path, capsys, read_rrd, lab_log) -> None:
+    log, prof = lab_log.write(tmp_path)
     tracks, rrd = tmp_path / "tracks.mcap", tmp_path / "lab.rrd"
-    _write_tracks(tracks)
+    _write_tracks(tracks, lab_log)
     argv = ["view", str(log), "--profile", str(prof), "--tracks", str(tracks), "--out", str(rrd)]
     assert main(argv) == 0
     out = capsys.readouterr().out
@@ -200,7 +133,7 @@ def test_lab_log_with_profile_and_tracks(tmp_path: Path, capsys, read_rrd) -> No
     _verify(rrd)
     r = read_rrd(rrd)
     t = r.times("/camera/image", "EncodedImage:blob")
-    assert len(t) == N_IMAGES
+    assert len(t) == lab_log.N
     assert {
         "/world/drone",
         "/world/truth/gate_1",
@@ -210,7 +143,7 @@ def test_lab_log_with_profile_and_tracks(tmp_path: Path, capsys, read_rrd) -> No
     # true keypoints: the gate's corners projected from the mocap poses (+0.5: rerun's pixel centres)
     for j in (0, 3, 9):
         got = np.asarray(r.latest("/camera/image/truth/points", "Points2D:positions", t[j]))
-        np.testing.assert_allclose(got, _expected_truth(_image_stamp(j)) + 0.5, atol=1e-3)
+        np.testing.assert_allclose(got, lab_log.expected_truth(lab_log.stamp(j)) + 0.5, atol=1e-3)
     # the detection seen in images 0-4 is gone from image 5 on
     box = "Boxes2D:half_sizes"
     assert r.latest("/camera/image/detections/boxes", box, t[4]) is not None
@@ -231,26 +164,26 @@ def test_lab_log_with_profile_and_tracks(tmp_path: Path, capsys, read_rrd) -> No
         assert r.latest(e, "TransformAxes3D:axis_length", 0.0) is not None
 
 
-def test_lab_log_without_camera_leaves_truth_out(tmp_path: Path, capsys, read_rrd) -> None:
-    log, prof = _write_lab_log(tmp_path, camera=False)
+def test_lab_log_without_camera_leaves_truth_out(tmp_path: Path, capsys, read_rrd, lab_log) -> None:
+    log, prof = lab_log.write(tmp_path, camera=False)
     rrd = tmp_path / "lab.rrd"
     assert main(["view", str(log), "--profile", str(prof), "--out", str(rrd)]) == 0
     assert "true keypoints: none (no camera model" in capsys.readouterr().out
     _verify(rrd)
     r = read_rrd(rrd)
-    assert len(r.times("/camera/image", "EncodedImage:blob")) == N_IMAGES
+    assert len(r.times("/camera/image", "EncodedImage:blob")) == lab_log.N
     assert r.times("/camera/image/truth/points", "Points2D:positions") == []
 
 
-def test_fly_log_of_mocap_and_commands(tmp_path: Path, read_rrd) -> None:
+def test_fly_log_of_mocap_and_commands(tmp_path: Path, read_rrd, lab_log) -> None:
     """What 'agilesight fly --log' writes: metadata, mocap poses and /cmd_vel, no images."""
     log, rrd = tmp_path / "fly.mcap", tmp_path / "fly.rrd"
     with FlightLogWriter(log) as w:
         w.set_metadata(scenario="case1", seed=0, drone="drone", objects=[ObjectInfo("gate_1", "gate")])
         for k in range(50):
-            s = T0 + k * 25_000_000
-            w.pose(s, _lab_T_W_B(s), name="drone")
-            w.pose(s, LAB_GATE, name="gate_1")
+            s = lab_log.T0 + k * 25_000_000
+            w.pose(s, lab_log.T_W_B(s), name="drone")
+            w.pose(s, lab_log.GATE, name="gate_1")
             w.cmd_vel(s, np.array([0.5, 0.0, 0.1 * k]))
     assert main(["view", str(log), "--out", str(rrd)]) == 0
     _verify(rrd)

@@ -93,3 +93,42 @@ def test_show_bad_input(tmp_path, capsys):
     assert main(["data", "show", str(ds), "--out", str(tmp_path / "x.rrd")]) == 2
     assert "unreadable image" in capsys.readouterr().err
     assert not (tmp_path / "x.rrd").exists() and not list(tmp_path.glob(".x.rrd*"))
+
+
+def test_every_frame_of_a_flight_log_is_on_the_timelines(tmp_path, capsys, read_rrd):
+    from agilesight.calib import FisheyeCamera
+    from agilesight.flightlog import FlightLogWriter
+
+    cam = FisheyeCamera.t265()
+    log = tmp_path / "f.mcap"
+    gate = make_object(0, [[100, 100, 2], [200, 100, 2], [200, 200, 2], [100, 200, 2]])
+    with FlightLogWriter(log) as w:
+        w.camera_info(1, cam)
+        for k in range(40):
+            w.image(1_000_000 + k * 33_000_000, np.full((cam.height, cam.width), 5 * k, np.uint8))
+            w.keypoints(1_000_000 + k * 33_000_000, [gate] if k < 30 else [])
+    rrd = tmp_path / "f.rrd"
+    assert main(["data", "show", str(log), "--out", str(rrd)]) == 0
+    assert "showed 40 images (30 objects)" in capsys.readouterr().out
+    assert _rerun("rrd", "verify", str(rrd)).returncode == 0
+    r = read_rrd(rrd)
+    assert r.times("/image", "EncodedImage:blob", "frame") == list(range(40))
+    t = r.times("/image", "EncodedImage:blob", "time")
+    np.testing.assert_allclose(t, np.arange(40) * 0.033, atol=1e-9)
+    assert {"/image", "/image/keypoints", "/image/boxes", "/image/skeleton", "/info"} <= r.entities
+    for e in ("/image/keypoints", "/image/boxes", "/info"):
+        assert len(r.times(e, next(c for c in r.rows[e][0][1]), "frame")) == 40
+    # an image without labels shows none of the earlier ones
+    assert len(r.latest("/image/keypoints", "Points2D:positions", 29, "frame")) == 4
+    assert r.latest("/image/keypoints", "Points2D:positions", 30, "frame") in (None, [])
+
+
+def test_lab_log_without_keypoints_shows_the_projected_mocap_objects(tmp_path, capsys, read_rrd, lab_log):
+    log, prof = lab_log.write(tmp_path)
+    rrd = tmp_path / "lab.rrd"
+    assert main(["data", "show", str(log), "--profile", str(prof), "--out", str(rrd)]) == 0
+    assert f"showed {lab_log.N} images ({lab_log.N} objects)" in capsys.readouterr().out
+    r = read_rrd(rrd)
+    for j in (0, lab_log.N - 1):
+        got = np.asarray(r.latest("/image/keypoints", "Points2D:positions", j, "frame"))
+        np.testing.assert_allclose(got, lab_log.expected_truth(lab_log.stamp(j)) + 0.5, atol=1e-3)
