@@ -79,16 +79,28 @@ def test_error_series_pairs_tracks_with_truth(tmp_path: Path) -> None:
     [
         (["view", "missing.mcap", "--out", "x.rrd"], "missing.mcap: flight log not found"),
         (["view", "FLIGHT", "--out", "x.png"], "must end in .rrd"),
+        (["view", "FLIGHT", "--out", "x.rrd", "--max-images", "-1"], "--max-images must be >= 0"),
+        (["view", "FLIGHT", "--out", "x.rrd", "--profile", "none.yaml"], "none.yaml: log profile not found"),
+        (["view", "FLIGHT", "--out", "x.rrd", "--profile", "BADPROFILE"], "unknown key 'image'"),
+        (["view", "FLIGHT", "--out", "x.rrd", "--tracks", "none.mcap"], "none.mcap: tracks log not found"),
+        (["view", "FLIGHT", "--out", "DIR.rrd"], "is a directory"),
     ],
 )
 def test_view_bad_input_is_one_line_exit_2(tmp_path: Path, capsys, argv, match) -> None:
     flight = tmp_path / "f.mcap"
     _write_flight(flight, with_estimates=False)
-    argv = [str(flight) if a == "FLIGHT" else a for a in argv]
+    (tmp_path / "bad.yaml").write_text("image: /camera/image\n")
+    (tmp_path / "d.rrd").mkdir()
+    subst = {
+        "FLIGHT": str(flight),
+        "BADPROFILE": str(tmp_path / "bad.yaml"),
+        "DIR.rrd": str(tmp_path / "d.rrd"),
+    }
+    argv = [subst.get(a, a) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and match in err[0]
-    assert not (tmp_path / "x.rrd").exists()
+    assert not (tmp_path / "x.rrd").exists() and not list(tmp_path.glob(".x.rrd*"))
 
 
 def test_until_leaves_out_later_data(tmp_path: Path) -> None:
