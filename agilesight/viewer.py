@@ -145,13 +145,20 @@ def truth_keypoints(flight) -> tuple[Callable[[int], list[KeypointObject]], str,
 
 
 def _keypoint_entities(
-    rr, path: str, objects: list[KeypointObject], color: tuple[int, int, int] | None, boxes: bool
+    rr,
+    path: str,
+    objects: list[KeypointObject],
+    color: tuple[int, int, int] | None,
+    boxes: bool,
+    drawn: bool,
 ) -> bool:
     """Log one image's keypoint objects under ``path`` (a colour per object name unless
-    ``color``); with no object, clear ``path``. Returns True when it cleared."""
+    ``color``); with no object, clear ``path`` when the previous image ``drawn`` some.
+    Returns whether this image draws any."""
     if not objects:
-        rr.log(path, rr.Clear(recursive=True))
-        return True
+        if drawn:
+            rr.log(path, rr.Clear(recursive=True))
+        return False
     pts, pcols, strips, scols, slabels, bx, bcols = [], [], [], [], [], [], []
     for o in objects:
         col = color or (object_color(o.name) if o.name else TRUTH_COLOR)
@@ -177,7 +184,7 @@ def _keypoint_entities(
             f"{path}/boxes",
             rr.Boxes2D(array=np.asarray(bx).reshape(-1, 4), array_format=rr.Box2DFormat.XYXY, colors=bcols),
         )
-    return False
+    return True
 
 
 def _object_geometry(rr, entity: str, info) -> None:
@@ -321,6 +328,7 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
     truth_at, truth_src, truth_note = truth_keypoints(flight)
     det_kp = src.keypoints(DETECTIONS_TOPIC) if DETECTIONS_TOPIC in src.topics else None
     n = n_truth = n_det = 0
+    truth_drawn = det_drawn = False
     for k, (stamp, img) in enumerate(flight.iter_images()):
         if k % image_stride:
             continue
@@ -333,11 +341,15 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
         )
         objs = truth_at(stamp)
         n_truth += bool(objs)
-        clears += _keypoint_entities(rr, "camera/image/truth", objs, None, boxes=False)
+        clears += truth_drawn and not objs
+        truth_drawn = _keypoint_entities(rr, "camera/image/truth", objs, None, False, truth_drawn)
         if det_kp is not None:
             objs = det_kp.get(int(stamp), [])
             n_det += bool(objs)
-            clears += _keypoint_entities(rr, "camera/image/detections", objs, DETECTION_COLOR, boxes=True)
+            clears += det_drawn and not objs
+            det_drawn = _keypoint_entities(
+                rr, "camera/image/detections", objs, DETECTION_COLOR, True, det_drawn
+            )
     # Tracks with covariance ellipsoids and pose axes, cleared when they end.
     from scipy.spatial.transform import Rotation
 
