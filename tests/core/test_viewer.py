@@ -187,22 +187,23 @@ def test_lab_log_without_camera_leaves_truth_out(tmp_path: Path, capsys, read_rr
     assert r.times("/camera/image/truth/points", "Points2D:positions") == []
 
 
-def test_fly_log_of_mocap_and_commands(tmp_path: Path, read_rrd, lab_log) -> None:
+def test_fly_log_of_mocap_and_commands(tmp_path: Path, read_rrd) -> None:
     """What 'agilesight fly --log' writes: metadata, mocap poses and /cmd_vel, no images."""
     log, rrd = tmp_path / "fly.mcap", tmp_path / "fly.rrd"
-    with FlightLogWriter(log) as w:
-        w.set_metadata(scenario="case1", seed=0, drone="drone", objects=[ObjectInfo("gate_1", "gate")])
-        for k in range(50):
-            s = lab_log.T0 + k * 25_000_000
-            w.pose(s, lab_log.T_W_B(s), name="drone")
-            w.pose(s, lab_log.GATE, name="gate_1")
-            w.cmd_vel(s, np.array([0.5, 0.0, 0.1 * k]))
+    assert (
+        main(["fly", "--scenario", "case1", "--episodes", "1", "--time-limit", "2", "--log", str(log)]) == 0
+    )
+    flight = FlightLog.read(log)
+    n_cmd, n_pose = len(flight.cmd_vel[0]), len(flight.poses["drone"])
+    assert n_cmd > 40 and not len(flight.image_stamps_ns)
     assert main(["view", str(log), "--out", str(rrd)]) == 0
     _verify(rrd)
     r = read_rrd(rrd)
-    assert len(r.times("/cmd/vel/z", "Scalars:scalars")) == 50
-    assert r.latest("/cmd/vel/z", "Scalars:scalars", 10.0) == pytest.approx([4.9])
-    assert len(r.times("/world/drone", "Transform3D:translation")) == 50
+    t = r.times("/cmd/vel/x", "Scalars:scalars")
+    assert len(t) == n_cmd
+    assert r.latest("/cmd/vel/x", "Scalars:scalars", t[-1]) == pytest.approx([flight.cmd_vel[1][-1, 0]])
+    assert len(r.times("/world/drone", "Transform3D:translation")) == n_pose
+    assert {f"/world/truth/{o.name}" for o in flight.objects} <= r.entities
     assert not any(e.startswith("/camera") for e in r.entities)
 
 
