@@ -54,6 +54,24 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+    import warnings
+
+    from agilesight.flightlog import FlightLogWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FlightLogWarning)
+        try:
+            return _run(args)
+        finally:
+            for w in caught:
+                if issubclass(w.category, FlightLogWarning):
+                    print(f"agilesight: warning: {w.message}", file=sys.stderr)
+                else:
+                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+
+
+def _run(args: argparse.Namespace) -> int:
     from agilesight.errors import UsageError
     from agilesight.flightlog import FlightLog, LogProfile
     from agilesight.viewer import write_recording

@@ -231,3 +231,49 @@ def test_object_colors_are_stable_and_tell_ids_apart() -> None:
         d = np.linalg.norm(a[:, None] - a[None], axis=2)
         assert d[np.triu_indices(len(a), 1)].min() > 40  # ids 0-9 of one class: far apart in RGB
     assert object_color("gate_1") != object_color("cylinder_1")
+
+
+@pytest.mark.slow
+def test_real_nav2_log_with_its_own_estimates_through_a_profile(
+    real_data: Path, tmp_path: Path, capsys, read_rrd
+):
+    """A ROS 2 recording no one here wrote: the robot from the /tf chain map → base_link, the
+    profile's estimates /odom (Odometry) and /amcl_pose drawn as tracks."""
+    prof, rrd = tmp_path / "nav2.yaml", tmp_path / "nav2.rrd"
+    prof.write_text("drone: /tf:map.base_link\nestimates: {odom: /odom, amcl: /amcl_pose}\n")
+    log = real_data / "nav2_turtlebot.mcap"
+    assert main(["view", str(log), "--profile", str(prof), "--out", str(rrd)]) == 0
+    out, err = capsys.readouterr()
+    assert "0 images, 2 tracks" in out and "agilesight: warning:" in err and "/tf:map.base_link" in err
+    _verify(rrd)
+    import warnings
+
+    from agilesight.flightlog import FlightLogWarning, LogProfile
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlightLogWarning)
+        flight = FlightLog.read(log, LogProfile.load(prof))
+    r = read_rrd(rrd)
+    for name in ("odom", "amcl"):
+        assert len(r.times(f"/world/tracks/{name}", "Ellipsoids3D:centers")) == len(flight.estimates[name])
+    # /amcl_pose is published when the filter updates: a track is cleared two median intervals
+    # into each longer pause, while /odom (27 Hz) goes on
+    t0 = r_t0(flight)
+    amcl, odom = flight.estimates["amcl"].stamps_ns, flight.estimates["odom"].stamps_ns
+    tol = 2 * np.median(np.diff(amcl))
+    pauses = np.flatnonzero(np.diff(amcl) > tol + 0.2e9)
+    assert len(pauses) >= 3
+    for g in pauses:
+        t = amcl[g] + tol + 0.1e9
+        assert r.latest("/world/tracks/amcl", "Ellipsoids3D:centers", (t - t0) / 1e9) is None
+        assert r.latest("/world/tracks/amcl", "Ellipsoids3D:centers", (amcl[g] - t0) / 1e9) is not None
+        if np.any((odom <= t) & (odom > t - 2 * np.median(np.diff(odom)))):
+            assert r.latest("/world/tracks/odom", "Ellipsoids3D:centers", (t - t0) / 1e9) is not None
+
+
+def r_t0(flight) -> int:
+    """The recording's time origin: the log's first image, pose or estimate stamp."""
+    series = list(flight.poses.values()) + list(flight.estimates.values())
+    firsts = [int(s.stamps_ns[0]) for s in series if len(s)]
+    firsts += [int(flight.image_stamps_ns[0])] if len(flight.image_stamps_ns) else []
+    return min(firsts)
