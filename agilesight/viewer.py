@@ -38,6 +38,7 @@ from agilesight.objects import cylinder_keypoints, gate_corners
 __all__ = [
     "RecordingSummary",
     "blueprint",
+    "end_stamps",
     "error_series",
     "object_color",
     "truth_keypoints",
