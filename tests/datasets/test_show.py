@@ -132,3 +132,22 @@ def test_lab_log_without_keypoints_shows_the_projected_mocap_objects(tmp_path, c
     for j in (0, lab_log.N - 1):
         got = np.asarray(r.latest("/image/keypoints", "Points2D:positions", j, "frame"))
         np.testing.assert_allclose(got, lab_log.expected_truth(lab_log.stamp(j)) + 0.5, atol=1e-3)
+
+
+def test_a_keypoint_topic_the_log_lacks_is_one_line(tmp_path, capsys):
+    from agilesight.calib import FisheyeCamera
+    from agilesight.flightlog import FlightLogWriter
+
+    cam = FisheyeCamera.t265()
+    log = tmp_path / "f.mcap"
+    with FlightLogWriter(log) as w:
+        w.camera_info(1, cam)
+        w.image(1_000_000, np.zeros((cam.height, cam.width), np.uint8))
+    rrd = tmp_path / "x.rrd"
+    assert main(["data", "show", str(log), "--topic", "/detections", "--out", str(rrd)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "topic /detections not in the log" in err[0]
+    assert not rrd.exists() and not list(tmp_path.glob(".x.rrd*"))
+    # the default topic is optional: a log without it shows its images, with no labels
+    assert main(["data", "show", str(log), "--out", str(rrd)]) == 0
+    assert "showed 1 images (0 objects)" in capsys.readouterr().out
