@@ -174,6 +174,8 @@ def test_lab_log_with_profile_and_tracks(tmp_path: Path, capsys, read_rrd, lab_l
     assert c1 == [_packed(object_color("gate_1"))] and c2 == [_packed(object_color("gate_2"))] and c1 != c2
     for e in ("/world/drone", "/world/truth/gate_1"):
         assert r.latest(e, "TransformAxes3D:axis_length", 0.0) is not None
+    # the error series pairs track gate_1 (at the true pose) with the vicon gate
+    assert r.latest("/error/gate_1/position", "Scalars:scalars", t[3]) == pytest.approx([0.0], abs=1e-6)
 
 
 def test_lab_log_without_camera_leaves_truth_out(tmp_path: Path, capsys, read_rrd, lab_log) -> None:
