@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
 from agilesight.errors import UsageError
-from agilesight.fileio import json_default
+from agilesight.fileio import json_dumps
 
 __all__ = [
     "register_modules",
@@ -64,7 +63,7 @@ def emit_json(args: argparse.Namespace, result: dict[str, Any]) -> bool:
     dest = getattr(args, "json", None)
     if dest is None:
         return False
-    text = json.dumps(result, indent=2, default=json_default)
+    text = json_dumps(result)
     if dest == "-":
         print(text)
         return True

@@ -17,7 +17,6 @@ Stages and the files they leave in the output folder:
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
@@ -26,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from agilesight.fileio import atomic_write_text, json_default
+from agilesight.fileio import atomic_write_text, json_dumps
 
 __all__ = ["DemoConfig", "DemoResult", "PolicyReplay", "run_demo"]
 
@@ -203,7 +202,7 @@ def run_demo(
     atomic_write_text(report, _report(c, summary, result.to_dict(), commands, table, pngs, timings))
     atomic_write_text(
         out / "demo.json",
-        json.dumps(
+        json_dumps(
             {
                 "config": asdict(c),
                 "flight": summary,
@@ -211,9 +210,7 @@ def run_demo(
                 "commands": commands,
                 "evaluation": evaluation,
                 "timings": timings,
-            },
-            indent=2,
-            default=json_default,
+            }
         )
         + "\n",
     )

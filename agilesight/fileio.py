@@ -7,13 +7,23 @@ Every command writes through these helpers (write to a temporary file in the sam
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_open", "atomic_write_bytes", "atomic_write_text", "default_file_mode", "json_default"]
+__all__ = [
+    "atomic_open",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "default_file_mode",
+    "json_default",
+    "json_dumps",
+    "json_finite",
+]
 
 
 def default_file_mode() -> int:
@@ -70,3 +80,27 @@ def json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def json_finite(o: Any) -> Any:
+    """``o`` with every NaN or infinite float (Python or numpy, at any depth) replaced by None,
+    numpy scalars and arrays turned into Python numbers and lists, tuples into lists."""
+    import numpy as np
+
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: json_finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_finite(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return json_finite(o.tolist())
+    if isinstance(o, np.generic):
+        return json_finite(o.item())
+    return o
+
+
+def json_dumps(obj: Any, indent: int | None = 2) -> str:
+    """Strict JSON text of ``obj``: non-finite floats are written ``null`` (never ``NaN`` or
+    ``Infinity``, which strict parsers reject); numpy values and paths as :func:`json_default`."""
+    return json.dumps(json_finite(obj), indent=indent, default=json_default, allow_nan=False)

@@ -8,7 +8,6 @@ they do the I/O (images, camera files, JSON) around the pure modules
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -20,7 +19,7 @@ from agilesight.calib.board import CheckerBoard
 from agilesight.calib.calibrate import CalibrationResult, ViewObservation, calibrate
 from agilesight.calib.camera import Camera, FisheyeCamera
 from agilesight.errors import CalibrationError, UsageError
-from agilesight.fileio import atomic_write_bytes, atomic_write_text
+from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -279,5 +278,5 @@ def synth_board_directory(
         "convention": "T_C_B maps board points into the camera frame; pixel-centre convention",
         "frames": records,
     }
-    atomic_write_text(out / "truth.json", json.dumps(truth, indent=1) + "\n")
+    atomic_write_text(out / "truth.json", json_dumps(truth, indent=1) + "\n")
     return truth

@@ -8,7 +8,6 @@ union of the used views' board outlines.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,7 @@ import numpy as np
 from agilesight.calib.board import CheckerBoard
 from agilesight.calib.calibrate import CalibrationResult
 from agilesight.calib.camera import FisheyeCamera
-from agilesight.fileio import atomic_write_bytes, atomic_write_text
+from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
 
 __all__ = ["coverage", "coverage_image", "report_markdown", "write_report"]
 
@@ -131,6 +130,6 @@ def write_report(
     if not ok:  # pragma: no cover - encoding a valid uint8 image does not fail
         raise RuntimeError("PNG encoding failed")
     atomic_write_bytes(out / "coverage.png", png.tobytes())
-    atomic_write_text(out / "report.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(out / "report.json", json_dumps(summary) + "\n")
     atomic_write_text(out / "report.md", report_markdown(summary))
     return [out / "coverage.png", out / "report.json", out / "report.md"]

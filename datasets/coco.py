@@ -33,7 +33,7 @@ from agilesight.datasets.labels import (
     make_object,
 )
 from agilesight.errors import DatasetError
-from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_default
+from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
 from agilesight.objects import CLASS_IDS, CLASS_NAMES, NUM_KEYPOINTS
 
 __all__ = [
@@ -296,9 +296,7 @@ def write_coco(ds: KeypointDataset, out: str | Path, copy_images: bool = True) -
                 meta["coco_file_name"] = f"images/{split}/{name}"
             items.append(LabelledImage(im.image_path, im.width, im.height, im.objects, meta))
         f = out / f"{split}.json"
-        atomic_write_text(
-            f, json.dumps(coco_dict(items, ds.keypoint_names), indent=1, default=json_default) + "\n"
-        )
+        atomic_write_text(f, json_dumps(coco_dict(items, ds.keypoint_names), indent=1) + "\n")
         written.append(f)
     return written
 

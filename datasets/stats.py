@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from agilesight.datasets.labels import KeypointDataset, LabelledImage
-from agilesight.fileio import atomic_write_bytes, atomic_write_text
+from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
 
 __all__ = ["compute_stats", "format_stats", "object_distances", "write_stats"]
 
@@ -121,7 +121,6 @@ def format_stats(st: dict) -> str:
 
 def write_stats(st: dict, out: str | Path) -> list[Path]:
     """Write ``out/stats.json`` and ``out/stats.png`` (class counts, visibility, size, distance)."""
-    import json
     import os
 
     os.environ.setdefault("MPLBACKEND", "Agg")
@@ -133,7 +132,7 @@ def write_stats(st: dict, out: str | Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     out = Path(out)
-    atomic_write_text(out / "stats.json", json.dumps(st, indent=1) + "\n")
+    atomic_write_text(out / "stats.json", json_dumps(st, indent=1) + "\n")
     fig, ax = plt.subplots(2, 2, figsize=(11, 8))
     names = list(st["per_class"])
     ax[0, 0].bar(

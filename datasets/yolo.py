@@ -37,7 +37,7 @@ from agilesight.datasets.labels import (
 )
 from agilesight.detection import KeypointObject
 from agilesight.errors import DatasetError
-from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_default
+from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
 from agilesight.objects import CLASS_NAMES, FLIP_IDX, KPT_SHAPE, NUM_KEYPOINTS
 
 __all__ = [
@@ -480,7 +480,7 @@ class YoloWriter:
         meta = {k: v for k, v in (meta or {}).items() if k not in ("split", "labels")}
         if meta or any(o.name or o.meta for o in objects):
             meta["labels"] = [{"name": o.name, "meta": o.meta} for o in objects]
-            atomic_write_text(meta_path_for(dst), json.dumps(meta, indent=1, default=json_default) + "\n")
+            atomic_write_text(meta_path_for(dst), json_dumps(meta, indent=1) + "\n")
         self.counts[split] = self.counts.get(split, 0) + 1
         return dst
 

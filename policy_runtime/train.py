@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 import time
 import zipfile
@@ -34,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from agilesight.errors import PolicyError, UsageError
-from agilesight.fileio import atomic_write_bytes, atomic_write_text
+from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
 from agilesight.policy_runtime.env import EnvConfig
 
 __all__ = ["TrainOptions", "TrainResult", "plot_curves", "slim_policy_zip", "train"]
@@ -375,7 +374,7 @@ def train(opts: TrainOptions) -> TrainResult:
         except ValueError as e:  # SB3: spaces differ
             raise PolicyError(f"{last}: cannot resume on this environment ({e})") from None
     else:
-        atomic_write_text(out / "config.json", json.dumps(_config_json(opts), indent=2) + "\n")
+        atomic_write_text(out / "config.json", json_dumps(_config_json(opts)) + "\n")
         model = PPO(
             "MlpPolicy",
             env,
@@ -401,7 +400,7 @@ def train(opts: TrainOptions) -> TrainResult:
     if not opts.resume and opts.bc_steps > 0:
         bc = behaviour_clone(model, opts)
         bc["wall_s"] = round(time.perf_counter() - t0, 1)
-        atomic_write_text(out / "bc.json", json.dumps(bc, indent=2) + "\n")
+        atomic_write_text(out / "bc.json", json_dumps(bc) + "\n")
     start_steps = int(model.num_timesteps)
     remaining = opts.steps - start_steps
     if remaining > 0:
@@ -415,5 +414,5 @@ def train(opts: TrainOptions) -> TrainResult:
     done = int(model.num_timesteps) - start_steps
     sps = done / wall if wall > 0 and done > 0 else 0.0
     meta = {"timesteps": int(model.num_timesteps), "wall_s": t_offset + wall, "policy_bytes": size}
-    atomic_write_text(out / "summary.json", json.dumps(meta, indent=2) + "\n")
+    atomic_write_text(out / "summary.json", json_dumps(meta) + "\n")
     return TrainResult(out, int(model.num_timesteps), t_offset + wall, sps, out / "policy.zip")

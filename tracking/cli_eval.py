@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 
 from agilesight.cliutil import add_json_arg
-from agilesight.fileio import json_default
+from agilesight.fileio import json_dumps
 
 __all__ = ["register", "run"]
 
@@ -151,7 +151,6 @@ def _run_traj(args: argparse.Namespace) -> int:
 
 
 def _run_flight(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     from agilesight.cliutil import emit_json, require_file
@@ -192,7 +191,7 @@ def _run_flight(args: argparse.Namespace) -> int:
     if args.out:
         out = Path(args.out)
         write_flight_report(ev, out, str(flight), str(args.tracks or ""), plots=not args.no_plots)
-        atomic_write_text(out / "eval.json", json.dumps(result, indent=2, default=json_default) + "\n")
+        atomic_write_text(out / "eval.json", json_dumps(result) + "\n")
     if not emit_json(args, result):
         print(flight_tables(ev), end="")
         if args.out:

@@ -8,7 +8,6 @@ keypoints}]}]}``, pixels of the source image, pixel-centre convention).
 from __future__ import annotations
 
 import argparse
-import json
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -105,7 +104,7 @@ def run_detect(args: argparse.Namespace) -> int:
     import cv2
 
     from agilesight.cliutil import emit_json, progress
-    from agilesight.fileio import atomic_write_bytes, atomic_write_text
+    from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
     from agilesight.vision.detect import Detector
 
     if not 0.0 <= args.conf <= 1.0:
@@ -140,7 +139,7 @@ def run_detect(args: argparse.Namespace) -> int:
                 )
     res = {"model": str(args.model or "shipped"), "images": results}
     if out is not None:
-        atomic_write_text(out / "detections.json", json.dumps(res, indent=1) + "\n")
+        atomic_write_text(out / "detections.json", json_dumps(res, indent=1) + "\n")
     if not emit_json(args, res):
         for r in results:
             desc = ", ".join(f"{d['class']} {d['score']:.2f}" for d in r["detections"]) or "-"

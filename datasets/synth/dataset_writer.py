@@ -31,7 +31,7 @@ from agilesight.calib import Camera, FisheyeCamera
 from agilesight.datasets.synth.sampler import Sample, SamplerConfig, SampleRenderer
 from agilesight.detection import KeypointObject
 from agilesight.errors import RenderError
-from agilesight.fileio import atomic_write_bytes, atomic_write_text
+from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
 from agilesight.objects import CLASS_NAMES, FLIP_IDX, KPT_SHAPE
 
 __all__ = [
@@ -165,7 +165,7 @@ def write_sample(job: RenderJob, sample: Sample) -> None:
     img_p, lab_p, meta_p = _paths(job.out, sample.split, name, job.image_format)
     atomic_write_bytes(img_p, _encode(sample.image, job.image_format, job.jpeg_quality))
     meta = dict(sample.meta, name=name, image=str(img_p.relative_to(job.out)))
-    atomic_write_text(meta_p, json.dumps(meta, indent=1) + "\n")
+    atomic_write_text(meta_p, json_dumps(meta, indent=1) + "\n")
     W, H = job.camera.width, job.camera.height
     atomic_write_text(lab_p, "".join(label_line(o, W, H) + "\n" for o in sample.objects))
 
@@ -196,7 +196,7 @@ def _prepare(job: RenderJob) -> None:
                 )
         settings["n_images"] = max(int(old.get("n_images", 0)), job.n_images)
     try:
-        atomic_write_text(sp, json.dumps(settings, indent=1) + "\n")
+        atomic_write_text(sp, json_dumps(settings, indent=1) + "\n")
         atomic_write_text(out / "data.yaml", data_yaml_text(out))
     except OSError as e:
         raise RenderError(f"{out}: cannot write ({e.strerror})") from None

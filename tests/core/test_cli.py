@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+
+import numpy as np
+import pytest
 
 from agilesight.cli import main
 
@@ -44,3 +48,40 @@ def test_help_lists_every_command_group_of_the_design(capsys) -> None:
     text = build_parser().format_help()
     for group in ("demo", "calib", "data", "vision", "track", "eval", "view", "fly"):
         assert f"    {group} " in text, group
+
+
+def _run_into_closed_pipe(*argv: str) -> subprocess.CompletedProcess:
+    """Run ``agilesight ARGV`` with stdout a pipe whose reader has already gone (``| head`` done)."""
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        return subprocess.run(
+            [sys.executable, "-m", "agilesight", *argv], stdout=w, stderr=subprocess.PIPE, text=True
+        )
+    finally:
+        os.close(w)
+
+
+def _tum_pair(tmp_path) -> tuple[str, str]:
+    t = np.arange(50) * 0.1
+    xyz = np.stack([np.cos(t), np.sin(t), 0.1 * t], axis=1)
+    rows = np.column_stack([t, xyz, np.zeros((50, 3)), np.ones(50)])
+    gt, est = tmp_path / "gt.txt", tmp_path / "est.txt"
+    np.savetxt(gt, rows)
+    rows[:, 1:4] += 0.01
+    np.savetxt(est, rows)
+    return str(gt), str(est)
+
+
+def test_help_into_a_closed_pipe_exits_quietly() -> None:
+    r = _run_into_closed_pipe("--help")
+    assert r.returncode in (0, 141), r.stderr
+    assert r.stderr == ""
+
+
+@pytest.mark.parametrize("json_flag", [[], ["--json"]])
+def test_results_into_a_closed_pipe_exit_quietly(tmp_path, json_flag) -> None:
+    gt, est = _tum_pair(tmp_path)
+    r = _run_into_closed_pipe("eval", "traj", "--gt", gt, "--est", est, *json_flag)
+    assert r.returncode == 141, r.stderr
+    assert r.stderr == ""

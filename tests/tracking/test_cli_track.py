@@ -327,3 +327,23 @@ def test_candidate_options_reach_the_detector_or_are_one_line_errors(
         "candidate_conf": 0.001,
         "second_pass_min": 0.2,
     }
+
+
+def test_json_is_strict_when_a_figure_is_undefined(tmp_path: Path, capsys) -> None:
+    """A pole behind the drone is never in view: its MOTA/MOTP are undefined and written null,
+    on stdout and in the --json file alike."""
+
+    def reject(name: str) -> None:
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    log = tmp_path / "f.mcap"
+    objs = [*OBJECTS, LinearObject("pole_1", "cylinder", (-30.0, 0.0, 0.0))]
+    write_flight_log(str(log), objs, seconds=1.0)
+    args = ["track", str(log), "--out", str(tmp_path / "t.mcap"), "--oracle-noise", "1", "--json"]
+    assert main(args) == 0
+    res = json.loads(capsys.readouterr().out, parse_constant=reject)
+    assert res["truth"]["cylinder"]["mota"] is None and res["truth"]["cylinder"]["motp"] is None
+    assert res["truth"]["gate"]["mota"] > 0.5
+    js = tmp_path / "r.json"
+    assert main([*args[:-1], "--out", str(tmp_path / "t2.mcap"), "--json", str(js)]) == 0
+    assert json.loads(js.read_text(), parse_constant=reject)["truth"]["cylinder"]["motp"] is None
