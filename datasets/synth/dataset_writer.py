@@ -189,7 +189,7 @@ def _prepare(job: RenderJob) -> None:
             raise RenderError(f"{sp}: unreadable; remove it or use another --out") from None
         old["config"] = _with_defaults(old.get("config"))
         for key in ("camera", "config", "image_format"):
-            if old.get(key) != json.loads(json.dumps(settings[key])):
+            if old.get(key) != json.loads(json_dumps(settings[key])):
                 raise RenderError(
                     f"{sp}: field '{key}' differs from this run's (a set rendered with other settings); "
                     "use another --out"
