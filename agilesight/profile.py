@@ -34,6 +34,24 @@ __all__ = ["LogProfile", "ObjectInfo", "TopicSpec"]
 
 _OBJECT_CLASSES = ("gate", "cylinder")
 
+#: Keys of a profile's top level, of its ``drone`` entry (when a mapping) and of an object entry.
+PROFILE_KEYS = ("image_topic", "camera", "T_B_C", "drone", "objects", "estimates", "camera_info_topic")
+DRONE_KEYS = ("topic", "child", "parent", "name", "T_M_O")
+OBJECT_KEYS = ("name", "topic", "child", "parent", "class", "size", "length", "diameter", "T_M_O")
+
+
+def _check_keys(d: dict, known: tuple[str, ...], where: str, aliases: tuple[str, ...] = ()) -> None:
+    """One line naming the first key of ``d`` not in ``known`` (nor ``aliases``), with the
+    closest known key when one is close."""
+    import difflib
+
+    for key in d:
+        if key in known or key in aliases:
+            continue
+        close = difflib.get_close_matches(str(key), known, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise FlightLogError(f"{where}: unknown key {key!r} ({hint}known: {', '.join(known)})")
+
 
 @dataclass(frozen=True, eq=False)
 class ObjectInfo:
@@ -191,10 +209,7 @@ class LogProfile:
         """Build from the parsed YAML mapping; relative paths resolve against ``base_dir``."""
         if not isinstance(d, dict):
             raise FlightLogError(f"{where}: expected a YAML mapping at the top level")
-        known = {"image_topic", "camera", "T_B_C", "drone", "objects", "estimates", "camera_info_topic"}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise FlightLogError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+        _check_keys(d, PROFILE_KEYS, where)
         image_topic = d.get("image_topic")
         if image_topic is not None and not isinstance(image_topic, str):
             raise FlightLogError(f"{where}: field 'image_topic' must be a topic name")
@@ -210,6 +225,8 @@ class LogProfile:
         drone_name = "drone"
         drone_T = np.eye(4)
         if d.get("drone") is not None:
+            if isinstance(d["drone"], dict):
+                _check_keys(d["drone"], DRONE_KEYS, f"{where}: field 'drone'")
             drone = TopicSpec.parse(d["drone"], f"{where}: field 'drone'")
             if isinstance(d["drone"], dict):
                 drone_name = str(d["drone"].get("name", "drone"))
@@ -221,6 +238,9 @@ class LogProfile:
             raise FlightLogError(f"{where}: field 'objects' must be a list")
         for i, o in enumerate(raw_objects):
             w = f"{where}: objects[{i}]"
+            if isinstance(o, dict):
+                named = f"{w} ({o['name']})" if isinstance(o.get("name"), str) and o["name"] else w
+                _check_keys(o, OBJECT_KEYS, named, aliases=("cls",))
             info = ObjectInfo.from_dict(o, w)
             if "topic" not in o:
                 raise FlightLogError(f"{w} ({info.name}): field 'topic' missing")

@@ -369,7 +369,24 @@ def test_profile_yaml_resolves_camera_relative_to_its_folder(tmp_path: Path) -> 
     ("text", "match"),
     [
         ("drone: [1, 2\n", r"line \d+: not a valid YAML"),
-        ("dron: /x\n", "unknown key 'dron'"),
+        ("dron: /x\n", r"bad.yaml: unknown key 'dron' \(did you mean 'drone'\?"),
+        (
+            "objects:\n  - {name: g, topic: /g, class: gate}\n"
+            "  - {name: p, topic: /p, class: cylinder, lenght: 2}\n",
+            r"bad.yaml: objects\[1\] \(p\): unknown key 'lenght' \(did you mean 'length'\?",
+        ),
+        (
+            "objects:\n  - {name: g, topic: /g, clas: gate}\n",
+            r"objects\[0\] \(g\): unknown key 'clas' \(did you mean 'class'\?",
+        ),
+        (
+            "objects:\n  - {topic: /g, class: gate, colour: red}\n",
+            r"objects\[0\]: unknown key 'colour' \(known: name,",
+        ),
+        (
+            "drone: {topic: /d, T_M_B: [0, 0, 0, 0, 0, 0, 1]}\n",
+            r"field 'drone': unknown key 'T_M_B' \(did you mean 'T_M_O'\?",
+        ),
         (
             "objects:\n  - {name: g, topic: /g, class: tree}\n",
             r"objects\[0\] \(g\): field 'class' must be gate or cylinder",

@@ -131,6 +131,10 @@ def test_flight_without_estimates_says_run_track(tmp_path: Path, capsys: pytest.
         (["eval", "{text}"], "not an MCAP file"),
         (["eval", "{flight}", "--tracks", "{text}"], "not an MCAP file"),
         (["eval", "{flight}", "--profile", "{profile}"], "topic /vicon/drone/drone not in the log"),
+        (
+            ["eval", "{flight}", "--profile", "{badobj}"],
+            r"o.yaml: objects\[0\] \(gate_1\): unknown key 'lenght' \(did you mean 'length'\?",
+        ),
         (["eval", "{flight}", "--tracks", "{late}"], "no track overlaps the truth in time"),
         (["eval", "{flight}", "--tracks", "{empty}"], r"no /estimates/\* topics"),
         (["eval", "{flight}", "--align"], "--align is for 'agilesight eval traj'"),
@@ -163,6 +167,9 @@ def test_bad_input_exits_2_with_one_line(
     (tmp_path / "bad.txt").write_text("1.0 0 0 0 0 0 0 1\n2.0 0 0\n")
     (tmp_path / "s.txt").write_text("".join(f"{100.0 + 0.01 * i} {i} 0 0 0 0 0 1\n" for i in range(50)))
     (tmp_path / "p.yaml").write_text("drone: /vicon/drone/drone\n")
+    (tmp_path / "o.yaml").write_text(
+        "objects:\n  - {name: gate_1, topic: /mocap/gate_1, class: gate, lenght: 2}\n"
+    )
     late = tmp_path / "late.mcap"
     with FlightLogWriter(late) as w:
         for i in range(10):
@@ -176,6 +183,7 @@ def test_bad_input_exits_2_with_one_line(
         "badline": str(tmp_path / "bad.txt"),
         "shifted": str(tmp_path / "s.txt"),
         "profile": str(tmp_path / "p.yaml"),
+        "badobj": str(tmp_path / "o.yaml"),
         "late": str(late),
         "empty": str(tmp_path / "empty.mcap"),
     }
