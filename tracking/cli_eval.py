@@ -31,11 +31,21 @@ flight: per truth object, position error mean / SD / RMSE / max (gates 3-D, cyli
 gate yaw error modulo pi and latency, beside the AgilePilot paper's figures; with --out, also
 report.md, eval.json and per-frame error plots (PNG).
 traj: APE (translation) as evo_ape computes it: nearest-timestamp association within
---t-max-diff after --t-offset, optional Umeyama SE(3) alignment; --estimate-offset first finds
-the time offset that best aligns the two (sub-frame).
+--t-max-diff after --t-offset, optional Umeyama SE(3) alignment; poses that share a timestamp
+are kept and counted one by one, as evo keeps them (--drop-duplicate-stamps drops them);
+--estimate-offset first finds the time offset that best aligns the two (sub-frame).
 """
 
-_TRAJ_ONLY = ("gt", "est", "gt_format", "est_format", "align", "correct_scale", "estimate_offset")
+_TRAJ_ONLY = (
+    "gt",
+    "est",
+    "gt_format",
+    "est_format",
+    "align",
+    "correct_scale",
+    "estimate_offset",
+    "drop_duplicate_stamps",
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -80,6 +90,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--estimate-offset", action="store_true", help="find the time offset that best aligns the two first"
     )
     t.add_argument("--max-offset", type=float, default=0.5, metavar="S", help="offset search half-width (s)")
+    t.add_argument(
+        "--drop-duplicate-stamps",
+        action="store_true",
+        help="drop poses that share a timestamp (the first of each kept); by default they are kept "
+        "and counted one by one, as evo_ape does",
+    )
     add_json_arg(p)
     p.set_defaults(func=run)
 
@@ -115,12 +131,15 @@ def _run_traj(args: argparse.Namespace) -> int:
             raise UsageError(f"eval traj: --{name} is for flight logs ('eval FLIGHT.mcap'), not trajectories")
     if args.t_max_diff <= 0:
         raise UsageError(f"--t-max-diff must be positive, got {args.t_max_diff}")
-    ref = read_trajectory(args.gt, args.gt_format)
-    est = read_trajectory(args.est, args.est_format)
+    keep = not args.drop_duplicate_stamps
+    ref = read_trajectory(args.gt, args.gt_format, keep_duplicates=keep)
+    est = read_trajectory(args.est, args.est_format, keep_duplicates=keep)
     t_offset = args.t_offset
     extra: dict = {}
     if args.estimate_offset:
-        r = estimate_offset(ref, est, max_offset=args.max_offset, align=args.align or args.correct_scale)
+        # the offset search interpolates the truth: one pose per stamp
+        ref_s, est_s = (ref.series(), est.series()) if keep else (ref, est)
+        r = estimate_offset(ref_s, est_s, max_offset=args.max_offset, align=args.align or args.correct_scale)
         t_offset = r.t_offset
         extra = {
             "offset_estimated": True,

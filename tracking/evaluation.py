@@ -33,6 +33,7 @@ from agilesight.trajectory import PoseSeries
 
 if TYPE_CHECKING:
     from agilesight.flightlog import FlightLog
+    from agilesight.tracking.trajio import Trajectory
 
 __all__ = [
     "APEResult",
@@ -70,7 +71,8 @@ def associate(
     within ``t_max_diff`` (ties to the earlier one), in float seconds with evo's operations.
 
     Args:
-        ref_stamps_ns, est_stamps_ns: sorted int64 ns stamps.
+        ref_stamps_ns, est_stamps_ns: sorted int64 ns stamps (equal stamps allowed: each pairs on
+            its own, and one found among equal stamps is the last of them, as in evo).
         t_max_diff: largest allowed stamp difference (s).
         t_offset: added to the estimate's stamps (s).
     """
@@ -180,8 +182,8 @@ class APEResult:
 
 
 def ape(
-    ref: PoseSeries,
-    est: PoseSeries,
+    ref: PoseSeries | Trajectory,
+    est: PoseSeries | Trajectory,
     align: bool = False,
     correct_scale: bool = False,
     t_max_diff: float = 0.01,
@@ -189,6 +191,8 @@ def ape(
 ) -> APEResult:
     """APE (translation part) of ``est`` against ``ref``, equal to evo's ``evo_ape … [--align]``.
 
+    Poses that share a stamp in a :class:`~agilesight.tracking.trajio.Trajectory` are associated
+    and counted one by one, as evo does.
     Raises :class:`TrackingError` when no stamps match (no overlap in time).
     """
     i_ref, i_est = associate(ref.stamps_ns, est.stamps_ns, t_max_diff, t_offset)

@@ -12,15 +12,19 @@
 
 The format is detected from the content (MCAP magic bytes, commas, column count) unless given.
 Stamps become exact int64 nanoseconds (TUM seconds are parsed as decimals, not floats).
-Rows with NaN or a zero quaternion are skipped, unsorted rows sorted and duplicate stamps
-dropped, each with a warning naming the count; a malformed line raises
-:class:`~agilesight.errors.FlightLogError` naming the file and line.
+Rows with NaN or a zero quaternion are skipped and unsorted rows sorted, each with a warning
+naming the count; a malformed line raises :class:`~agilesight.errors.FlightLogError` naming the
+file and line. Poses that share a timestamp are dropped (the first of each kept) for a
+:class:`PoseSeries`, or all kept in a :class:`Trajectory` (``keep_duplicates=True``), as evo
+keeps them: evo associates and counts each of them on its own.
 """
 
 from __future__ import annotations
 
 import decimal
+import warnings
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +34,7 @@ from agilesight.trajectory import PoseSeries
 
 __all__ = [
     "FORMATS",
+    "Trajectory",
     "detect_format",
     "parse_trajectory_spec",
     "read_euroc",
@@ -40,6 +45,53 @@ __all__ = [
 
 FORMATS = ("tum", "euroc", "mcap")
 _MCAP_MAGIC = b"\x89MCAP"
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Poses as a trajectory file holds them: sorted by stamp, poses that share a stamp all kept.
+
+    Attributes:
+        stamps_ns: (N,) int64 nanoseconds, non-decreasing.
+        T: (N, 4, 4) poses.
+        name: what the trajectory is (file, or log and topic).
+    """
+
+    stamps_ns: np.ndarray
+    T: np.ndarray
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        s = np.asarray(self.stamps_ns, dtype=np.int64).reshape(-1)
+        T = np.asarray(self.T, dtype=float)
+        if T.shape != (len(s), 4, 4):
+            raise ValueError(f"{self.name or 'Trajectory'}: T must be N×4×4 for N={len(s)}, got {T.shape}")
+        if len(s) > 1 and np.any(np.diff(s) < 0):
+            raise ValueError(f"{self.name or 'Trajectory'}: stamps must be sorted")
+        object.__setattr__(self, "stamps_ns", s)
+        object.__setattr__(self, "T", T)
+
+    @classmethod
+    def from_series(cls, series: PoseSeries) -> Trajectory:
+        return cls(series.stamps_ns, series.T, series.name)
+
+    def __len__(self) -> int:
+        return len(self.stamps_ns)
+
+    @property
+    def positions_xyz(self) -> np.ndarray:
+        """(N, 3) positions."""
+        return self.T[:, :3, 3]
+
+    @property
+    def duplicates(self) -> int:
+        """Poses whose stamp equals the one before."""
+        return int(np.sum(np.diff(self.stamps_ns) == 0)) if len(self) > 1 else 0
+
+    def series(self) -> PoseSeries:
+        """The :class:`PoseSeries` of the first pose of each stamp."""
+        keep = np.concatenate([[True], np.diff(self.stamps_ns) != 0]) if len(self) else np.zeros(0, bool)
+        return PoseSeries(self.stamps_ns[keep], self.T[keep], self.name)
 
 
 def parse_trajectory_spec(spec: str | Path) -> tuple[Path, str | None]:
@@ -87,9 +139,14 @@ def _poses(stamps_ns: np.ndarray, xyz: np.ndarray, q_xyzw: np.ndarray) -> np.nda
 
 
 def _finish(
-    path: Path, stamps: list[int], rows: list[list[float]], q_cols: slice, w_first: bool
-) -> PoseSeries:
-    from agilesight.flightlog_read import clean_pose_series
+    path: Path,
+    stamps: list[int],
+    rows: list[list[float]],
+    q_cols: slice,
+    w_first: bool,
+    keep_duplicates: bool,
+) -> PoseSeries | Trajectory:
+    from agilesight.flightlog_read import FlightLogWarning, clean_pose_series
 
     if not stamps:
         raise FlightLogError(f"{path}: no poses")
@@ -97,11 +154,31 @@ def _finish(
     q = a[:, q_cols]
     if w_first:
         q = q[:, [1, 2, 3, 0]]
-    T = _poses(np.asarray(stamps), a[:, 0:3], q)
-    ps, _ = clean_pose_series(np.asarray(stamps, dtype=np.int64), T, path.name, where=str(path))
-    if len(ps) == 0:
+    s = np.asarray(stamps, dtype=np.int64)
+    T = _poses(s, a[:, 0:3], q)
+    if not keep_duplicates:
+        ps, _ = clean_pose_series(s, T, path.name, where=str(path))
+        if len(ps) == 0:
+            raise FlightLogError(f"{path}: no valid poses")
+        return ps
+    finite = np.isfinite(T).all(axis=(1, 2))
+    if not finite.all():
+        msg = f"{path}: skipped {int((~finite).sum())} of {len(s)} poses with NaN/inf or invalid quaternion"
+        warnings.warn(msg, FlightLogWarning, stacklevel=3)
+        s, T = s[finite], T[finite]
+    if len(s) == 0:
         raise FlightLogError(f"{path}: no valid poses")
-    return ps
+    if np.any(np.diff(s) < 0):
+        n_bad = int(np.sum(np.diff(s) < 0))
+        msg = f"{path}: {n_bad} timestamps out of order; sorted {len(s)} poses by stamp"
+        warnings.warn(msg, FlightLogWarning, stacklevel=3)
+        order = np.argsort(s, kind="stable")
+        s, T = s[order], T[order]
+    traj = Trajectory(s, T, path.name)
+    if traj.duplicates:
+        msg = f"{path}: kept {traj.duplicates} poses with duplicate timestamps (as evo does)"
+        warnings.warn(msg, FlightLogWarning, stacklevel=3)
+    return traj
 
 
 def _data_lines(path: Path) -> Iterator[tuple[int, str]]:
@@ -117,8 +194,9 @@ def _seconds_to_ns(tok: str) -> int:
     return int(decimal.Decimal(tok).scaleb(9).to_integral_value(rounding=decimal.ROUND_HALF_EVEN))
 
 
-def read_tum(path: str | Path) -> PoseSeries:
-    """A TUM file (``t x y z qx qy qz qw``) as a :class:`PoseSeries`."""
+def read_tum(path: str | Path, keep_duplicates: bool = False) -> PoseSeries | Trajectory:
+    """A TUM file (``t x y z qx qy qz qw``) as a :class:`PoseSeries` (a :class:`Trajectory`
+    with ``keep_duplicates``)."""
     path = Path(path)
     stamps: list[int] = []
     rows: list[list[float]] = []
@@ -134,11 +212,12 @@ def read_tum(path: str | Path) -> PoseSeries:
             rows.append([float(v) for v in tok[1:]])
         except (ValueError, decimal.InvalidOperation):
             raise FlightLogError(f"{path} line {lineno}: not a number in {s[:60]!r}") from None
-    return _finish(path, stamps, rows, slice(3, 7), w_first=False)
+    return _finish(path, stamps, rows, slice(3, 7), w_first=False, keep_duplicates=keep_duplicates)
 
 
-def read_euroc(path: str | Path) -> PoseSeries:
-    """A EuRoC ground-truth CSV (``ns, px, py, pz, qw, qx, qy, qz, ...``) as a :class:`PoseSeries`."""
+def read_euroc(path: str | Path, keep_duplicates: bool = False) -> PoseSeries | Trajectory:
+    """A EuRoC ground-truth CSV (``ns, px, py, pz, qw, qx, qy, qz, ...``) as a :class:`PoseSeries`
+    (a :class:`Trajectory` with ``keep_duplicates``)."""
     path = Path(path)
     stamps: list[int] = []
     rows: list[list[float]] = []
@@ -154,12 +233,16 @@ def read_euroc(path: str | Path) -> PoseSeries:
             rows.append([float(v) for v in tok[1:8]])
         except ValueError:
             raise FlightLogError(f"{path} line {lineno}: not a number in {s[:60]!r}") from None
-    return _finish(path, stamps, rows, slice(3, 7), w_first=True)
+    return _finish(path, stamps, rows, slice(3, 7), w_first=True, keep_duplicates=keep_duplicates)
 
 
-def read_trajectory(spec: str | Path, fmt: str | None = None) -> PoseSeries:
+def read_trajectory(
+    spec: str | Path, fmt: str | None = None, keep_duplicates: bool = False
+) -> PoseSeries | Trajectory:
     """Read ``spec`` (a TUM / EuRoC file or ``LOG.mcap:TOPIC``); ``fmt`` overrides detection.
 
+    A :class:`PoseSeries`, or with ``keep_duplicates`` a :class:`Trajectory` that keeps every pose
+    of a shared stamp (a log topic's duplicates are dropped as the flight-log reader drops them).
     Raises :class:`FlightLogError` (one line naming the file, line or topic) on bad input.
     """
     path, topic = parse_trajectory_spec(spec)
@@ -176,12 +259,13 @@ def read_trajectory(spec: str | Path, fmt: str | None = None) -> PoseSeries:
         from agilesight.flightlog_read import read_pose_topic
 
         ps = read_pose_topic(path, topic)
-        return PoseSeries(ps.stamps_ns, ps.T, f"{path.name}:{topic}")
+        ps = PoseSeries(ps.stamps_ns, ps.T, f"{path.name}:{topic}")
+        return Trajectory.from_series(ps) if keep_duplicates else ps
     if topic is not None:
         raise FlightLogError(f"{spec}: a topic is only meaningful for an MCAP log, but this is {fmt}")
     if fmt == "euroc":
-        return read_euroc(path)
-    return read_tum(path)
+        return read_euroc(path, keep_duplicates)
+    return read_tum(path, keep_duplicates)
 
 
 def _pose_topics(path: Path) -> str:

@@ -71,9 +71,70 @@ def test_eval_traj_table_and_estimated_offset(
     out = json.loads(j.read_text())
     assert out["offset_estimated"] and abs(out["t_offset"]) < 0.05 and out["latency"] == -out["t_offset"]
     captured = capsys.readouterr()
-    assert "dropped 4 poses with duplicate timestamps" in captured.err  # the warning names the count
+    assert captured.err.count("kept 4 poses with duplicate timestamps (as evo does)") == 1  # file and count
+    assert out["n"] == 798
     assert main(["eval", "traj", "--gt", str(gt), "--est", str(est), "--gt-format", "euroc"]) == 0
     assert "| rmse | mean | median | std | min | max | n |" in capsys.readouterr().out
+
+
+def _evo_ape_cli(tmp_path: Path, *argv: str) -> dict:
+    """The figures of the real ``evo_ape`` command (its saved results hold them unrounded)."""
+    import os
+    import subprocess
+    import sys
+    import zipfile
+
+    exe = Path(sys.executable).with_name("evo_ape")
+    if not exe.is_file():
+        pytest.skip("evo_ape not installed beside this Python")
+    res = tmp_path / "evo.zip"
+    env = {**os.environ, "HOME": str(tmp_path)}  # evo writes its settings under HOME
+    r = subprocess.run(
+        [str(exe), *argv, "--save_results", str(res)], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    with zipfile.ZipFile(res) as z:
+        return json.loads(z.read("stats.json"))
+
+
+@pytest.mark.parametrize("pair", ["V102", "fr2_desk", "nav2"])
+def test_eval_traj_equals_the_evo_ape_command_on_the_real_pairs(
+    real_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], pair: str
+) -> None:
+    log = real_data / "nav2_turtlebot.mcap"
+    ours_args, evo_args = {
+        "V102": (
+            ["--gt", str(real_data / "V102_groundtruth.csv"), "--est", str(real_data / "V102.txt")],
+            ["euroc", str(real_data / "V102_groundtruth.csv"), str(real_data / "V102.txt")],
+        ),
+        "fr2_desk": (
+            [
+                "--gt",
+                str(real_data / "fr2_desk_groundtruth.txt"),
+                "--est",
+                str(real_data / "fr2_desk_ORB.txt"),
+            ],
+            ["tum", str(real_data / "fr2_desk_groundtruth.txt"), str(real_data / "fr2_desk_ORB.txt")],
+        ),
+        "nav2": (
+            ["--gt", f"{log}:/odom", "--est", f"{log}:/amcl_pose", "--t-max-diff", "0.05"],
+            ["bag2", str(log), "/odom", "/amcl_pose", "--t_max_diff", "0.05"],
+        ),
+    }[pair]
+    evo = _evo_ape_cli(tmp_path, *evo_args, "--align")
+    assert main(["eval", "traj", *ours_args, "--align", "--json"]) == 0
+    ours = json.loads(capsys.readouterr().out)
+    for k in ("rmse", "mean", "median", "std", "min", "max"):
+        assert ours[k] == pytest.approx(evo[k], abs=1e-6), k
+
+
+def test_eval_traj_drop_duplicate_stamps(real_data: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    gt, est = real_data / "V102_groundtruth.csv", real_data / "V102.txt"
+    args = ["eval", "traj", "--gt", str(gt), "--est", str(est), "--align", "--json"]
+    assert main([*args, "--drop-duplicate-stamps"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["n"] == 794
+    assert captured.err.count("dropped 4 poses with duplicate timestamps") == 1
 
 
 def test_eval_traj_reads_mcap_topics(real_data: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -138,6 +199,10 @@ def test_flight_without_estimates_says_run_track(tmp_path: Path, capsys: pytest.
         (["eval", "{flight}", "--tracks", "{late}"], "no track overlaps the truth in time"),
         (["eval", "{flight}", "--tracks", "{empty}"], r"no /estimates/\* topics"),
         (["eval", "{flight}", "--align"], "--align is for 'agilesight eval traj'"),
+        (
+            ["eval", "{flight}", "--drop-duplicate-stamps"],
+            "--drop-duplicate-stamps is for 'agilesight eval traj'",
+        ),
         (["eval", "{flight}", "--out", "{text}"], "--out must be a directory"),
         (["eval", "traj", "--gt", "{text}"], "--gt FILE and --est FILE are both required"),
         (

@@ -45,35 +45,89 @@ def _assert_equal_to_evo(ours: dict, evo: dict) -> None:
     assert ours["sse"] == pytest.approx(evo["sse"], rel=1e-12)
 
 
-@pytest.fixture
-def v102_dedup(real_data: Path, tmp_path: Path) -> Path:
-    """V102.txt without its 4 duplicate-stamp rows (the first of each kept), as our reader keeps it."""
-    seen: set[str] = set()
-    out = []
-    for line in (real_data / "V102.txt").read_text().splitlines():
-        t = line.split()[0]
-        if t not in seen:
-            seen.add(t)
-            out.append(line)
-    p = tmp_path / "V102_dedup.txt"
-    p.write_text("\n".join(out) + "\n")
-    return p
+def _keep(p: Path | str):  # noqa: ANN202 - a trajio.Trajectory
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FlightLogWarning)
+        return read_trajectory(p, keep_duplicates=True)
+
+
+def _evo_ape_main(ref, est, align: bool, t_max_diff: float = 0.01) -> dict:
+    """What ``evo_ape … [--align]`` computes: its association, then ``evo.main_ape.ape``."""
+    from evo import main_ape
+    from evo.core import metrics, sync
+
+    a, b = sync.associate_trajectories(ref, est, max_diff=t_max_diff)
+    r = main_ape.ape(a, b, metrics.PoseRelation.translation_part, align=align)
+    return {**r.stats, "n": len(r.np_arrays["error_array"])}
+
+
+def _real_pairs(real_data: Path):  # noqa: ANN202 - (name, ours ref, ours est, evo ref, evo est, t_max_diff)
+    from evo.tools import file_interface
+    from rosbags.rosbag2 import Reader
+
+    v_gt, v_est = real_data / "V102_groundtruth.csv", real_data / "V102.txt"
+    f_gt, f_est = real_data / "fr2_desk_groundtruth.txt", real_data / "fr2_desk_ORB.txt"
+    log = real_data / "nav2_turtlebot.mcap"
+    with Reader(log) as r:
+        odom = file_interface.read_bag_trajectory(r, "/odom")
+        amcl = file_interface.read_bag_trajectory(r, "/amcl_pose")
+    return [
+        (
+            "V102",
+            v_gt,
+            v_est,
+            file_interface.read_euroc_csv_trajectory(v_gt),
+            file_interface.read_tum_trajectory_file(v_est),
+            0.01,
+        ),
+        (
+            "fr2_desk",
+            f_gt,
+            f_est,
+            file_interface.read_tum_trajectory_file(f_gt),
+            file_interface.read_tum_trajectory_file(f_est),
+            0.01,
+        ),
+        ("nav2", f"{log}:/odom", f"{log}:/amcl_pose", odom, amcl, 0.05),
+    ]
 
 
 @pytest.mark.parametrize("align", [False, True])
-def test_ape_on_euroc_v102_equals_evo(real_data: Path, v102_dedup: Path, align: bool) -> None:
+def test_ape_of_the_three_real_pairs_equals_evo_ape_with_duplicate_stamps_kept(
+    real_data: Path, align: bool
+) -> None:
+    for name, gt, est, evo_ref, evo_est, tmd in _real_pairs(real_data):
+        evo = _evo_ape_main(evo_ref, evo_est, align, tmd)
+        ours = ape(_keep(gt), _keep(est), align=align, t_max_diff=tmd).stats
+        assert ours["n"] == evo["n"], name
+        for k in STATS:
+            assert ours[k] == pytest.approx(evo[k], abs=1e-9), (name, k)
+        if name == "V102":
+            assert ours["n"] == 798  # 4 of its 807 poses share a stamp: evo counts them too
+            if align:
+                assert 0.01 < ours["rmse"] < 0.5  # a VIO estimate after alignment
+
+
+def test_dropping_duplicate_stamps_equals_evo_on_the_deduplicated_file(
+    real_data: Path, tmp_path: Path
+) -> None:
     from evo.tools import file_interface
 
+    seen: set[str] = set()
+    lines = []
+    for line in (real_data / "V102.txt").read_text().splitlines():
+        if line.split()[0] not in seen:
+            seen.add(line.split()[0])
+            lines.append(line)
+    dedup = tmp_path / "V102_dedup.txt"
+    dedup.write_text("\n".join(lines) + "\n")
     gt = real_data / "V102_groundtruth.csv"
-    ours = ape(_quiet(gt), _quiet(real_data / "V102.txt"), align=align).stats
-    evo = _evo_ape(
-        file_interface.read_euroc_csv_trajectory(gt),
-        file_interface.read_tum_trajectory_file(v102_dedup),
-        align,
-    )
-    _assert_equal_to_evo(ours, evo)
-    if align:
-        assert 0.01 < ours["rmse"] < 0.5  # a VIO estimate after alignment
+    for align in (False, True):
+        ours = ape(_quiet(gt), _quiet(real_data / "V102.txt"), align=align).stats
+        evo_ref = file_interface.read_euroc_csv_trajectory(gt)
+        evo = _evo_ape(evo_ref, file_interface.read_tum_trajectory_file(dedup), align)
+        _assert_equal_to_evo(ours, evo)
+        assert ours["n"] == 794
 
 
 @pytest.mark.parametrize(("align", "t_offset"), [(False, 0.0), (True, 0.0), (True, 0.013)])

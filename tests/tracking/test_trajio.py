@@ -49,6 +49,35 @@ def test_duplicate_stamps_in_real_estimate_are_dropped_with_count(real_data: Pat
     assert len(s) == 803 and np.all(np.diff(s.stamps_ns) > 0)
 
 
+def test_duplicate_stamps_are_kept_on_request_with_one_warning(real_data: Path) -> None:
+    from agilesight.tracking.trajio import Trajectory
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FlightLogWarning)
+        t = read_trajectory(real_data / "V102.txt", keep_duplicates=True)
+    msgs = [str(w.message) for w in caught if issubclass(w.category, FlightLogWarning)]
+    assert msgs == [f"{real_data / 'V102.txt'}: kept 4 poses with duplicate timestamps (as evo does)"]
+    assert isinstance(t, Trajectory) and len(t) == 807 and t.duplicates == 4
+    assert np.all(np.diff(t.stamps_ns) >= 0)
+    first = t.series()  # the first pose of each stamp, as the PoseSeries reader keeps them
+    np.testing.assert_array_equal(first.T, _quiet(real_data / "V102.txt").T)
+
+
+def test_kept_duplicates_stay_in_file_order(tmp_path: Path) -> None:
+    p = tmp_path / "d.txt"
+    p.write_text("2.0 2 0 0 0 0 0 1\n1.0 1 0 0 0 0 0 1\n1.0 5 0 0 0 0 0 1\n3.0 3 0 0 0 0 0 1\n")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FlightLogWarning)
+        t = read_trajectory(p, keep_duplicates=True)
+    msgs = [str(w.message) for w in caught]
+    assert msgs == [
+        f"{p}: 1 timestamps out of order; sorted 4 poses by stamp",
+        f"{p}: kept 1 poses with duplicate timestamps (as evo does)",
+    ]
+    assert t.stamps_ns.tolist() == [10**9, 10**9, 2 * 10**9, 3 * 10**9]
+    assert t.positions_xyz[:, 0].tolist() == [1.0, 5.0, 2.0, 3.0]
+
+
 def test_mcap_topic_spec_reads_any_pose_type(real_data: Path) -> None:
     log = real_data / "nav2_turtlebot.mcap"
     amcl = _quiet(f"{log}:/amcl_pose")
