@@ -217,11 +217,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="COCO keypoint AP (OKS) of a result file against COCO ground truth (= pycocotools)",
         formatter_class=_RAW,
         epilog="example:\n"
-        "  agilesight vision eval-keypoints gt.json pred.json --sigmas 0.025,0.025,0.025,0.025",
+        "  agilesight vision eval-keypoints gt.json pred.json --sigmas 0.025,0.025,0.025,0.025\n"
+        "  agilesight vision eval-keypoints coco/val.json pred.json --sigmas 0.025,0.025,0.025,0.025 "
+        "--sigmas 0.05,0.05,0.05   # gate and cylinder",
     )
     p.add_argument("gt", help="COCO keypoints ground truth JSON")
     p.add_argument("pred", help="COCO results JSON (list of {image_id, category_id, keypoints, score})")
-    p.add_argument("--sigmas", type=_sigmas, default=None, help="per-keypoint sigmas (default 1/K each)")
+    p.add_argument(
+        "--sigmas",
+        type=_sigmas,
+        action="append",
+        default=None,
+        help="per-keypoint sigmas of the categories with that many keypoints; give it once per keypoint "
+        "count (e.g. gate 4, cylinder 3); default 1/K each",
+    )
     add_json_arg(p)
     p.set_defaults(func=_run_eval_kpts)
 
@@ -530,5 +539,9 @@ def _run_eval_kpts(args: argparse.Namespace) -> int:
     if not emit_json(args, r):
         print(f"AP (OKS 0.50:0.95) {r['AP']:.4f}   AP50 {r['AP50']:.4f}   AP75 {r['AP75']:.4f}")
         for c, v in r["per_class"].items():
-            print(f"  category {c}: AP {v['AP']:.4f}  AP50 {v['AP50']:.4f}")
+            sig = ",".join(f"{x:g}" for x in v["sigmas"])
+            print(
+                f"  category {c} ({v['name']}, {v['keypoints']} keypoints, sigmas {sig}): "
+                f"AP {v['AP']:.4f}  AP50 {v['AP50']:.4f}"
+            )
     return 0

@@ -6,13 +6,17 @@ similarity; :func:`eval_keypoints_json` runs it on COCO JSON files.
 
 Convention: COCO coordinates (``bbox = [x, y, w, h]``, keypoints flat ``[x, y, v] * K``); GTs
 with ``num_keypoints == 0`` are ignored (as pycocotools does for keypoints); sigmas are the
-per-keypoint σ of COCO's OKS (``exp(−d² / (2 (2σ)² area))``).
+per-keypoint σ of COCO's OKS (``exp(−d² / (2 (2σ)² area))``). Each category has its own keypoint
+count and sigmas (agilesight's COCO files: gate 4 corners, cylinder 3 axis points); a category's
+figures equal pycocotools' ``COCOeval`` run with ``params.catIds = [that category]`` and its
+sigmas, and the overall AP averages the categories' precision as ``COCOeval`` does.
 """
 
 from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -170,11 +174,13 @@ def coco_evaluate(
     gt: dict,
     dts: list[dict],
     kind: str = "keypoints",
-    sigmas: np.ndarray | None = None,
+    sigmas: np.ndarray | Mapping[int, np.ndarray] | None = None,
     max_det: int | None = None,
     area_rng: tuple[float, float] = (0.0, 1e5**2),
 ) -> dict:
     """COCO AP of detections ``dts`` against the COCO dict ``gt``; kind "keypoints" or "bbox".
+
+    ``sigmas``: one vector for every category, or category id → that category's vector.
 
     Returns ``{"AP", "AP50", "AP75", "per_class": {cat_id: {"AP", "AP50"}}}`` (−1 when no GT).
     Keypoint detections get ``area``/``bbox`` from their keypoints' extent and ids 1…N, as
@@ -210,7 +216,8 @@ def coco_evaluate(
             dsort = np.argsort([-x["score"] for x in d], kind="mergesort")
             d = [d[i] for i in dsort[:max_det]]
             if kind == "keypoints":
-                sig = np.asarray(sigmas if sigmas is not None else ULTRALYTICS_SIGMAS, dtype=float)
+                sig = sigmas.get(c) if isinstance(sigmas, Mapping) else sigmas
+                sig = np.asarray(sig if sig is not None else ULTRALYTICS_SIGMAS, dtype=float)
                 ious = oks_matrix(d, g, sig)
             else:
                 ious = box_iou_matrix(d, g)
@@ -244,12 +251,75 @@ def _load_json(path: str | Path, what: str):
         raise VisionError(f"{p}: unreadable ({type(e).__name__})") from None
 
 
+def _category_keypoints(gt: dict, gt_path: str | Path) -> dict[int, tuple[str, int]]:
+    """Category id → (name, keypoint count): the category's keypoint names, else its annotations'."""
+    cats: dict[int, tuple[str, int | None]] = {}
+    for c in gt.get("categories", []):
+        if not isinstance(c, dict) or "id" not in c:
+            raise VisionError(f"{gt_path}: a category lacks field 'id'")
+        names = c.get("keypoints")
+        cats[c["id"]] = (
+            str(c.get("name", c["id"])),
+            len(names) if isinstance(names, list) and names else None,
+        )
+    for a in gt["annotations"]:
+        if "keypoints" not in a:
+            raise VisionError(f"{gt_path}: annotation {a.get('id')} lacks field 'keypoints'")
+        c = a.get("category_id")
+        if c not in cats:
+            raise VisionError(
+                f"{gt_path}: annotation {a.get('id')}: category_id {c!r} is not in 'categories'"
+            )
+        name, k = cats[c]
+        n = len(a["keypoints"]) // 3
+        if k is None:
+            cats[c] = (name, n)
+        elif n != k or len(a["keypoints"]) % 3:
+            raise VisionError(
+                f"{gt_path}: annotation {a.get('id')} ({name}): {len(a['keypoints'])} keypoint values, "
+                f"category {name} has {k} keypoints ({3 * k} values)"
+            )
+    return {c: (name, k if k is not None else 4) for c, (name, k) in cats.items()}
+
+
+def _sigmas_per_category(
+    cats: dict[int, tuple[str, int]], sigmas: Sequence[float] | Sequence[Sequence[float]] | None
+) -> dict[int, list[float]]:
+    """Each category's sigmas: the given vector of its keypoint count, or 1/K each when none is given."""
+    if sigmas is None:
+        return {c: [1.0 / k] * k for c, (_, k) in cats.items()}
+    vectors = [list(map(float, sigmas))] if sigmas and np.isscalar(sigmas[0]) else [list(v) for v in sigmas]
+    by_len: dict[int, list[float]] = {}
+    for v in vectors:
+        if len(v) in by_len:
+            raise VisionError(f"--sigmas: two vectors of {len(v)} values; give one per keypoint count")
+        by_len[len(v)] = v
+    counts = ", ".join(f"{name} {k}" for name, k in cats.values())
+    for n in by_len:
+        if not any(k == n for _, k in cats.values()):
+            raise VisionError(f"--sigmas: {n} values, but no category has {n} keypoints ({counts})")
+    out = {}
+    for c, (name, k) in cats.items():
+        if k not in by_len:
+            raise VisionError(
+                f"--sigmas: none of {k} values for category {name} ({k} keypoints); "
+                "give --sigmas once per keypoint count"
+            )
+        out[c] = by_len[k]
+    return out
+
+
 def eval_keypoints_json(
-    gt_path: str | Path, pred_path: str | Path, sigmas: list[float] | None = None
+    gt_path: str | Path,
+    pred_path: str | Path,
+    sigmas: Sequence[float] | Sequence[Sequence[float]] | None = None,
 ) -> dict:
     """COCO keypoint AP of a result file (list of detections, or a COCO dict with annotations).
 
-    ``sigmas`` default to the GT categories' keypoint count × 1/K (Ultralytics' default).
+    Each category is scored with sigmas of its own keypoint count: ``sigmas`` is one vector or
+    several (one per keypoint count; a category takes the one of its count); categories with
+    none given default to 1/K per keypoint (Ultralytics' default). The result adds per category
+    its ``name``, ``keypoints`` and ``sigmas``.
     """
     gt = _load_json(gt_path, "ground-truth JSON")
     if not isinstance(gt, dict) or "annotations" not in gt or "images" not in gt:
@@ -263,14 +333,18 @@ def eval_keypoints_json(
         for k in ("image_id", "category_id", "keypoints", "score"):
             if not isinstance(d, dict) or k not in d:
                 raise VisionError(f"{pred_path}: detection {i} lacks field {k!r}")
-    k = None
-    for a in gt["annotations"]:
-        if "keypoints" not in a:
-            raise VisionError(f"{gt_path}: annotation {a.get('id')} lacks field 'keypoints'")
-        k = len(a["keypoints"]) // 3
-    if sigmas is None:
-        k = k or 4
-        sigmas = [1.0 / k] * k
-    res = coco_evaluate(gt, pr, "keypoints", np.asarray(sigmas, dtype=float))
-    res["sigmas"] = list(map(float, sigmas))
+    cats = _category_keypoints(gt, gt_path)
+    for i, d in enumerate(pr):
+        if d["category_id"] in cats:
+            name, k = cats[d["category_id"]]
+            if len(d["keypoints"]) != 3 * k:
+                raise VisionError(
+                    f"{pred_path}: detection {i} ({name}): {len(d['keypoints'])} keypoint values, "
+                    f"category {name} has {k} keypoints ({3 * k} values)"
+                )
+    per_cat = _sigmas_per_category(cats, sigmas)
+    res = coco_evaluate(gt, pr, "keypoints", {c: np.asarray(v, dtype=float) for c, v in per_cat.items()})
+    for c, v in res["per_class"].items():
+        v.update(name=cats[c][0], keypoints=cats[c][1], sigmas=per_cat[c])
+    res["sigmas"] = {cats[c][0]: v for c, v in per_cat.items()}
     return res

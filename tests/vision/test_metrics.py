@@ -195,3 +195,138 @@ def test_val_recall_by_object_height():
     assert [r["recall"] for r in rows[1:4]] == [0.5, 0.5, 1.0]
     assert np.isnan(rows[0]["recall"]) and np.isnan(rows[4]["recall"])
     assert m["per_class"]["gate"]["recall"] == pytest.approx(3 / 5)
+
+
+def _pycoco_per_category(gt: dict, dts: list, sigmas: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """pycocotools' precision array (T, R, K=1, A, M) and first three summary numbers per category:
+    COCOeval takes one sigma vector, so each category is evaluated alone with its own."""
+    from pycocotools.coco import COCO
+    from pycocotools.cocoeval import COCOeval
+
+    out = {}
+    with contextlib.redirect_stdout(io.StringIO()):
+        cg = COCO()
+        cg.dataset = json.loads(json.dumps(gt))
+        cg.createIndex()
+        cd = cg.loadRes(json.loads(json.dumps(dts)))
+        for c, sig in sigmas.items():
+            e = COCOeval(cg, cd, "keypoints")
+            e.params.catIds = [c]
+            e.params.kpt_oks_sigmas = np.asarray(sig, dtype=float)
+            e.evaluate()
+            e.accumulate()
+            e.summarize()
+            out[c] = (e.eval["precision"][:, :, 0, 0, -1], e.stats[:3])
+    return out
+
+
+@pytest.fixture
+def two_class_coco(tmp_path):
+    """agilesight's own COCO export (data convert --to coco) of a small gate + cylinder dataset,
+    and detections: the truth moved by noise, some dropped, some false."""
+    from agilesight.datasets.labels import make_object
+    from agilesight.datasets.yolo import YoloWriter
+
+    rng = np.random.default_rng(11)
+    ds = tmp_path / "ds"
+    with YoloWriter(ds) as w:
+        for i in range(12):
+            objs = []
+            for _ in range(int(rng.integers(1, 3))):
+                c = rng.uniform(80, 300, 2)
+                s = rng.uniform(15, 60)
+                sq = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * s
+                objs.append(make_object(0, np.column_stack([c + sq, np.full(4, 2.0)])))
+            if i % 3:
+                top = rng.uniform(50, 200, 2)
+                L = rng.uniform(40, 150)
+                kp = np.array([[*top, 2], [top[0], top[1] + L / 2, 2], [top[0], top[1] + L, 2]])
+                objs.append(make_object(1, kp, np.array([top[0] - 5, top[1], top[0] + 5, top[1] + L])))
+            w.add("val", f"f_{i:03d}", rng.integers(0, 255, (400, 424), dtype=np.uint8), objs)
+    assert main(["data", "convert", str(ds), "--to", "coco", "--out", str(tmp_path / "coco")]) == 0
+    gt_path = tmp_path / "coco" / "val.json"
+    gt = json.loads(gt_path.read_text())
+    dts = []
+    for a in gt["annotations"]:
+        if rng.random() < 0.15:
+            continue
+        kp = np.array(a["keypoints"], dtype=float).reshape(-1, 3)
+        kp[:, :2] += rng.normal(0, rng.uniform(0.5, 6), (len(kp), 2))
+        dts.append(
+            {
+                "image_id": a["image_id"],
+                "category_id": a["category_id"],
+                "keypoints": kp.ravel().tolist(),
+                "score": float(rng.random()),
+            }
+        )
+        if rng.random() < 0.2:
+            fp = np.column_stack([rng.uniform(0, 400, (len(kp), 2)), np.ones(len(kp))])
+            dts.append({**dts[-1], "keypoints": fp.ravel().tolist(), "score": float(rng.random())})
+    pred_path = tmp_path / "pred.json"
+    pred_path.write_text(json.dumps(dts))
+    return gt_path, pred_path, gt, dts
+
+
+@pytest.mark.parametrize("given", [False, True])
+def test_eval_keypoints_scores_the_two_class_export_as_pycocotools_per_category(
+    two_class_coco, capsys, given
+):
+    gt_path, pred_path, gt, dts = two_class_coco
+    cats = {c["name"]: c for c in gt["categories"]}
+    assert len(cats["gate"]["keypoints"]) == 4 and len(cats["cylinder"]["keypoints"]) == 3
+    sig = {cats["gate"]["id"]: [0.025, 0.03, 0.035, 0.04], cats["cylinder"]["id"]: [0.05, 0.02, 0.05]}
+    extra = ["--sigmas", "0.025,0.03,0.035,0.04", "--sigmas", "0.05,0.02,0.05"] if given else []
+    if not given:
+        sig = {c: [1 / len(v)] * len(v) for c, v in ((c["id"], c["keypoints"]) for c in gt["categories"])}
+    assert main(["vision", "eval-keypoints", str(gt_path), str(pred_path), *extra, "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    ref = _pycoco_per_category(gt, dts, sig)
+    for c, (_, stats) in ref.items():
+        ours = res["per_class"][str(c)]
+        assert ours["sigmas"] == pytest.approx(sig[c])
+        assert [ours["AP"], ours["AP50"], ours["AP75"]] == pytest.approx(list(stats), abs=1e-3), ours["name"]
+        assert 0.05 < ours["AP"] < 0.95  # neither trivial nor empty
+    P = np.stack([p for p, _ in ref.values()], -1)
+    assert res["AP"] == pytest.approx(float(np.mean(P[P > -1])), abs=1e-3)  # COCOeval's mean over categories
+    assert res["sigmas"] == {"gate": pytest.approx(sig[1]), "cylinder": pytest.approx(sig[2])}
+
+
+def test_eval_keypoints_text_names_each_category_and_its_sigmas(two_class_coco, capsys):
+    gt_path, pred_path, _, _ = two_class_coco
+    assert main(["vision", "eval-keypoints", str(gt_path), str(pred_path)]) == 0
+    out = capsys.readouterr().out
+    assert "(gate, 4 keypoints, sigmas 0.25,0.25,0.25,0.25)" in out
+    assert "(cylinder, 3 keypoints, sigmas 0.333333,0.333333,0.333333)" in out
+
+
+@pytest.mark.parametrize(
+    ("sigmas", "match"),
+    [
+        (["0.1,0.1"], r"--sigmas: 2 values, but no category has 2 keypoints \(gate 4, cylinder 3\)"),
+        (["0.1,0.1,0.1,0.1"], r"--sigmas: none of 3 values for category cylinder"),
+        (["0.1,0.1,0.1", "0.2,0.2,0.2"], "two vectors of 3 values"),
+    ],
+)
+def test_eval_keypoints_sigmas_that_fit_no_category_are_one_line_errors(
+    two_class_coco, capsys, sigmas, match
+):
+    import re
+
+    gt_path, pred_path, _, _ = two_class_coco
+    argv = ["vision", "eval-keypoints", str(gt_path), str(pred_path)]
+    for s in sigmas:
+        argv += ["--sigmas", s]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(match, err[0]), err
+
+
+def test_eval_keypoints_names_a_detection_with_the_wrong_keypoint_count(two_class_coco, capsys):
+    gt_path, pred_path, _, dts = two_class_coco
+    i = next(i for i, d in enumerate(dts) if d["category_id"] == 2)
+    dts[i] = {**dts[i], "keypoints": dts[i]["keypoints"] + [0, 0, 0]}
+    pred_path.write_text(json.dumps(dts))
+    assert main(["vision", "eval-keypoints", str(gt_path), str(pred_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"pred.json: detection {i} (cylinder): 12 keypoint values, category cylinder has 3" in err
