@@ -74,6 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
     from pathlib import Path
 
     from agilesight.cliutil import emit_json, progress, require_file
@@ -135,12 +136,16 @@ def run(args: argparse.Namespace) -> int:
     for cls in ("gate", "cylinder"):
         m = res.truth.get(cls)
         if m:
+            mota = f"{m['mota']:.3f}" if math.isfinite(m["mota"]) else "– (never in view)"
+            motp = f"{m['motp']:.3f} m" if math.isfinite(m["motp"]) else "– (no match)"
             print(
                 f"  vs truth, {cls}s: {m['id_switches']} ID switches, {m['fragmentations']} fragmentations, "
-                f"MOTA {m['mota']:.3f}, MOTP {m['motp']:.3f} m"
+                f"MOTA {mota}, MOTP {motp}"
             )
     if "gospa" in res.truth:
         print(f"  mean GOSPA (c = 1 m, p = 1): {res.truth['gospa']:.3f} m")
+    if "visibility_note" in res.truth:
+        print(f"  ({res.truth['visibility_note']})")
     if res.skipped:
         print(f"  skipped {res.skipped} images without a drone pose")
     for why, n in sorted(res.pose_failures.items(), key=lambda kv: -kv[1])[:5]:

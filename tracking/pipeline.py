@@ -46,6 +46,7 @@ __all__ = [
     "replay",
     "run_tracking",
     "score_against_truth",
+    "truth_visibility",
 ]
 
 TRUTH_TOPIC = "/truth/keypoints"
@@ -104,8 +105,10 @@ class TrackRunResult:
         out: the written track log.
         truth: when the log has mocap truth of its objects, per class ``{"id_switches",
             "fragmentations", "mota", "motp", "objects", "tracks"}`` (CLEAR MOT over the published
-            estimates against the truth objects in view, match threshold 0.5 m) and ``"gospa"``
-            (mean per-image GOSPA, c = 1 m, p = 1, both classes); empty otherwise.
+            estimates against the truth objects in view, match threshold 0.5 m), ``"gospa"``
+            (mean per-image GOSPA, c = 1 m, p = 1, both classes) and ``"visibility"``, how the
+            objects in view were known (:func:`truth_visibility`: ``"truth_keypoints"``,
+            ``"projected"`` or ``"unknown"``) with ``"visibility_note"``; empty otherwise.
     """
 
     frames: int
@@ -389,10 +392,60 @@ def run_tracking(
             published.append((stamp, shown))
             if on_frame is not None:
                 on_frame(fr, w)
-    truth = score_against_truth(log, published, frames.truth_visible())
+    visible, how = truth_visibility(log, [st for st, _ in published], frames.truth_visible())
+    truth = score_against_truth(log, published, visible, visibility=how)
     return TrackRunResult(
         n_frames, skipped, n_obj, n_meas, failures, estimates, dict(tracker.stats), Path(out_path), truth
     )
+
+
+#: How :func:`truth_visibility` knew which objects were in view, and what the text output says.
+VISIBILITY_NOTES = {
+    "truth_keypoints": "objects in view: those with a true keypoint in the image "
+    "(the log's /truth/keypoints)",
+    "projected": "objects in view: those with a keypoint projecting into the image in front of the camera "
+    "(mocap poses through the log's camera)",
+    "unknown": "objects in view unknown (no true keypoints, no camera): every mocap object counted as in "
+    "view, so objects out of view count as misses",
+}
+
+
+def truth_visibility(
+    log: Any, stamps_ns: Iterable[int], from_truth: dict[int, set[str]] | None = None
+) -> tuple[dict[int, set[str]] | None, str]:
+    """Which mocap objects were in view at each image stamp, and how that is known.
+
+    ``"truth_keypoints"`` when ``from_truth`` (the objects with a true keypoint, per stamp) is
+    given; else ``"projected"`` when the log has a camera, its extrinsics and the drone's mocap
+    poses: each object's keypoints at its mocap pose are projected as ``data annotate`` labels
+    them (:func:`agilesight.datasets.annotate.annotate_frame`), and an object is in view when one
+    lands in the image in front of the camera (occluded or not, as the true keypoints count it);
+    else ``(None, "unknown")``.
+    """
+    if from_truth is not None:
+        return from_truth, "truth_keypoints"
+    drone = log.poses.get(log.drone)
+    if log.camera is None or log.T_B_C is None or drone is None or len(drone.stamps_ns) < 2:
+        return None, "unknown"
+    from agilesight.datasets.annotate import SceneBody, annotate_frame
+
+    stamps = np.asarray(sorted({int(s) for s in stamps_ns}), dtype=np.int64)
+    objs = [o for o in log.objects if o.name in log.poses and o.cls in ("gate", "cylinder")]
+    T_B, ok = drone.interpolate(stamps)
+    body_T = {o.name: log.poses[o.name].interpolate(stamps) for o in objs}
+    visible: dict[int, set[str]] = {}
+    for k, st in enumerate(stamps):
+        bodies = [
+            SceneBody(o.name, o.cls, body_T[o.name][0][k], size=o.size, length=o.length, diameter=o.diameter)
+            for o in objs
+            if body_T[o.name][1][k]
+        ]
+        if not ok[k] or not bodies:
+            visible[int(st)] = set()
+            continue
+        seen = annotate_frame(T_B[k] @ log.T_B_C, log.camera, bodies, keep_occluded=True)
+        visible[int(st)] = {o.name for o in seen}
+    return visible, "projected"
 
 
 def score_against_truth(
@@ -401,14 +454,17 @@ def score_against_truth(
     visible: dict[int, set[str]] | None,
     threshold: float = 0.5,
     cutoff: float = 1.0,
+    visibility: str | None = None,
 ) -> dict[str, Any]:
     """Identity metrics and GOSPA of published estimates against the log's mocap truth.
 
     Args:
         log: the flight log (``objects``, ``poses``).
         published: per image ``(stamp_ns, [(track id, class, position (3,)), ...])``.
-        visible: per stamp the names of objects with a visible true keypoint (None: all objects).
+        visible: per stamp the names of the objects in view (None: all objects).
         threshold: match distance of the identity metrics (m); cutoff: GOSPA's ``c`` (m).
+        visibility: how ``visible`` was known (:func:`truth_visibility`); recorded in the result
+            as ``"visibility"`` (default ``"unknown"`` when ``visible`` is None).
 
     Returns:
         ``{}`` when the log has no truth poses for its objects, else see :class:`TrackRunResult`.
@@ -455,6 +511,10 @@ def score_against_truth(
                 gospas.append(0.0)
             gospas[k] += gospa(X, Y, cutoff, 1).distance
     out["gospa"] = float(np.mean(gospas)) if gospas else float("nan")
+    how = visibility or ("unknown" if visible is None else "given")
+    out["visibility"] = how
+    if how in VISIBILITY_NOTES:
+        out["visibility_note"] = VISIBILITY_NOTES[how]
     return out
 
 

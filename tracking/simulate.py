@@ -167,10 +167,12 @@ def write_flight_log(
     drone_velocity: tuple[float, float, float] = (0.5, 0.0, 0.0),
     image_size: tuple[int, int] = (8, 8),
     t0: float = 1.0,
+    truth_keypoints_topic: bool = True,
 ) -> None:
     """A small synthetic flight log (for tests): drone and object mocap poses, T265 half-resolution
-    camera info, extrinsics (forward camera 10 cm ahead of the body), blank images and the true
-    keypoints of every image, written with :class:`agilesight.flightlog.FlightLogWriter`.
+    camera info, extrinsics (forward camera 10 cm ahead of the body), blank images and (unless
+    ``truth_keypoints_topic`` is False) the true keypoints of every image, written with
+    :class:`agilesight.flightlog.FlightLogWriter`.
 
     Convention: scene time ``t`` (objects' ``position(t)``) is log time minus ``t0`` seconds.
     """
@@ -203,4 +205,5 @@ def write_flight_log(
             s = base + int(round(t * 1e9))
             T_W_C = drone_pose(t, start, vel) @ T_B_C
             w.image(s, blank, fmt="png")
-            w.keypoints(s, truth_keypoints(objects, t, T_W_C, camera))
+            if truth_keypoints_topic:
+                w.keypoints(s, truth_keypoints(objects, t, T_W_C, camera))

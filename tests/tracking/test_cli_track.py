@@ -38,7 +38,11 @@ def test_track_writes_estimates_and_json(flight: Path, tmp_path: Path, capsys) -
     assert rc == 0 and out.is_file()
     res = json.loads(js.read_text())
     assert res["frames"] == 45 and res["tracks"]["gate_1"] > 35
+    assert res["truth"]["visibility"] == "truth_keypoints"
     assert "gate_1" in capsys.readouterr().out
+    assert main(["track", str(flight), "--out", str(tmp_path / "t2.mcap"), "--oracle-noise", "1.0"]) == 0
+    text = capsys.readouterr().out
+    assert "(objects in view: those with a true keypoint in the image (the log's /truth/keypoints))" in text
 
 
 def test_track_is_a_top_level_command_with_examples(capsys) -> None:
@@ -339,11 +343,18 @@ def test_json_is_strict_when_a_figure_is_undefined(tmp_path: Path, capsys) -> No
     log = tmp_path / "f.mcap"
     objs = [*OBJECTS, LinearObject("pole_1", "cylinder", (-30.0, 0.0, 0.0))]
     write_flight_log(str(log), objs, seconds=1.0)
-    args = ["track", str(log), "--out", str(tmp_path / "t.mcap"), "--oracle-noise", "1", "--json"]
-    assert main(args) == 0
+
+    def track(out: str, *extra: str) -> int:
+        return main(["track", str(log), "--out", str(tmp_path / out), "--oracle-noise", "1", *extra])
+
+    assert track("t.mcap", "--json") == 0
     res = json.loads(capsys.readouterr().out, parse_constant=reject)
     assert res["truth"]["cylinder"]["mota"] is None and res["truth"]["cylinder"]["motp"] is None
     assert res["truth"]["gate"]["mota"] > 0.5
     js = tmp_path / "r.json"
-    assert main([*args[:-1], "--out", str(tmp_path / "t2.mcap"), "--json", str(js)]) == 0
+    assert track("t2.mcap", "--json", str(js)) == 0
     assert json.loads(js.read_text(), parse_constant=reject)["truth"]["cylinder"]["motp"] is None
+    capsys.readouterr()
+    assert track("t3.mcap") == 0  # the table says why the figures are missing
+    text = capsys.readouterr().out
+    assert "cylinders: 0 ID switches, 0 fragmentations, MOTA – (never in view), MOTP – (no match)" in text

@@ -155,3 +155,70 @@ def test_object_sigma_follows_the_detectors_keypoint_spreads() -> None:
     assert object_sigma_px(obj([0.2, 0.3, 0.4, 0.5]), 1.5) == 1.5  # never below the floor
     assert object_sigma_px(obj([3.0, 4.0]), 1.5) == 1.5  # spreads that do not fit the keypoints
     assert object_sigma_px(obj([np.inf, 4.0, np.inf, 1.0]), 1.5) == 4.0
+
+
+# ------------------------------------------------------------------ which truth objects are in view
+#: The scene of test_pipeline plus a pole behind the drone, never in view.
+SCENE = [*OBJECTS, LinearObject("pole_2", "cylinder", (-8.0, 0.5, 0.0))]
+
+
+def _published(tracks: Path) -> list[tuple[int, list[tuple[str, str, np.ndarray]]]]:
+    """What run_tracking published per image, read back from its track log."""
+    from agilesight.tracking.evaluation import class_from_name
+
+    tl = FlightLog.read(tracks)
+    per: dict[int, list] = {int(s): [] for s in tl.keypoints("/detections")}
+    for tid, series in tl.estimates.items():
+        for st, T in zip(series.stamps_ns, series.T, strict=True):
+            per[int(st)].append((tid, class_from_name(tid), T[:3, 3]))
+    return sorted(per.items())
+
+
+@pytest.fixture(scope="module")
+def with_and_without_truth_keypoints(tmp_path_factory: pytest.TempPathFactory):
+    d = tmp_path_factory.mktemp("visibility")
+    with_kp, without_kp = d / "with.mcap", d / "without.mcap"
+    write_flight_log(str(with_kp), SCENE, seconds=3.0)
+    write_flight_log(str(without_kp), SCENE, seconds=3.0, truth_keypoints_topic=False)
+    res = run_tracking(with_kp, d / "tracks.mcap", TrackRunConfig(oracle_noise_px=0.5, seed=3))
+    return res, _published(d / "tracks.mcap"), FlightLog.read(without_kp)
+
+
+def test_same_tracks_score_alike_with_true_keypoints_and_with_projected_visibility(
+    with_and_without_truth_keypoints,
+) -> None:
+    from agilesight.tracking.pipeline import score_against_truth, truth_visibility
+
+    res, published, stripped = with_and_without_truth_keypoints
+    assert "/truth/keypoints" not in stripped.topics
+    ref = res.truth
+    assert ref["visibility"] == "truth_keypoints"
+    visible, how = truth_visibility(stripped, [s for s, _ in published])
+    assert how == "projected" and all("pole_2" not in v for v in visible.values())
+    proj = score_against_truth(stripped, published, visible, visibility=how)
+    assert proj["visibility"] == "projected" and "camera" in proj["visibility_note"]
+    for cls in ("gate", "cylinder"):
+        assert proj[cls]["mota"] == pytest.approx(ref[cls]["mota"], abs=0.02), cls
+        assert proj[cls]["id_switches"] == ref[cls]["id_switches"]
+    assert proj["gospa"] == pytest.approx(ref["gospa"], abs=0.02)
+    assert ref["cylinder"]["mota"] > 0.8  # the tracked pole, the unseen one not counted
+
+
+def test_unknown_visibility_is_labelled_and_counts_every_object_as_in_view(
+    with_and_without_truth_keypoints, tmp_path: Path
+) -> None:
+    from agilesight.flightlog import FlightLogWriter
+    from agilesight.tracking.pipeline import score_against_truth, truth_visibility
+
+    res, published, stripped = with_and_without_truth_keypoints
+    unk = score_against_truth(stripped, published, None)
+    assert unk["visibility"] == "unknown"
+    assert "every mocap object counted as in view" in unk["visibility_note"]
+    # the pole behind the drone counts as missed in every frame: what the label warns of
+    assert unk["cylinder"]["mota"] < res.truth["cylinder"]["mota"] - 0.3
+    assert unk["gospa"] > res.truth["gospa"] + 0.3
+    bare = tmp_path / "bare.mcap"  # mocap poses, no camera: nothing to project through
+    with FlightLogWriter(bare) as w:
+        for k in range(10):
+            w.pose(10 + k * 10_000_000, np.eye(4), "drone")
+    assert truth_visibility(FlightLog.read(bare), [10, 20]) == (None, "unknown")
