@@ -34,9 +34,11 @@ __all__ = ["LogProfile", "ObjectInfo", "TopicSpec"]
 
 _OBJECT_CLASSES = ("gate", "cylinder")
 
-#: Keys of a profile's top level, of its ``drone`` entry (when a mapping) and of an object entry.
+#: Keys of a profile's top level, of its ``drone`` entry (when a mapping), of an object entry and of
+#: an ``estimates`` entry (when a mapping).
 PROFILE_KEYS = ("image_topic", "camera", "T_B_C", "drone", "objects", "estimates", "camera_info_topic")
 DRONE_KEYS = ("topic", "child", "parent", "name", "T_M_O")
+ESTIMATE_KEYS = ("topic", "child", "parent")
 OBJECT_KEYS = ("name", "topic", "child", "parent", "class", "size", "length", "diameter", "T_M_O")
 
 
@@ -254,6 +256,8 @@ class LogProfile:
         if not isinstance(raw_est, dict):
             raise FlightLogError(f"{where}: field 'estimates' must map track names to topics")
         for name, spec in raw_est.items():
+            if isinstance(spec, dict):
+                _check_keys(spec, ESTIMATE_KEYS, f"{where}: estimates.{name}")
             estimates.append((str(name), TopicSpec.parse(spec, f"{where}: estimates.{name}")))
         cit = d.get("camera_info_topic")
         return cls(

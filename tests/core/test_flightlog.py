@@ -384,6 +384,10 @@ def test_profile_yaml_resolves_camera_relative_to_its_folder(tmp_path: Path) -> 
             r"objects\[0\]: unknown key 'colour' \(known: name,",
         ),
         (
+            "estimates:\n  gate_1: {topic: /tf, chlid: gate_1}\n",
+            r"estimates.gate_1: unknown key 'chlid' \(did you mean 'child'\?",
+        ),
+        (
             "drone: {topic: /d, T_M_B: [0, 0, 0, 0, 0, 0, 1]}\n",
             r"field 'drone': unknown key 'T_M_B' \(did you mean 'T_M_O'\?",
         ),
