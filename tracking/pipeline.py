@@ -443,8 +443,12 @@ def truth_visibility(
         if not ok[k] or not bodies:
             visible[int(st)] = set()
             continue
-        seen = annotate_frame(T_B[k] @ log.T_B_C, log.camera, bodies, keep_occluded=True)
-        visible[int(st)] = {o.name for o in seen}
+        T_W_C = T_B[k] @ log.T_B_C
+        # one body at a time: whether another body hides a keypoint does not change whether the
+        # object is in view, and skips the occlusion ray tests
+        visible[int(st)] = {
+            o.name for b in bodies for o in annotate_frame(T_W_C, log.camera, [b], keep_occluded=True)
+        }
     return visible, "projected"
 
 
