@@ -468,7 +468,7 @@ def score_against_truth(
         visible: per stamp the names of the objects in view (None: all objects).
         threshold: match distance of the identity metrics (m); cutoff: GOSPA's ``c`` (m).
         visibility: how ``visible`` was known (:func:`truth_visibility`); recorded in the result
-            as ``"visibility"`` (default ``"unknown"`` when ``visible`` is None).
+            as ``"visibility"`` (by default ``"unknown"`` when ``visible`` is None, else ``"given"``).
 
     Returns:
         ``{}`` when the log has no truth poses for its objects, else see :class:`TrackRunResult`.
