@@ -216,7 +216,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "eval-keypoints",
         help="COCO keypoint AP (OKS) of a result file against COCO ground truth (= pycocotools)",
         formatter_class=_RAW,
-        epilog="example:\n"
+        epilog="examples:\n"
         "  agilesight vision eval-keypoints gt.json pred.json --sigmas 0.025,0.025,0.025,0.025\n"
         "  agilesight vision eval-keypoints coco/val.json pred.json --sigmas 0.025,0.025,0.025,0.025 "
         "--sigmas 0.05,0.05,0.05   # gate and cylinder",
