@@ -8,11 +8,13 @@ from agilesight.cliutil import add_group, register_modules
 
 __all__ = ["register"]
 
-_PARTS = ("agilesight.datasets.synth.cli", "agilesight.datasets.tools_cli")
+_PARTS = ("agilesight.datasets.synth.cli", "agilesight.datasets.tools_cli", "agilesight.datasets.label_cli")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     group = add_group(
-        sub, "data", "render, check, augment, split, convert, annotate and show keypoint datasets"
+        sub,
+        "data",
+        "render, check, augment, split, convert, annotate, show, pre-label, export and import datasets",
     )
     register_modules(group, _PARTS)

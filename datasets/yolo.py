@@ -485,13 +485,16 @@ class YoloWriter:
         return dst
 
     def close(self) -> Path:
-        """Write data.yaml (splits that received images; train and val always named) and return it."""
+        """Write data.yaml (splits that received images; train and val always named) and return it.
+
+        data.yaml has no ``path``: Ultralytics then takes the yaml's own folder, so the dataset can
+        be copied and moved."""
         import yaml
 
         for s in ("train", "val"):
             (self.out / "images" / s).mkdir(parents=True, exist_ok=True)
             (self.out / "labels" / s).mkdir(parents=True, exist_ok=True)
-        d: dict = {"path": str(self.out.resolve()), "train": "images/train", "val": "images/val"}
+        d: dict = {"train": "images/train", "val": "images/val"}
         for s in self.counts:
             if s not in ("train", "val"):
                 d[s] = f"images/{s}"
