@@ -11,6 +11,9 @@ Export (:func:`export_cvat`) writes into a new folder::
                           (``path: ./``, ``train: train.txt`` …, ``kpt_shape: [4, 3]``), the list
                           files, ``images/<split>/``, ``labels/<split>/`` (normalised lines)
 
+The split of an image is the ``subset`` of its ``<image>`` (CVAT project exports), else the
+folder of its name when that is train, val or test.
+
 Import (:func:`read_cvat`) takes CVAT's export: an ``annotations.xml`` (or a zip holding one), or an
 Ultralytics YOLO Pose zip / folder / data.yaml (classes matched by name, so CVAT's class order
 does not matter). Images are looked up in the export, then in ``images_dir``. Every bad field,
@@ -92,7 +95,9 @@ def cvat_labels() -> list[dict]:
 
 
 def cvat_xml(ds: KeypointDataset, names: list[str]) -> str:
-    """The "CVAT for images 1.1" XML of ``ds``, image ``i`` named ``names[i]``."""
+    """The "CVAT for images 1.1" XML (a task's) of ``ds``, image ``i`` named ``names[i]``
+    (``<split>/<file>``, the file at ``images/<split>/<file>`` beside the XML as CVAT exports
+    images; the split is read back from the name's folder)."""
     labels = []
     for cls, name in sorted(CLASS_NAMES.items()):
         labels.append(
@@ -121,10 +126,7 @@ def cvat_xml(ds: KeypointDataset, names: list[str]) -> str:
         "  </meta>",
     ]
     for i, (im, name) in enumerate(zip(ds.images, names, strict=True)):
-        out.append(
-            f'  <image id="{i}" name={quoteattr(name)} subset={quoteattr(im.split)} '
-            f'width="{im.width}" height="{im.height}">'
-        )
+        out.append(f'  <image id="{i}" name={quoteattr(name)} width="{im.width}" height="{im.height}">')
         for o in im.objects:
             out.append(f'    <skeleton label="{o.class_name}" source="manual" z_order="0">')
             for (x, y, v), n in zip(o.keypoints, DEFAULT_KEYPOINT_NAMES[o.class_id], strict=True):
@@ -185,7 +187,7 @@ def export_cvat(ds: KeypointDataset, out: str | Path) -> dict:
             raise DatasetError(f"{im.image_path}: image not found (needed to copy it into {out})")
         seen.add(name)
         names.append(name)
-    xml = cvat_xml(ds, names)
+    xml = cvat_xml(ds, [n.split("/", 1)[1] for n in names])
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
         for arc, text in ultralytics_pose_files(ds, names).items():
@@ -287,7 +289,8 @@ def read_cvat_xml(
                     1.0 if pe.attrib.get("occluded") == "1" else 2.0,
                 ]
             objects.append(make_object(cls, kp))
-        split = el.attrib.get("subset") or default_split
+        parent = Path(name).parent.name
+        split = el.attrib.get("subset") or (parent if parent in ("train", "val", "test") else default_split)
         ds.images.append(LabelledImage(img, W, H, objects, {"split": split, "cvat_name": name}))
     return ds
 
@@ -369,10 +372,10 @@ def read_cvat(
         base = p if p.is_dir() else p.parent
         if (base / "annotations.xml").is_file() and not (base / "data.yaml").is_file():
             xf = base / "annotations.xml"
-            return read_cvat_xml(xf.read_bytes(), str(xf), [base, *extra])
+            return read_cvat_xml(xf.read_bytes(), str(xf), [base / "images", base, *extra])
         return _read_pose_layout(base, str(p), extra)
     if p.suffix.lower() == ".xml":
-        return read_cvat_xml(p.read_bytes(), str(p), [p.parent, *extra])
+        return read_cvat_xml(p.read_bytes(), str(p), [p.parent / "images", p.parent, *extra])
     if p.suffix.lower() != ".zip":
         raise DatasetError(f"{p}: not a CVAT export (annotations.xml, a .zip, or a YOLO Pose folder)")
     if unpack_dir is None:
@@ -389,7 +392,9 @@ def read_cvat(
                 raise DatasetError(f"{p}: entry {n!r} points outside the archive")
         z.extractall(t)
         if "annotations.xml" in names:
-            return read_cvat_xml(z.read("annotations.xml"), f"{p}: annotations.xml", [t, *extra])
+            return read_cvat_xml(
+                z.read("annotations.xml"), f"{p}: annotations.xml", [t / "images", t, *extra]
+            )
     if "data.yaml" in names:
         return _read_pose_layout(t, str(p), extra)
     raise DatasetError(f"{p}: neither annotations.xml (CVAT for images) nor data.yaml (YOLO Pose)")

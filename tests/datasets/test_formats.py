@@ -44,6 +44,18 @@ def test_label_line_layout_pads_cylinder_with_zeros():
     np.testing.assert_allclose(back.keypoints, c.keypoints, atol=1e-5)
 
 
+def test_written_data_yaml_has_no_absolute_path_so_the_dataset_can_move(make_yolo, tmp_path):
+    import shutil
+
+    import yaml
+
+    src = make_yolo(2, 1)
+    assert "path" not in yaml.safe_load((src / "data.yaml").read_text())
+    moved = shutil.move(str(src), str(tmp_path / "elsewhere"))
+    ds = read_yolo(moved)
+    assert len(ds.images) == 3 and all(str(im.image_path).startswith(moved) for im in ds.images)
+
+
 def test_yolo_to_coco_to_yolo_is_lossless(make_yolo, tmp_path):
     src = make_yolo()
     a = read_yolo(src)
