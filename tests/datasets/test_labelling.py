@@ -384,3 +384,63 @@ def test_prelabel_bad_inputs(tmp_path, capsys):
     assert main(["data", "prelabel", str(tmp_path / "bad"), "--out", str(tmp_path / "o")]) == 2
     assert "x.png: unreadable image" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_label_studio_points_placed_without_a_box_form_one_object_per_class(make_yolo, tmp_path):
+    images, tasks = _ls_setup(make_yolo, tmp_path)
+    result = tasks[0]["annotations"][0]["result"]
+    gate_id = next(r["id"] for r in result if r["type"] == "rectanglelabels")
+    kept = [r for r in result if r.get("parentID") == gate_id]
+    for r in kept:
+        r.pop("parentID", None)
+    tasks[0]["annotations"][0]["result"] = kept
+    tasks = tasks[:1]
+    (tmp_path / "e.json").write_text(json.dumps(tasks))
+    out = tmp_path / "out"
+    assert main(["data", "import", str(tmp_path / "e.json"), "--from", "labelstudio", "--images", str(images),
+                 "--out", str(out)]) == 0  # fmt: skip
+    (im,) = read_yolo(out).images
+    assert [o.class_id for o in im.objects] == [0] and im.objects[0].visible.sum() == len(kept)
+    kept.extend(json.loads(json.dumps(kept)))  # the same corners twice: which gate is which?
+    for i, r in enumerate(kept):
+        r["id"] = f"p{i}"
+    (tmp_path / "e.json").write_text(json.dumps(tasks))
+    rc = main(["data", "import", str(tmp_path / "e.json"), "--from", "labelstudio", "--images", str(images),
+               "--out", str(tmp_path / "out2")])  # fmt: skip
+    assert rc == 2 and not (tmp_path / "out2").exists()
+
+
+def test_label_studio_point_of_another_class_inside_a_box_is_refused(make_yolo, tmp_path, capsys):
+    images, tasks = _ls_setup(make_yolo, tmp_path)
+    _first_point(tasks[0])["value"]["keypointlabels"] = ["cylinder_top"]
+    (tmp_path / "e.json").write_text(json.dumps(tasks))
+    rc = main(["data", "import", str(tmp_path / "e.json"), "--from", "labelstudio", "--images", str(images),
+               "--out", str(tmp_path / "out")])  # fmt: skip
+    assert (
+        rc == 2
+        and "task 1 annotation 101 result[1]: a cylinder point inside a gate box" in capsys.readouterr().err
+    )
+
+
+def test_cvat_zip_with_images_imports_without_an_images_folder(make_yolo, tmp_path):
+    """CVAT's "export with images": annotations.xml and images/<name> in one zip."""
+    src = make_yolo(2, 1)
+    out = tmp_path / "cvat"
+    main(["data", "export", str(src), "--to", "cvat", "--out", str(out)])
+    with zipfile.ZipFile(tmp_path / "task.zip", "w") as z:
+        z.write(out / "annotations.xml", "annotations.xml")
+        for p in (out / "images").rglob("*.png"):
+            z.write(p, p.relative_to(out).as_posix())
+    back = tmp_path / "back"
+    assert main(["data", "import", str(tmp_path / "task.zip"), "--from", "cvat", "--out", str(back)]) == 0
+    assert _assert_same_points(src, back) > 10
+
+
+def test_cvat_video_tracks_are_refused(tmp_path, capsys):
+    (tmp_path / "a.xml").write_text(
+        '<annotations><version>1.1</version><track id="0" label="gate"/></annotations>'
+    )
+    assert (
+        main(["data", "import", str(tmp_path / "a.xml"), "--from", "cvat", "--out", str(tmp_path / "o")]) == 2
+    )
+    assert "a.xml: has <track> elements (CVAT for video)" in capsys.readouterr().err
