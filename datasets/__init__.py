@@ -10,7 +10,7 @@ Import-light: the names below load their module on first use.
 - :class:`AugmentConfig`, :data:`PAPER_CONFIG`, :func:`mosaic` here, and the trainer's on-the-fly
   ``augment(image, objects, rng, config)``: ``from agilesight.datasets.augment import augment``
   (the module and the function share the name, so the function is not re-exported).
-- :func:`prelabel` (:mod:`.labelling`), :func:`export_label_studio` /
+- :func:`export_label_studio` /
   :func:`read_label_studio_export` (:mod:`.labelstudio`), :func:`export_cvat` / :func:`read_cvat`
   (:mod:`.cvat`): model-assisted labelling with Label Studio and CVAT.
 - :func:`check_dataset` (:mod:`.check`), :func:`compute_stats` (:mod:`.stats`),
@@ -35,7 +35,6 @@ __all__ = [
     "export_cvat",
     "export_label_studio",
     "mosaic",
-    "prelabel",
     "read_coco",
     "read_cvat",
     "read_dataset",
@@ -65,7 +64,6 @@ _WHERE = {
     "split_dataset": "split",
     "annotate_frame": "annotate",
     "annotate_log": "annotate",
-    "prelabel": "labelling",
     "export_label_studio": "labelstudio",
     "read_label_studio_export": "labelstudio",
     "export_cvat": "cvat",

@@ -33,6 +33,7 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+import yaml
 
 from agilesight.datasets.labelling import check_inside, find_image, staged_output
 from agilesight.datasets.labels import (
@@ -42,6 +43,13 @@ from agilesight.datasets.labels import (
     KeypointDataset,
     LabelledImage,
     make_object,
+)
+from agilesight.datasets.yolo import (
+    find_data_yaml,
+    format_label_line,
+    image_size,
+    label_path_for,
+    parse_label_line,
 )
 from agilesight.errors import DatasetError
 from agilesight.fileio import atomic_write_bytes, atomic_write_text
@@ -150,10 +158,6 @@ def _escape(s: str) -> str:
 def ultralytics_pose_files(ds: KeypointDataset, names: list[str]) -> dict[str, str]:
     """CVAT's "Ultralytics YOLO Pose" text files of ``ds`` (archive path → text; images not
     included), image ``i`` at ``names[i]`` (``images/<split>/<file>``)."""
-    import yaml
-
-    from agilesight.datasets.yolo import format_label_line, label_path_for
-
     files: dict[str, str] = {}
     lists: dict[str, list[str]] = {}
     for im, name in zip(ds.images, names, strict=True):
@@ -226,8 +230,6 @@ def read_cvat_xml(
 ) -> KeypointDataset:
     """The dataset of a "CVAT for images 1.1" XML (``data``: its bytes; ``where_file``: its name in
     messages); images looked up by their ``name`` under ``dirs``."""
-    from agilesight.datasets.yolo import image_size
-
     try:
         root = ET.fromstring(data)
     except ET.ParseError as e:
@@ -297,10 +299,6 @@ def read_cvat_xml(
 
 def _read_pose_layout(root: Path, where_file: str, dirs: list[Path]) -> KeypointDataset:
     """An Ultralytics YOLO Pose export (CVAT's) unpacked under ``root``; classes matched by name."""
-    import yaml
-
-    from agilesight.datasets.yolo import find_data_yaml, image_size, parse_label_line
-
     yf = find_data_yaml(root)
     wy = f"{where_file}: {yf.name}" if yf.parent != Path(where_file) else str(yf)
     try:

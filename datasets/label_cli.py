@@ -88,8 +88,8 @@ def register(group: argparse._SubParsersAction) -> None:
 
 
 def _run_prelabel(args: argparse.Namespace) -> int:
-    from agilesight.datasets.labelling import prelabel
     from agilesight.errors import UsageError
+    from agilesight.vision.prelabel import prelabel  # the detector: the CLI is where the domains meet
 
     if not 0.0 <= args.conf <= 1.0:
         raise UsageError(f"--conf {args.conf}: must be in [0, 1]")

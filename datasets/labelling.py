@@ -1,10 +1,11 @@
-"""Model-assisted labelling: pre-label images with the detector, and the checks and output staging
-shared by the Label Studio and CVAT exchanges (:mod:`.labelstudio`, :mod:`.cvat`).
+"""Model-assisted labelling: the checks and output staging shared by the Label Studio and CVAT
+exchanges (:mod:`.labelstudio`, :mod:`.cvat`).
 
-A pre-labelled dataset is an ordinary YOLO-pose dataset (Ultralytics ignores the extras): each
-image's ``meta/<split>/<stem>.json`` holds ``model_version`` and, per label line, the detection's
-``score`` and per-keypoint ``kpt_conf`` under ``labels[i].meta``; those become the ``score`` of
-Label Studio's pre-annotations.
+A pre-labelled dataset (:func:`agilesight.vision.prelabel.prelabel`) is an ordinary YOLO-pose
+dataset (Ultralytics ignores the extras): each image's ``meta/<split>/<stem>.json`` holds
+``model_version`` and, per label line, the detection's ``score`` and per-keypoint ``kpt_conf``
+under ``labels[i].meta``; :func:`object_score` reads the score back, and it becomes the ``score``
+of Label Studio's pre-annotations.
 
 Convention: as :mod:`.labels` (in memory pixel-centre pixels; in files the origin is the image's
 top-left corner).
@@ -15,13 +16,14 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from agilesight.datasets.labels import IMAGE_SUFFIXES, KeypointDataset
+from agilesight.datasets.labels import KeypointDataset, make_object
+from agilesight.datasets.yolo import YoloWriter
 from agilesight.detection import KeypointObject, box_from_keypoints
 from agilesight.errors import DatasetError
 
@@ -30,7 +32,6 @@ __all__ = [
     "check_inside",
     "find_image",
     "object_score",
-    "prelabel",
     "staged_output",
     "write_dataset",
 ]
@@ -87,8 +88,6 @@ def check_inside(xy_file: np.ndarray, width: int, height: int, where: str) -> No
 def box_holding_keypoints(obj: KeypointObject) -> KeypointObject:
     """``obj`` with its box grown to hold its labelled keypoints (a detector's box, or one drawn by
     hand, may leave a corner just outside; Ultralytics and ``data check`` want them inside)."""
-    from agilesight.datasets.labels import make_object
-
     if not obj.visible.any():
         return obj
     kb = box_from_keypoints(obj.keypoints)
@@ -109,8 +108,6 @@ def object_score(obj: KeypointObject) -> float:
 def write_dataset(ds: KeypointDataset, out: str | Path) -> Path:
     """Write labels read from a labelling tool as a new YOLO-pose dataset in ``out`` (images copied;
     boxes grown to hold their keypoints; nothing is written unless all of it is); returns the data.yaml."""
-    from agilesight.datasets.yolo import YoloWriter
-
     seen: set[tuple[str, str]] = set()
     for im in ds.images:
         key = (im.split, im.stem)
@@ -124,67 +121,3 @@ def write_dataset(ds: KeypointDataset, out: str | Path) -> Path:
                 objects = [box_holding_keypoints(o) for o in im.objects]
                 w.add(im.split, im.stem, im.image_path, objects, meta, size=(im.width, im.height))
     return Path(out) / "data.yaml"
-
-
-def prelabel(
-    images_dir: str | Path,
-    out: str | Path,
-    model: str | Path | None = None,
-    conf: float = 0.25,
-    progress: Callable | None = None,
-) -> dict:
-    """Run the detector over every image under ``images_dir`` and write its detections as a YOLO-pose
-    dataset in ``out`` (split ``train``, images copied; sub-folders become ``_`` in the stem).
-
-    Each object's ``score`` and ``kpt_conf`` go in ``meta/train/<stem>.json`` (``labels[i].meta``),
-    the model in its ``model_version``. Returns ``{"images", "objects", "out", "data_yaml",
-    "model_version"}``.
-    """
-    import cv2
-
-    from agilesight.datasets.labels import make_object
-    from agilesight.datasets.yolo import YoloWriter, image_size
-    from agilesight.vision.detect import Detector, shipped_model_path
-
-    src = Path(images_dir)
-    if not src.is_dir():
-        raise DatasetError(f"{src}: images folder not found")
-    files = sorted(f for f in src.rglob("*") if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
-    if not files:
-        raise DatasetError(f"{src}: no images (looked for {', '.join(IMAGE_SUFFIXES)})")
-    stems: dict[str, Path] = {}
-    for f in files:
-        stem = f.relative_to(src).with_suffix("").as_posix().replace("/", "_")
-        if stem in stems:
-            raise DatasetError(f"{f}: same name as {stems[stem]} once folders are flattened")
-        stems[stem] = f
-    det = Detector.load(model, conf=conf)
-    model_path = Path(model) if model is not None else shipped_model_path()
-    version = f"agilesight:{model_path.name}" if model is None else str(model_path)
-    n_obj = 0
-    it = progress(stems.items(), "prelabel") if progress is not None else stems.items()
-    with staged_output(out) as tmp:
-        with YoloWriter(tmp) as w:
-            for stem, f in it:
-                img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
-                if img is None:
-                    raise DatasetError(f"{f}: unreadable image")
-                if img.dtype == np.uint16:
-                    img = (img >> 8).astype(np.uint8)
-                objs = []
-                for o in det.detect(img):
-                    m = {"score": round(float(o.score), 5)}
-                    if "kpt_conf" in o.meta:
-                        m["kpt_conf"] = [round(float(c), 5) for c in np.ravel(o.meta["kpt_conf"])]
-                    obj = make_object(o.class_id, o.keypoints, o.box_xyxy, meta=m, score=o.score)
-                    objs.append(box_holding_keypoints(obj))
-                n_obj += len(objs)
-                meta = {"model_version": version, "source": str(f.relative_to(src))}
-                w.add("train", stem, f, objs, meta, size=image_size(f))
-    return {
-        "images": len(stems),
-        "objects": n_obj,
-        "out": str(Path(out)),
-        "data_yaml": str(Path(out) / "data.yaml"),
-        "model_version": version,
-    }

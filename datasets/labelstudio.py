@@ -40,6 +40,7 @@ from agilesight.datasets.labels import (
     LabelledImage,
     make_object,
 )
+from agilesight.datasets.yolo import image_size
 from agilesight.errors import DatasetError
 from agilesight.fileio import atomic_write_bytes, atomic_write_text
 from agilesight.objects import CLASS_IDS, CLASS_NAMES
@@ -331,8 +332,6 @@ def read_label_studio_export(path: str | Path, images_dir: str | Path) -> tuple[
     dirs = [Path(images_dir)]
     ds = KeypointDataset(root=p.parent)
     skipped = 0
-    from agilesight.datasets.yolo import image_size
-
     for ti, task in enumerate(d):
         if not isinstance(task, dict):
             raise DatasetError(f"{p}: task [{ti}]: not an object")

@@ -352,40 +352,6 @@ def test_export_and_import_refuse_an_existing_output(make_yolo, tmp_path, capsys
     assert [p.name for p in out.iterdir()] == ["mine.txt"]
 
 
-def test_prelabel_keeps_scores_and_exports_them_as_prediction_scores(tmp_path, capsys):
-    assert main(["data", "render", "--out", str(tmp_path / "frames"), "--images", "3", "--seed", "0"]) == 0
-    pre = tmp_path / "pre"
-    capsys.readouterr()
-    assert main(["data", "prelabel", str(tmp_path / "frames" / "images"), "--out", str(pre), "--json"]) == 0
-    res = json.loads(capsys.readouterr().out)
-    assert res["images"] == 3 and res["objects"] > 0 and res["model_version"] == "agilesight:detector.onnx"
-    assert "path" not in yaml.safe_load((pre / "data.yaml").read_text())
-    assert main(["data", "check", str(pre), "--quiet"]) == 0
-    metas = [json.loads(p.read_text()) for p in sorted((pre / "meta" / "train").glob("*.json"))]
-    scores = [lab["meta"]["score"] for m in metas for lab in m["labels"]]
-    assert len(scores) == res["objects"] and all(0.25 <= s <= 1 for s in scores)
-    assert main(["data", "export", str(pre), "--to", "labelstudio", "--out", str(tmp_path / "ls")]) == 0
-    tasks = json.loads((tmp_path / "ls" / "tasks.json").read_text())
-    pred_scores = [
-        r["score"] for t in tasks for r in t["predictions"][0]["result"] if r["type"] == "rectanglelabels"
-    ]
-    assert sorted(pred_scores) == pytest.approx(sorted(scores))
-    assert all(t["predictions"][0]["model_version"] == "agilesight:detector.onnx" for t in tasks)
-
-
-def test_prelabel_bad_inputs(tmp_path, capsys):
-    assert main(["data", "prelabel", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
-    assert "none: images folder not found" in capsys.readouterr().err
-    (tmp_path / "empty").mkdir()
-    assert main(["data", "prelabel", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
-    assert "empty: no images" in capsys.readouterr().err
-    (tmp_path / "bad").mkdir()
-    (tmp_path / "bad" / "x.png").write_bytes(b"not a png")
-    assert main(["data", "prelabel", str(tmp_path / "bad"), "--out", str(tmp_path / "o")]) == 2
-    assert "x.png: unreadable image" in capsys.readouterr().err
-    assert not (tmp_path / "o").exists()
-
-
 def test_label_studio_points_placed_without_a_box_form_one_object_per_class(make_yolo, tmp_path):
     images, tasks = _ls_setup(make_yolo, tmp_path)
     result = tasks[0]["annotations"][0]["result"]
