@@ -210,4 +210,11 @@ def test_round_trip_through_a_label_studio_server(tmp_path, label_studio, capsys
             np.testing.assert_allclose(o.keypoints[k, :2] + FILE_OFFSET, xy_file, atol=0.01)
             n += 1
     assert n == n_predicted
+    pre = {im.stem: im for im in read_yolo(tmp_path / "pre").images}
+    moved = [
+        np.abs(o.keypoints[o.visible, :2] - p.keypoints[o.visible, :2]).max()
+        for stem, im in back.items()
+        for o, p in zip(im.objects, pre[stem].objects, strict=True)
+    ]
+    assert max(moved) > 0.5  # the submitted corners, not the predictions, came back
     assert "label-studio" not in sys.modules  # the server ran in its own venv, not in ours
