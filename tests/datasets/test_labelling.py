@@ -410,3 +410,21 @@ def test_cvat_video_tracks_are_refused(tmp_path, capsys):
         main(["data", "import", str(tmp_path / "a.xml"), "--from", "cvat", "--out", str(tmp_path / "o")]) == 2
     )
     assert "a.xml: has <track> elements (CVAT for video)" in capsys.readouterr().err
+
+
+def test_label_studio_urls_follow_the_document_root(make_yolo, tmp_path, capsys):
+    src = make_yolo(1, 0)
+    out = tmp_path / "served" / "ls"
+    rc = main(["data", "export", str(src), "--to", "labelstudio", "--out", str(out),
+               "--document-root", str(tmp_path / "served")])  # fmt: skip
+    assert rc == 0
+    (task,) = json.loads((out / "tasks.json").read_text())
+    assert task["data"]["image"].startswith("/data/local-files/?d=ls/images/train/")
+    rc = main(["data", "export", str(src), "--to", "labelstudio", "--out", str(tmp_path / "x"),
+               "--document-root", str(tmp_path / "served")])  # fmt: skip
+    assert rc == 2 and "not inside the document root" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    rc = main(
+        ["data", "import", str(out / "tasks.json"), "--from", "labelstudio", "--out", str(tmp_path / "y")]
+    )
+    assert rc == 2 and "--images DIR" in capsys.readouterr().err
