@@ -185,6 +185,8 @@ def fly(opts: FlyOptions) -> FlyResult:
                 from agilesight.policy_runtime.sinks import FlightLogSink
 
                 sinks.append(FlightLogSink(writer, t0_s=LOG_T0_S))
+                if perception is not None:  # the tracks the planner flew on, as `agilesight track` logs them
+                    perception.log_writer, perception.log_t0 = writer, LOG_T0_S
             loop = ControlLoop(planner, ObservationBuilder(seq), sinks, rate_hz=opts.rate_hz)
             r = run_episode(world, loop, dynamics_factory(), perception, cfg, record=writer is not None)
             if writer is not None:

@@ -167,6 +167,11 @@ def load_dynamics() -> Callable[[], Callable[[Any, np.ndarray, float, float], An
     return factory
 
 
+#: a confirmed track is written to the flight log while its last update is at most this old (s), as
+#: ``agilesight track`` publishes (``TrackRunConfig.publish_coast``)
+PUBLISH_COAST_S = 0.3
+
+
 class _TrackedPerception:
     """Shared tail of the oracle and detector paths: pose results → world measurements → tracker →
     :class:`ObjectEstimate` list, refreshed at ``rate_hz`` (camera rate).
@@ -195,6 +200,10 @@ class _TrackedPerception:
         self._next = 0.0
         self._stamp: float | None = None
         self._est: list[ObjectEstimate] = []
+        #: a FlightLogWriter the confirmed tracks are written to (``/estimates/<track>``, stamped
+        #: ``t + log_t0`` s), as ``agilesight track`` writes them; None: not written
+        self.log_writer: Any = None
+        self.log_t0 = 0.0
 
     def __call__(
         self, t: float, drone: DroneKinematics, poses: Mapping[str, np.ndarray]
@@ -241,6 +250,11 @@ class _TrackedPerception:
 
         tracks = self.tracker.update(t, ms)
         self._stamp = t
+        if self.log_writer is not None:
+            stamp = int(round((t + self.log_t0) * 1e9))
+            for tr in tracks:
+                if tr.is_confirmed and t - tr.last_update <= PUBLISH_COAST_S:
+                    self.log_writer.estimate(stamp, tr.id, tr.T_W_O(), tr.pose_covariance())
         est = []
         # The gate to fly through is the gate track updated most recently (then: with most hits):
         # a track that lost its measurements to a newer one coasts on a stale velocity.

@@ -192,3 +192,20 @@ def test_detector_perception_takes_the_second_stage_options() -> None:
             assert (ref is not None, ref is not None and ref.corners is not None) == (has_ref, has_corners)
         finally:
             p.close()
+
+
+def test_fly_log_with_perception_has_the_tracks_it_flew_on(tmp_path) -> None:
+    """``fly --perception oracle --log``: the confirmed tracks are in the log as ``/estimates/<track>``
+    (what ``agilesight track`` writes), stamped on the log's clock, next to the mocap truth."""
+    fl = pytest.importorskip("agilesight.flightlog")
+    log = tmp_path / "fly.mcap"
+    args = ["fly", "--scenario", "case2", "--episodes", "1", "--time-limit", "2", "--perception", "oracle"]
+    assert main([*args, "--log", str(log)]) == 0
+    f = fl.FlightLog.read(log)
+    est = f.estimates
+    gates = [k for k in est if k.startswith("gate")]
+    assert gates and any(k.startswith("cylinder") for k in est)
+    g = est[gates[0]]
+    truth, ok = f.poses["gate_1"].interpolate(g.stamps_ns)
+    assert ok.all() and len(g.stamps_ns) > 10
+    assert np.median(np.linalg.norm(g.T[:, :3, 3] - truth[:, :3, 3], axis=1)) < 0.1
