@@ -20,6 +20,8 @@ __all__ = [
     "progress",
     "require_file",
     "require_dir",
+    "add_overwrite_arg",
+    "prepare_out_dir",
 ]
 
 T = TypeVar("T")
@@ -108,4 +110,55 @@ def require_dir(path: str | Path, what: str = "directory") -> Path:
     p = Path(path)
     if not p.is_dir():
         raise UsageError(f"{p}: {what} not found" if not p.exists() else f"{p}: not a directory")
+    return p
+
+
+def add_overwrite_arg(p: argparse.ArgumentParser, what: str = "--out") -> None:
+    """``--overwrite``: let the command empty a non-empty output folder (see :func:`prepare_out_dir`)."""
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help=f"if the {what} folder is not empty, delete what it holds first (default: refuse)",
+    )
+
+
+def prepare_out_dir(
+    path: str | Path,
+    option: str = "--out",
+    overwrite: bool = False,
+    resume: bool | None = None,
+    inputs: Iterable[str | Path] = (),
+) -> Path:
+    """Check an output folder before a command does any work; returns its path (not created).
+
+    A missing or empty folder is fine. A non-empty one is refused (one-line UsageError naming
+    the folder and the options) unless ``resume`` is True (the command continues what is there)
+    or ``overwrite`` is True (everything in it is deleted now, so no stale file survives).
+    ``resume`` None means the command cannot resume. ``--overwrite`` never empties a folder that
+    holds one of ``inputs``, the working directory, the home folder or a git repository.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{p}: {option} must be a folder, and this is a file")
+    if overwrite and resume:
+        raise UsageError("--overwrite and --resume exclude each other")
+    if not p.is_dir() or not any(p.iterdir()) or resume:
+        return p
+    if not overwrite:
+        hint = "--resume to continue it, --overwrite to replace it" if resume is not None else "--overwrite"
+        raise UsageError(f"{p}: {option} folder is not empty (pass {hint}, or choose another folder)")
+    rp = p.resolve()
+    guarded = [Path.cwd().resolve(), Path.home().resolve()] + [Path(i).resolve() for i in inputs]
+    for g in guarded:
+        if g == rp or rp in g.parents:
+            raise UsageError(f"{p}: --overwrite would delete {g}; choose another {option} folder")
+    if (rp / ".git").exists():
+        raise UsageError(f"{p}: holds a git repository; --overwrite will not empty it")
+    import shutil
+
+    for child in sorted(rp.iterdir()):
+        if child.is_dir() and not child.is_symlink():
+            shutil.rmtree(child)
+        else:
+            child.unlink()
     return p

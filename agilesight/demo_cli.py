@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg
+from agilesight.cliutil import add_json_arg, add_overwrite_arg
 
 __all__ = ["register"]
 
 EPILOG = """examples:
   agilesight demo                               # runs/demo: flight, tracks, report, recording
+  agilesight demo --overwrite                   # again, replacing what runs/demo holds
   agilesight demo --out /tmp/d --scenario real1 --seconds 6
   agilesight demo --oracle-noise 1.0            # true keypoints + 1 px noise instead of the detector
   rerun runs/demo/demo.rrd                      # look at it
@@ -44,12 +45,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="policy (default: the shipped PPO policy), policy:PATH or apf (the potential-field baseline)",
     )
     p.add_argument("--image-stride", type=int, default=1, help="log every N-th image into demo.rrd")
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from agilesight.cliutil import emit_json, progress
+    from agilesight.cliutil import emit_json, prepare_out_dir, progress
     from agilesight.demo import DemoConfig, run_demo
     from agilesight.errors import UsageError
 
@@ -57,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--seconds must be > 0, got {args.seconds}")
     if args.image_stride < 1:
         raise UsageError(f"--image-stride must be >= 1, got {args.image_stride}")
+    prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.model] if args.model else ())
     cfg = DemoConfig(
         scenario=args.scenario,
         seed=args.seed,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_group, add_json_arg
+from agilesight.cliutil import add_group, add_json_arg, add_overwrite_arg, prepare_out_dir
 
 __all__ = ["register"]
 
@@ -47,6 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--supersample", type=int, default=4, metavar="S", help="S×S samples per pixel (default 4)"
     )
+    add_overwrite_arg(p)
     p.set_defaults(func=_run_synth)
 
     p = group.add_parser(
@@ -78,6 +79,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--skip-unreadable", action="store_true", help="report unreadable images instead of failing"
     )
+    add_overwrite_arg(p, "--report")
     add_json_arg(p)
     p.set_defaults(func=_run_calibrate)
 
@@ -104,6 +106,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--size", metavar="WxH", help="pinhole image size (default: the camera's)")
     p.add_argument("--rays", action="store_true", help="points: write unit rays 'x y z' instead of pixels")
+    add_overwrite_arg(p, "--out (images)")
     add_json_arg(p)
     p.set_defaults(func=_run_undistort)
 
@@ -122,6 +125,7 @@ def _run_synth(args: argparse.Namespace) -> int:
     if not 1 <= args.supersample <= 8:
         raise UsageError(f"--supersample {args.supersample}: expected 1…8")
     camera = load_camera_arg(args.camera)
+    prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.camera.split(":")[0]])
     synth_board_directory(
         camera,
         board,
@@ -145,6 +149,8 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     from agilesight.cliutil import emit_json, progress
 
     board = parse_board(args.board)
+    if args.report:
+        prepare_out_dir(args.report, "--report", overwrite=args.overwrite, inputs=[args.images])
     run = calibrate_directory(
         args.images,
         board,
@@ -271,6 +277,7 @@ def _undistort_images(args, camera, target, progress, emit_json) -> int:
         images.append((p, dest, img))
     if len({d for _, d, _ in images}) != len(images):
         raise UsageError("two input images share a name; the outputs would collide")
+    prepare_out_dir(out, overwrite=args.overwrite, inputs=[p for p, _, _ in images])
     maps = undistort_maps(camera, target)
     out.mkdir(parents=True, exist_ok=True)
     for _, dest, img in progress(images, "undistorting", len(images)):

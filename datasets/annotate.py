@@ -232,7 +232,9 @@ def annotate_log(
     """Auto-label every ``every``-th image of a flight log into a YOLO-pose dataset at ``out``.
 
     ``val`` > 0 sends contiguous blocks of frames to val (the last ``val`` fraction of each
-    10-second window), so that neighbouring frames do not straddle train and val. Per-image
+    10-second window), so that neighbouring frames do not straddle train and val; a log too short
+    for that to reach val sends its last ``val`` fraction of frames there instead, so val is never
+    empty (fewer than 2 frames to label: DatasetError, nothing written). Per-image
     metadata: ``seq`` (the log's stem), ``stamp_ns``, ``T_W_C``, ``objects`` (name, class,
     ``T_W_O``, labelled).
 
@@ -278,11 +280,12 @@ def annotate_log(
     if progress is not None:
         it = progress(it, "annotate", total=len(stamps))
     t0 = int(stamps[0])
+    split_of = _frame_splits(stamps, ok_all, every, val, t0, log_path)
     with YoloWriter(out, image_ext=image_ext) as w:
         for k, (stamp, img) in enumerate(it):
-            if k % max(1, every):
-                continue
             i = index_of.get(int(stamp))
+            if i is not None and i % max(1, every):
+                continue
             if i is None or not ok_all[i]:
                 skipped += 1
                 continue
@@ -294,10 +297,7 @@ def annotate_log(
             objs = annotate_frame(
                 T_W_C, log.camera, bodies, min_keypoints=min_keypoints, keep_occluded=keep_occluded
             )
-            split = "train"
-            if val > 0:
-                phase = ((int(stamp) - t0) / 1e9) % 10.0
-                split = "val" if phase >= 10.0 * (1 - val) else "train"
+            split = split_of[i]
             names = {o.name for o in objs}
             meta = {
                 "seq": f"{seq}:{int((int(stamp) - t0) // 10_000_000_000)}" if val > 0 else seq,
@@ -312,6 +312,34 @@ def annotate_log(
             w.add(split, f"{seq}_{k:06d}", img, objs, meta)
             n_img += 1
             n_obj += len(objs)
-    if n_img == 0:
-        raise DatasetError(f"{log_path}: no image could be labelled ({skipped} outside the mocap series)")
     return {"images": n_img, "objects": n_obj, "skipped": skipped, "data_yaml": str(out / "data.yaml")}
+
+
+def _frame_splits(
+    stamps: np.ndarray, ok: np.ndarray, every: int, val: float, t0: int, log_path: str | Path
+) -> dict[int, str]:
+    """Split of every frame to label (index into ``stamps``; see :func:`annotate_log`)."""
+    use = [i for i in range(len(stamps)) if i % max(1, every) == 0 and ok[i]]
+    if not use:
+        raise DatasetError(
+            f"{log_path}: no image could be labelled ({len(stamps) - int(ok.sum())} outside the mocap series)"
+        )
+    if val <= 0:
+        return dict.fromkeys(use, "train")
+    if val >= 1:
+        return dict.fromkeys(use, "val")
+    if len(use) < 2:
+        raise DatasetError(
+            f"{log_path}: --val {val:g} needs at least 2 frames to label, this log has {len(use)} "
+            "(use --val 0, or a longer log / smaller --every)"
+        )
+    out = {}
+    for i in use:
+        phase = ((int(stamps[i]) - t0) / 1e9) % 10.0
+        out[i] = "val" if phase >= 10.0 * (1 - val) else "train"
+    n_val = min(max(1, round(val * len(use))), len(use) - 1)
+    if "val" not in out.values():
+        out.update(dict.fromkeys(use[-n_val:], "val"))
+    if "train" not in out.values():
+        out.update(dict.fromkeys(use[: len(use) - n_val], "train"))
+    return out

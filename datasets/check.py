@@ -3,6 +3,11 @@
 Checks (severity ``error`` unless said):
 
 - data.yaml: present and valid; ``kpt_shape`` [4, 3] and ``flip_idx`` [1, 0, 3, 2] (agilesight's).
+  A ``path`` field that points outside the yaml's own folder (warning: a copied or moved
+  dataset would still be read from there), or that does not exist (warning: Ultralytics fails).
+- splits: a ``val`` or ``test`` split that data.yaml names but that holds no image (error:
+  Ultralytics' loader fails on it); an empty ``train`` split (warning: fine for a held-out set
+  that is only validated on, not for training).
 - label lines (as ``verify_image_label``): column count ``5 + nkpt·3``, numbers, finite, known
   class id, no value below −0.01, no keypoint coordinate above 1.01; visibility 0/1/2.
   Values slightly outside [0, 1] (within 0.01, which Ultralytics accepts): warning, fix: clip.
@@ -290,6 +295,7 @@ def check_dataset(path: str | Path, fix: bool = False, progress: Callable | None
                 f"flip_idx {list(dy.flip_idx)} would scramble gate corners; expected {list(FLIP_IDX)}",
             )
         )
+    rep.issues += _path_issues(dy)
     label_dirs: set[Path] = set()
     seen_labels: set[Path] = set()
     has_cyl = False
@@ -299,6 +305,17 @@ def check_dataset(path: str | Path, fix: bool = False, progress: Callable | None
         except Exception as e:  # noqa: BLE001 - a missing split folder is a finding, not a crash
             rep.issues.append(Issue(dy.file, 0, "error", f"split {split}: {e}"))
             continue
+        if not images:
+            where = ", ".join(str(e) for e in entries)
+            if split == "train":
+                msg = f"split train is empty ({where}): fine for a held-out set to validate on, not to train"
+                rep.issues.append(Issue(dy.file, 0, "warning", msg))
+            else:
+                msg = (
+                    f"split {split} is empty ({where}); Ultralytics' loader fails on it "
+                    "(re-split with 'agilesight data split', or remove the field)"
+                )
+                rep.issues.append(Issue(dy.file, 0, "error", msg))
         for e in entries:
             if e.is_dir():
                 label_dirs.add(label_path_for(e / "x.png").parent)
@@ -346,6 +363,37 @@ def check_dataset(path: str | Path, fix: bool = False, progress: Callable | None
             )
         )
     return rep
+
+
+def _path_issues(dy) -> list[Issue]:
+    """Warnings about data.yaml's ``path`` field: outside the yaml's folder, or missing."""
+    if dy.path is None:
+        return []
+    p = Path(dy.path).expanduser()
+    p = p if p.is_absolute() else dy.file.parent / p
+    if not p.is_dir():
+        return [
+            Issue(
+                dy.file,
+                0,
+                "warning",
+                f"field path {dy.path!r} is not a folder; read from the yaml's folder instead "
+                "(Ultralytics fails on it: remove the path line)",
+            )
+        ]
+    here = dy.file.parent.resolve()
+    there = p.resolve()
+    if there == here or here in there.parents:
+        return []
+    return [
+        Issue(
+            dy.file,
+            0,
+            "warning",
+            f"field path points outside the dataset's folder, to {there}: images and labels are read "
+            f"from there, not from {here} (remove the path line to use this folder)",
+        )
+    ]
 
 
 def _check_label_file(

@@ -7,7 +7,8 @@ without a trailing frame number and separator (``flight3_000120`` → ``flight3`
 ``#1`` of ``block`` consecutive numbers (default 100). Groups are shuffled with
 ``numpy.random.default_rng(seed)`` and taken into val until val holds the requested fraction
 of the images (whichever of stopping before or after the last group comes closer), so frames of
-one group never straddle train and val.
+one group never straddle train and val. With ``0 < val < 1`` both splits get at least one group;
+a dataset of a single group cannot be split (DatasetError, nothing written).
 
 Outputs never move or change the user's files: by default list files ``DIR/split_train.txt``,
 ``DIR/split_val.txt`` (``./images/...`` lines, as Ultralytics reads list files) and
@@ -61,13 +62,23 @@ def assign_groups(sizes: dict[str, int], val: float, seed: int) -> set[str]:
             n += sizes[k]
         else:
             break
+    if val < 1 and len(chosen) == len(keys) and len(keys) > 1:
+        chosen.discard(next(k for k in reversed(order) if k in chosen))
     return chosen
 
 
 def split_dataset(
-    path: str | Path, val: float, seed: int, block: int = 100, copy_to: str | Path | None = None
+    path: str | Path,
+    val: float,
+    seed: int,
+    block: int = 100,
+    copy_to: str | Path | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """Split the dataset at ``path`` (all its images, whatever split they are in now).
+
+    Without ``copy_to``, the list files and split.yaml of an earlier split are replaced only with
+    ``overwrite`` (DatasetError naming the file otherwise, before anything is written).
 
     Returns:
         ``{"train", "val", "val_fraction", "groups", "val_groups", "data_yaml", "group_sizes"}``.
@@ -83,9 +94,22 @@ def split_dataset(
     groups: dict[str, list[LabelledImage]] = {}
     for im in ds.images:
         groups.setdefault(group_of(im, block), []).append(im)
+    if 0 < val < 1 and len(groups) < 2:
+        raise DatasetError(
+            f"{path}: all {len(ds.images)} images are one group ({next(iter(groups))}), which cannot be "
+            "split without frames of one sequence in both train and val (see 'data split --help' for "
+            "how groups are found; a smaller --block splits numeric file names finer)"
+        )
     chosen = assign_groups({k: len(v) for k, v in groups.items()}, val, seed)
     split_of = {id(im): ("val" if g in chosen else "train") for g, ims in groups.items() for im in ims}
     n_val = sum(len(groups[g]) for g in chosen)
+    if copy_to is None and not overwrite:
+        for name in ("split.yaml", "split_train.txt", "split_val.txt"):
+            if (root / name).exists():
+                raise DatasetError(
+                    f"{root / name}: an earlier split is there; pass --overwrite to replace it "
+                    "(or --copy OUT for a new dataset)"
+                )
     if copy_to is not None:
         out = Path(copy_to)
         if out.resolve() == root.resolve():
@@ -114,7 +138,6 @@ def split_dataset(
         for s, lines in lists.items():
             atomic_write_text(root / f"split_{s}.txt", "".join(x + "\n" for x in lines))
         d = {
-            "path": str(root.resolve()),
             "train": "split_train.txt",
             "val": "split_val.txt",
             "names": {int(k): v for k, v in sorted(ds.names.items())},

@@ -8,7 +8,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agilesight.cliutil import add_json_arg, emit_json, progress, require_dir, require_file
+from agilesight.cliutil import (
+    add_json_arg,
+    add_overwrite_arg,
+    emit_json,
+    prepare_out_dir,
+    progress,
+    require_dir,
+    require_file,
+)
 
 __all__ = ["register"]
 
@@ -49,6 +57,7 @@ def register(group: argparse._SubParsersAction) -> None:
     p.add_argument("dir", help="dataset (YOLO folder, COCO JSON or folder, Label Studio JSON)")
     p.add_argument("--out", help="folder for stats.json and stats.png")
     p.add_argument("--bins", type=int, default=20, help="histogram bins (default 20)")
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_stats)
 
@@ -61,7 +70,8 @@ def register(group: argparse._SubParsersAction) -> None:
         "else its file-name prefix: the stem without a trailing frame number ('flight3_000120' → 'flight3'); "
         "purely numeric stems are grouped in blocks of --block consecutive numbers. "
         "Default output: list files DIR/split_train.txt, DIR/split_val.txt and DIR/split.yaml (Ultralytics "
-        "loads split.yaml); no existing file is moved or changed. With --copy OUT: a new full layout in OUT.",
+        "loads split.yaml); no image or label is moved or changed, and an earlier split's files are replaced "
+        "only with --overwrite. With --copy OUT: a new full layout in OUT.",
         epilog="examples:\n  agilesight data split runs/ds --val 0.2 --seed 0\n"
         "  agilesight data split runs/ds --val 0.2 --seed 0 --copy runs/ds_split",
         formatter_class=_RAW,
@@ -72,6 +82,11 @@ def register(group: argparse._SubParsersAction) -> None:
     p.add_argument("--block", type=int, default=100, help="group size for numeric file names (default 100)")
     p.add_argument(
         "--copy", metavar="OUT", help="write a new dataset with the split into OUT instead of lists"
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an earlier split's files (DIR/split_*.txt, split.yaml); empty a non-empty --copy OUT",
     )
     add_json_arg(p)
     p.set_defaults(func=_run_split)
@@ -91,6 +106,7 @@ def register(group: argparse._SubParsersAction) -> None:
     )
     p.add_argument("src", help="source dataset")
     p.add_argument("--out", required=True, help="output folder (a new YOLO-pose dataset)")
+    add_overwrite_arg(p)
     p.add_argument("--copies", type=int, default=1, help="augmented copies per image (default 1)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--paper", action="store_true", help="the paper's pipeline only (flip, ±10°, HSV)")
@@ -120,6 +136,7 @@ def register(group: argparse._SubParsersAction) -> None:
     p.add_argument("src", help="source dataset (folder or JSON)")
     p.add_argument("--to", required=True, choices=("yolo", "coco"), help="output format")
     p.add_argument("--out", required=True, help="output folder")
+    add_overwrite_arg(p)
     p.add_argument("--images", help="folder of the images a JSON refers to (default: beside the JSON)")
     p.add_argument("--split", default=None, help="split name for a single JSON source (default train)")
     add_json_arg(p)
@@ -138,6 +155,7 @@ def register(group: argparse._SubParsersAction) -> None:
     )
     p.add_argument("log", help="flight log (MCAP)")
     p.add_argument("--out", required=True, help="output dataset folder")
+    add_overwrite_arg(p)
     p.add_argument("--time-offset", type=float, default=0.0, help="seconds added to image stamps (default 0)")
     p.add_argument("--profile", help="log profile YAML mapping other topics onto the contract")
     p.add_argument("--val", type=float, default=0.0, help="fraction of frames (in contiguous blocks) to val")
@@ -160,6 +178,7 @@ def register(group: argparse._SubParsersAction) -> None:
     p.add_argument("src", help="dataset (folder/JSON) or flight log (.mcap)")
     p.add_argument("--out", help="rerun recording to write (.rrd)")
     p.add_argument("--png", help="folder for PNG overlays")
+    add_overwrite_arg(p, "--png")
     p.add_argument("--max", type=int, default=0, help="at most this many images (default all)")
     p.add_argument("--topic", default="/truth/keypoints", help="keypoints topic of a flight log")
     p.add_argument("--profile", help="log profile YAML (flight logs)")
@@ -196,6 +215,8 @@ def _run_stats(args: argparse.Namespace) -> int:
     from agilesight.datasets.formats import read_dataset
     from agilesight.datasets.stats import compute_stats, format_stats, write_stats
 
+    if args.out:
+        prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.dir])
     st = compute_stats(read_dataset(args.dir), bins=args.bins)
     if args.out:
         write_stats(st, args.out)
@@ -210,7 +231,16 @@ def _run_split(args: argparse.Namespace) -> int:
 
     if not 0 <= args.val <= 1:
         raise UsageError(f"--val {args.val}: must be between 0 and 1")
-    res = split_dataset(require_dir(args.dir), args.val, args.seed, block=args.block, copy_to=args.copy)
+    if args.copy:
+        prepare_out_dir(args.copy, "--copy", overwrite=args.overwrite, inputs=[args.dir])
+    res = split_dataset(
+        require_dir(args.dir),
+        args.val,
+        args.seed,
+        block=args.block,
+        copy_to=args.copy,
+        overwrite=args.overwrite,
+    )
     if not emit_json(args, res):
         print(
             f"train {res['train']} images, val {res['val']} images ({res['val_fraction']:.3f}); "
@@ -228,6 +258,7 @@ def _run_augment(args: argparse.Namespace) -> int:
 
     if args.copies < 0:
         raise UsageError(f"--copies {args.copies}: must be ≥ 0")
+    prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.src])
     cfg = PAPER_CONFIG if args.paper else AugmentConfig()
     kw = {"mosaic": args.mosaic}
     if args.degrees is not None:
@@ -257,6 +288,9 @@ def _run_convert(args: argparse.Namespace) -> int:
     from agilesight.datasets.formats import read_dataset
     from agilesight.datasets.yolo import write_yolo
 
+    prepare_out_dir(
+        args.out, overwrite=args.overwrite, inputs=[args.src] + ([args.images] if args.images else [])
+    )
     ds = read_dataset(args.src, images_dir=args.images)
     if args.split:
         for im in ds.images:
@@ -280,6 +314,7 @@ def _run_convert(args: argparse.Namespace) -> int:
 def _run_annotate(args: argparse.Namespace) -> int:
     from agilesight.datasets.annotate import annotate_log
 
+    prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.log])
     res = annotate_log(
         require_file(args.log, "flight log"),
         args.out,
@@ -303,6 +338,8 @@ def _run_show(args: argparse.Namespace) -> int:
 
     if not args.out and not args.png:
         raise UsageError("give --out X.rrd and/or --png DIR")
+    if args.png:
+        prepare_out_dir(args.png, "--png", overwrite=args.overwrite, inputs=[args.src])
     res = show(
         args.src,
         rrd=args.out,

@@ -2,12 +2,16 @@
 
 Layout (DESIGN.md)::
 
-    data.yaml              path, train, val, names {0: gate, 1: cylinder}, kpt_shape [4, 3], flip_idx
+    data.yaml              train, val, names {0: gate, 1: cylinder}, kpt_shape [4, 3], flip_idx
     images/{train,val}/…   image files
     labels/{train,val}/….txt  one line per object: cls cx cy w h x1 y1 v1 … x4 y4 v4 (normalised)
     meta/{train,val}/….json   optional per-image metadata (ours; Ultralytics ignores it)
 
-``train``/``val`` in data.yaml may be folders of images (relative to ``path``), text files listing
+The dataset root is the yaml's own folder: data.yaml is written without ``path`` (Ultralytics then
+takes the yaml's folder too), so a dataset can be copied and moved. A ``path`` in a yaml read here
+is honoured: absolute as it is, relative against the yaml's folder.
+
+``train``/``val`` in data.yaml may be folders of images (relative to the root), text files listing
 images (one per line, ``./`` relative to the list file's folder, as Ultralytics reads them) or
 lists of either. A label file is found as Ultralytics finds it: the last ``/images/`` of the
 image path replaced by ``/labels/`` and the suffix by ``.txt``.
@@ -69,6 +73,7 @@ class DataYaml:
         names: class id → name.
         kpt_shape: (nkpt, ndim).
         flip_idx: horizontal-flip permutation (length nkpt).
+        path: the yaml's ``path`` field as written (None when absent).
     """
 
     file: Path
@@ -78,6 +83,7 @@ class DataYaml:
     kpt_shape: tuple[int, int]
     flip_idx: tuple[int, ...]
     extra: dict = field(default_factory=dict)
+    path: str | None = None
 
 
 def find_data_yaml(path: str | Path) -> Path:
@@ -108,7 +114,7 @@ def read_data_yaml(path: str | Path) -> DataYaml:
         raise DatasetError(f"{f}: expected a mapping with path, train, val, names, kpt_shape")
     root = f.parent
     if d.get("path"):
-        rp = Path(str(d["path"]))
+        rp = Path(str(d["path"])).expanduser()
         rp = rp if rp.is_absolute() else f.parent / rp
         if rp.is_dir():
             root = rp
@@ -144,7 +150,10 @@ def read_data_yaml(path: str | Path) -> DataYaml:
         for k, v in d.items()
         if k not in ("path", "train", "val", "test", "names", "kpt_shape", "flip_idx")
     }
-    return DataYaml(f, root, splits, names, (int(kpt[0]), int(kpt[1])), tuple(int(i) for i in flip), extra)
+    path_field = str(d["path"]) if d.get("path") else None
+    return DataYaml(
+        f, root, splits, names, (int(kpt[0]), int(kpt[1])), tuple(int(i) for i in flip), extra, path_field
+    )
 
 
 def _parse_names(v: object, f: Path) -> dict[int, str]:
@@ -491,7 +500,7 @@ class YoloWriter:
         for s in ("train", "val"):
             (self.out / "images" / s).mkdir(parents=True, exist_ok=True)
             (self.out / "labels" / s).mkdir(parents=True, exist_ok=True)
-        d: dict = {"path": str(self.out.resolve()), "train": "images/train", "val": "images/val"}
+        d: dict = {"train": "images/train", "val": "images/val"}
         for s in self.counts:
             if s not in ("train", "val"):
                 d[s] = f"images/{s}"

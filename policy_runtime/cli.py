@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_group, add_json_arg
+from agilesight.cliutil import add_group, add_json_arg, add_overwrite_arg
 
 __all__ = ["register"]
 
@@ -91,12 +91,13 @@ def _register_policy(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--log-std-init", type=float, default=-0.5, help="initial log std of the action noise (default -0.5)"
     )
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=run_train)
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from agilesight.cliutil import emit_json
+    from agilesight.cliutil import emit_json, prepare_out_dir
     from agilesight.errors import UsageError
     from agilesight.policy_runtime.env import EnvConfig
     from agilesight.policy_runtime.tasks import parse_mix
@@ -108,6 +109,7 @@ def run_train(args: argparse.Namespace) -> int:
         raise UsageError(f"--bc-steps must be >= 0, got {args.bc_steps}")
     if args.checkpoint_every < 1:
         raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume)
     opts = TrainOptions(
         out=args.out,
         steps=args.steps,

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg
+from agilesight.cliutil import add_json_arg, add_overwrite_arg, prepare_out_dir
 from agilesight.fileio import json_default
 
 __all__ = ["register", "run"]
@@ -55,6 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--out", metavar="DIR", help="write report.md, eval.json and error plots here")
     f.add_argument("--profile", metavar="P.yaml", help="log profile mapping other topics onto the contract")
     f.add_argument("--no-plots", action="store_true", help="with --out, skip the PNG plots")
+    add_overwrite_arg(f)
     f.add_argument(
         "--max-match-distance",
         type=float,
@@ -169,6 +170,8 @@ def _run_flight(args: argparse.Namespace) -> int:
     flight = require_file(args.target, "flight log")
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise UsageError(f"{args.out}: --out must be a directory, but a file of that name exists")
+    if args.out:
+        prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[flight, args.tracks or flight])
     profile = LogProfile.load(require_file(args.profile, "log profile")) if args.profile else None
     truth = FlightLog.read(flight, profile)
     if args.tracks:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_group, add_json_arg
+from agilesight.cliutil import add_group, add_json_arg, add_overwrite_arg, prepare_out_dir
 
 __all__ = ["register"]
 
@@ -93,6 +93,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--max-train-images", type=int, default=0, help="use at most N training images (0 = all)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_train)
 
@@ -122,6 +123,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    add_overwrite_arg(p)
     p.add_argument("--init", default=None, help="start from the weights of this refiner checkpoint")
     p.add_argument(
         "--zoom-range",
@@ -209,6 +211,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", default=None, help="log profile YAML for other people's MCAP logs")
     add_refiner_args(p)
     add_candidate_args(p)
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_detect)
 
@@ -353,6 +356,7 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
     if args.init is not None:
         require_file(args.init, "init")
     zr = args.zoom_range or (0.5, 4.0)
+    prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume, inputs=[args.data])
     last = Path(args.out) / "last.pt"
     if args.resume and not last.is_file():
         raise UsageError(f"{last}: nothing to resume (no last.pt)")
@@ -402,6 +406,7 @@ def _run_train(args: argparse.Namespace) -> int:
     if args.save_period < 0:
         raise UsageError(f"--save-period {args.save_period}: must be >= 0 (0: no epochN.pt)")
     require_file(find_data_yaml(args.data), "data.yaml")
+    prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume, inputs=[args.data])
     ta = TrainArgs(
         data=str(args.data),
         out=str(args.out),
@@ -519,6 +524,8 @@ def _run_export(args: argparse.Namespace) -> int:
 def _run_detect(args: argparse.Namespace) -> int:
     from agilesight.vision.detect_cli import run_detect
 
+    if args.out:
+        prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.source])
     return run_detect(args)
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg
+from agilesight.cliutil import add_json_arg, add_overwrite_arg
 
 __all__ = ["register"]
 
@@ -17,9 +17,9 @@ examples:
   agilesight data render --out runs/synth_train --images 20000 --seed 1 --workers 2
   # a held-out test set from another seed, all in images/val, monochrome as the T265
   agilesight data render --out runs/synth_test --images 2000 --seed 2 --val-fraction 1 --mono
-  # spread a render over 4 machines (same --out on a shared disk, or merge the folders later)
-  agilesight data render --out runs/big --images 100000 --seed 1 --shard 0/4
-  # a killed render resumes: run the same command again
+  # spread a render over 4 machines (same --out on a shared disk: give every shard --resume)
+  agilesight data render --out runs/big --images 100000 --seed 1 --shard 0/4 --resume
+  # a killed render resumes: run the same command again with --resume
 """
 
 _FLIGHT_EPILOG = """\
@@ -51,7 +51,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog=_RENDER_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--out", required=True, help="output dataset folder (created; resumed if it exists)")
+    p.add_argument("--out", required=True, help="output dataset folder (created; must be empty or new)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the render already in --out (same settings; images done are kept)",
+    )
+    add_overwrite_arg(p)
     p.add_argument("--images", type=int, required=True, help="number of images of the whole set")
     p.add_argument("--seed", type=int, default=0, help="random seed (image i depends only on seed and i)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
@@ -130,9 +136,9 @@ def run_render(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from agilesight.cliutil import emit_json, progress
+    from agilesight.cliutil import emit_json, prepare_out_dir, progress
     from agilesight.datasets.synth.dataset_writer import RenderJob, render_dataset
-    from agilesight.datasets.synth.sampler import SamplerConfig
+    from agilesight.datasets.synth.sampler import SamplerConfig, check_splittable
     from agilesight.errors import UsageError
 
     if args.images < 0:
@@ -172,6 +178,12 @@ def run_render(args: argparse.Namespace) -> int:
         quality=args.quality,
         randomization=rand,
     )
+    check_splittable(cfg, args.images)
+    out = prepare_out_dir(
+        args.out, overwrite=args.overwrite, resume=args.resume, inputs=[args.camera] if args.camera else ()
+    )
+    if args.resume and out.is_dir() and any(out.iterdir()) and not (out / "render.json").is_file():
+        raise UsageError(f"{out}: --resume: no render.json here, so no render to continue")
     job = RenderJob(
         out=Path(args.out),
         n_images=args.images,

@@ -2,7 +2,7 @@
 
 Layout (DESIGN.md)::
 
-    DIR/data.yaml                       path, train, val, names, kpt_shape [4, 3], flip_idx
+    DIR/data.yaml                       train, val, names, kpt_shape [4, 3], flip_idx (no path)
     DIR/images/{train,val}/NAME.png     (or .jpg)
     DIR/labels/{train,val}/NAME.txt     cls cx cy w h x1 y1 v1 … x4 y4 v4 (normalised)
     DIR/meta/{train,val}/NAME.json      camera, T_W_C, object poses, true keypoints (pixels), seq
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from agilesight.calib import Camera, FisheyeCamera
-from agilesight.datasets.synth.sampler import Sample, SamplerConfig, SampleRenderer
+from agilesight.datasets.synth.sampler import Sample, SamplerConfig, SampleRenderer, check_splittable
 from agilesight.detection import KeypointObject
 from agilesight.errors import RenderError
 from agilesight.fileio import atomic_write_bytes, atomic_write_text
@@ -109,11 +109,11 @@ def label_line(obj: KeypointObject, width: int, height: int) -> str:
 
 
 def data_yaml_text(out: Path) -> str:
-    """``data.yaml`` of the dataset at ``out`` (absolute path, as Ultralytics resolves it)."""
+    """``data.yaml`` of the dataset at ``out``: no ``path``, so Ultralytics (and agilesight) take the
+    yaml's own folder and the set can be moved."""
     import yaml
 
     d = {
-        "path": str(Path(out).resolve()),
         "train": "images/train",
         "val": "images/val",
         "names": dict(CLASS_NAMES),
@@ -238,7 +238,7 @@ def _worker_init(job: RenderJob) -> None:
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _WORKER = SampleRenderer(job.config, job.camera)
+    _WORKER = SampleRenderer(job.config, job.camera, job.n_images)
     _WORKER_JOB = job
 
 
@@ -260,6 +260,7 @@ def render_dataset(
         raise RenderError(f"--images must be >= 0, got {job.n_images}")
     if job.image_format not in ("png", "jpg"):
         raise RenderError(f"image format must be png or jpg, got {job.image_format!r}")
+    check_splittable(job.config, job.n_images)
     _prepare(job)
     todo = [
         i
@@ -270,7 +271,7 @@ def render_dataset(
     wrap = progress or (lambda it, total: it)
     n_obj = 0
     if job.workers <= 1 or len(todo) <= 1:
-        with SampleRenderer(job.config, job.camera) as sr:
+        with SampleRenderer(job.config, job.camera, job.n_images) as sr:
             for i in wrap(todo, len(todo)):
                 s = sr.render(i)
                 write_sample(job, s)

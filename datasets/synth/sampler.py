@@ -5,6 +5,12 @@ Images are grouped into sequences of ``seq_len`` consecutive indices that share 
 content of image ``i`` depends only on ``(seed, i)`` and the configuration, never on which images
 were rendered before in the same process, so shards and workers produce identical files.
 
+A sequence goes to val when its draw ``u`` (from ``(seed, seq)``) is below ``val_fraction``.
+Given the set's size (:func:`sequence_splits`), a set whose draws put no sequence in val (or
+none in train, for ``0 < val_fraction < 1``) moves the sequence with the lowest (highest) draw
+there, so val is never empty when asked for; a set of one sequence cannot be split and is
+refused (:func:`check_splittable`).
+
 Convention: images are RGB (colour) or 8-bit grey (mono) uint8; keypoints in pixel-centre
 coordinates; ``T_W_C`` maps camera points into the world.
 """
@@ -28,8 +34,9 @@ from agilesight.datasets.synth.randomize import (
 from agilesight.datasets.synth.render import FisheyeRenderer
 from agilesight.datasets.synth.scene import GateObject, PyBulletScene
 from agilesight.detection import KeypointObject
+from agilesight.errors import RenderError
 
-__all__ = ["Sample", "SampleRenderer", "SamplerConfig"]
+__all__ = ["Sample", "SampleRenderer", "SamplerConfig", "check_splittable", "sequence_splits"]
 
 
 @dataclass(frozen=True)
@@ -58,11 +65,51 @@ class Sample:
         return str(self.meta["split"])
 
 
-class SampleRenderer:
-    """Renders samples of one configuration through one camera (holds a PyBullet client)."""
+def _split_draw(seed: int, seq: int) -> float:
+    return float(np.random.default_rng([seed, seq, 2]).random())
 
-    def __init__(self, config: SamplerConfig, camera: Camera | None = None) -> None:
+
+def n_sequences(config: SamplerConfig, n_images: int) -> int:
+    """Sequences a set of ``n_images`` images spans."""
+    return -(-int(n_images) // max(int(config.seq_len), 1))
+
+
+def check_splittable(config: SamplerConfig, n_images: int) -> None:
+    """RenderError when ``0 < val_fraction < 1`` but the set is one sequence (nothing to split)."""
+    vf = config.val_fraction
+    if 0.0 < vf < 1.0 and n_images > 0 and n_sequences(config, n_images) < 2:
+        raise RenderError(
+            f"--val-fraction {vf:g}: {n_images} images make one sequence of --seq-len {config.seq_len}, "
+            "which cannot be split into train and val; render more images, use a shorter --seq-len, "
+            "or --val-fraction 0 (all train) or 1 (all val)"
+        )
+
+
+def sequence_splits(config: SamplerConfig, n_images: int) -> dict[int, str]:
+    """Split of every sequence of a set of ``n_images`` images (see the module docstring)."""
+    n = n_sequences(config, n_images)
+    vf = config.val_fraction
+    draws = [_split_draw(config.seed, q) for q in range(n)]
+    out = {q: ("val" if u < vf else "train") for q, u in enumerate(draws)}
+    if 0.0 < vf < 1.0 and n >= 2:
+        if "val" not in out.values():
+            out[int(np.argmin(draws))] = "val"
+        if "train" not in out.values():
+            out[int(np.argmax(draws))] = "train"
+    return out
+
+
+class SampleRenderer:
+    """Renders samples of one configuration through one camera (holds a PyBullet client).
+
+    With ``n_images`` (the size of the whole set), splits follow :func:`sequence_splits`.
+    """
+
+    def __init__(
+        self, config: SamplerConfig, camera: Camera | None = None, n_images: int | None = None
+    ) -> None:
         self.config = config
+        self._splits = sequence_splits(config, n_images) if n_images is not None else {}
         self.camera = camera if camera is not None else FisheyeCamera.t265()
         self.renderer = FisheyeRenderer(self.camera, quality=config.quality)
         self.scene = PyBulletScene()
@@ -77,9 +124,10 @@ class SampleRenderer:
         self.close()
 
     def split_of(self, seq: int) -> str:
-        """``train`` or ``val`` for a sequence (decided by (seed, seq) alone)."""
-        u = np.random.default_rng([self.config.seed, seq, 2]).random()
-        return "val" if u < self.config.val_fraction else "train"
+        """``train`` or ``val`` for a sequence (decided by (seed, seq) and the set's size)."""
+        if seq in self._splits:
+            return self._splits[seq]
+        return "val" if _split_draw(self.config.seed, seq) < self.config.val_fraction else "train"
 
     def render(self, index: int) -> Sample:
         """Render image ``index``."""
