@@ -134,8 +134,9 @@ def prepare_out_dir(
     A missing or empty folder is fine. A non-empty one is refused (one-line UsageError naming
     the folder and the options) unless ``resume`` is True (the command continues what is there)
     or ``overwrite`` is True (everything in it is deleted now, so no stale file survives).
-    ``resume`` None means the command cannot resume. ``--overwrite`` never empties a folder that
-    holds one of ``inputs``, the working directory, the home folder or a git repository.
+    ``resume`` None means the command cannot resume. A non-empty folder that is or holds one of
+    ``inputs`` is refused even with ``overwrite``, as are the working directory, the home folder
+    and a git repository.
     """
     p = Path(path)
     if p.exists() and not p.is_dir():
@@ -144,12 +145,17 @@ def prepare_out_dir(
         raise UsageError("--overwrite and --resume exclude each other")
     if not p.is_dir() or not any(p.iterdir()) or resume:
         return p
+    rp = p.resolve()
+    for i in inputs:
+        g = Path(i).resolve()
+        if g == rp:
+            raise UsageError(f"{p}: output is the source; choose another {option}")
+        if rp in g.parents:
+            raise UsageError(f"{p}: {option} holds the input {i}; choose another folder")
     if not overwrite:
         hint = "--resume to continue it, --overwrite to replace it" if resume is not None else "--overwrite"
         raise UsageError(f"{p}: {option} folder is not empty (pass {hint}, or choose another folder)")
-    rp = p.resolve()
-    guarded = [Path.cwd().resolve(), Path.home().resolve()] + [Path(i).resolve() for i in inputs]
-    for g in guarded:
+    for g in (Path.cwd().resolve(), Path.home().resolve()):
         if g == rp or rp in g.parents:
             raise UsageError(f"{p}: --overwrite would delete {g}; choose another {option} folder")
     if (rp / ".git").exists():

@@ -313,7 +313,7 @@ def check_dataset(path: str | Path, fix: bool = False, progress: Callable | None
             else:
                 msg = (
                     f"split {split} is empty ({where}); Ultralytics' loader fails on it "
-                    "(re-split with 'agilesight data split', or remove the field)"
+                    "(split it with 'agilesight data split DIR --val 0.2')"
                 )
                 rep.issues.append(Issue(dy.file, 0, "error", msg))
         for e in entries:

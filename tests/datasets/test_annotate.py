@@ -90,7 +90,7 @@ def _compare(out: Path, log: Path) -> float:
 
 def test_labels_match_projected_truth_within_half_a_pixel(tmp_path, capsys):
     log = write_log(tmp_path / "f.mcap")
-    assert main(["data", "annotate", str(log), "--out", str(tmp_path / "ds")]) == 0
+    assert main(["data", "annotate", str(log), "--out", str(tmp_path / "ds"), "--val", "0.2"]) == 0
     assert _compare(tmp_path / "ds", log) <= 0.5
     assert main(["data", "check", str(tmp_path / "ds"), "--quiet"]) == 0
 
@@ -261,3 +261,38 @@ def test_profile_maps_foreign_topics_camera_file_and_extrinsics(tmp_path):
         (o,) = im.objects
         t = _truth(im.meta["stamp_ns"] / 1e9)[0]
         np.testing.assert_allclose(o.keypoints, t.keypoints, atol=1e-4)
+
+
+def test_val_is_never_empty_on_a_log_shorter_than_the_val_window(tmp_path):
+    """A 1 s log never reaches the last 20 % of a 10 s window; its last frames go to val instead."""
+    log = write_log(tmp_path / "f.mcap")
+    assert main(["data", "annotate", str(log), "--out", str(tmp_path / "ds"), "--val", "0.2"]) == 0
+    ds = read_yolo(tmp_path / "ds")
+    stamps = {s: sorted(im.meta["stamp_ns"] for im in ds.images if im.split == s) for s in ("train", "val")}
+    assert len(stamps["val"]) == 6 and len(stamps["train"]) == 24
+    assert min(stamps["val"]) > max(stamps["train"])  # one contiguous block at the end
+
+
+def test_a_single_frame_cannot_be_split_and_nothing_is_written(tmp_path, capsys):
+    log = write_log(tmp_path / "one.mcap", seconds=0.04)
+    assert len(FlightLog.read(log).image_stamps_ns) == 1
+    assert main(["data", "annotate", str(log), "--out", str(tmp_path / "o"), "--val", "0.2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "one.mcap" in err[0] and "--val" in err[0]
+    assert not (tmp_path / "o").exists()
+    assert main(["data", "annotate", str(log), "--out", str(tmp_path / "o")]) == 0  # --val 0: all train
+
+
+def test_annotate_into_a_rendered_set_is_refused_and_overwrite_replaces_it(tmp_path, capsys):
+    log = write_log(tmp_path / "f.mcap", seconds=0.2)
+    out = tmp_path / "ds"
+    (out / "images" / "train").mkdir(parents=True)
+    (out / "images" / "train" / "s0_0000001.png").write_bytes(b"not ours")
+    (out / "render.json").write_text("{}")
+    assert main(["data", "annotate", str(log), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0] and "--overwrite" in err[0]
+    assert sorted(p.name for p in out.rglob("*")) == ["images", "render.json", "s0_0000001.png", "train"]
+    assert main(["data", "annotate", str(log), "--out", str(out), "--overwrite"]) == 0
+    assert not (out / "render.json").exists() and not (out / "images" / "train" / "s0_0000001.png").exists()
+    assert len(read_yolo(out).images) == 6

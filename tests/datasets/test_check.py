@@ -97,7 +97,7 @@ def test_data_yaml_problems(make_yolo, tmp_path, capsys):
 
 
 def test_fix_repairs_keeps_backup_and_then_passes(make_yolo, capsys):
-    ds = make_yolo(1, 0)
+    ds = make_yolo(1, 1)
     lf = _label(ds)
     original = (
         "0 0.5 0.5 0.2 0.2 0.6 0.4 2 0.4 0.4 2 0.4 0.6 2 0.6 0.6 2\n"  # corners out of order
@@ -125,7 +125,7 @@ def test_fix_repairs_keeps_backup_and_then_passes(make_yolo, capsys):
 def test_json_report(make_yolo, capsys):
     import json
 
-    ds = make_yolo(1, 0)
+    ds = make_yolo(1, 1)
     _label(ds).write_text("0 0.5 0.5\n")
     assert main(["data", "check", str(ds), "--json"]) == 2
     rep = json.loads(capsys.readouterr().out)
@@ -142,7 +142,7 @@ def test_cvat_style_out_of_range_yolo_export_is_fixed_then_reads(make_yolo, caps
     (as Ultralytics does), check --fix turns them into v = 0 and clips the box."""
     from agilesight.errors import DatasetError
 
-    ds = make_yolo(1, 0)
+    ds = make_yolo(1, 1)
     lf = _label(ds)
     lf.write_text("0 0.05 0.5 0.2 0.2 -0.05 0.4 2 0.15 0.4 2 0.15 0.6 2 -0.05 0.6 1\n")
     with pytest.raises(DatasetError, match="check --fix"):

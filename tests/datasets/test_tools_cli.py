@@ -85,7 +85,13 @@ def test_split_is_grouped_deterministic_and_non_destructive(make_yolo, tmp_path,
     groups = {s: {group_of(im) for im in sp.split(s)} for s in ("train", "val")}
     assert not groups["train"] & groups["val"]
     first = (ds / "split_val.txt").read_text()
-    assert main(["data", "split", str(ds), "--val", "0.5", "--seed", "3"]) == 0
+    (ds / "split_val.txt").write_text("stale\n")
+    capsys.readouterr()
+    assert main(["data", "split", str(ds), "--val", "0.5", "--seed", "3"]) == 2  # an earlier split is there
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "split.yaml" in err[0] and "--overwrite" in err[0]
+    assert (ds / "split_val.txt").read_text() == "stale\n"
+    assert main(["data", "split", str(ds), "--val", "0.5", "--seed", "3", "--overwrite"]) == 0
     assert (ds / "split_val.txt").read_text() == first
     assert yaml.safe_load((ds / "split.yaml").read_text())["kpt_shape"] == [4, 3]
     assert (

@@ -64,7 +64,7 @@ def rendered(tmp_path_factory, small_camera) -> Path:
 
 def test_layout_is_ultralytics_yolo_pose(rendered):
     d = yaml.safe_load((rendered / "data.yaml").read_text())
-    assert d["path"] == str(rendered.resolve())
+    assert "path" not in d  # Ultralytics and agilesight take the yaml's folder: the set can move
     assert d["train"] == "images/train" and d["val"] == "images/val"
     assert d["names"] == {0: "gate", 1: "cylinder"}
     assert d["kpt_shape"] == [4, 3] and d["flip_idx"] == [1, 0, 3, 2]
@@ -133,7 +133,7 @@ def test_same_seed_gives_identical_files_across_shards(tmp_path, small_camera, r
     extra = ("--seq-len", "3", "--val-fraction", "0.5")
     assert _render(out, small_camera, *extra, "--shard", "1/2") == 0
     assert len(list(out.glob("images/*/*.png"))) == 3
-    assert _render(out, small_camera, *extra, "--shard", "0/2") == 0
+    assert _render(out, small_camera, *extra, "--shard", "0/2", "--resume") == 0
     assert _files(out) == _files(rendered)
 
 
@@ -146,7 +146,7 @@ def test_workers_give_identical_files(tmp_path, small_camera, rendered):
 
 def test_another_seed_gives_other_images(tmp_path, small_camera, rendered):
     out = tmp_path / "other"
-    assert _render(out, small_camera, "--seq-len", "3", "--val-fraction", "0.5", n=2, seed=8) == 0
+    assert _render(out, small_camera, "--seq-len", "1", "--val-fraction", "0.5", n=2, seed=8) == 0
     a = sorted(rendered.glob("images/*/*.png"))[0].read_bytes()
     b = sorted(out.glob("images/*/*.png"))[0].read_bytes()
     assert a != b
@@ -154,12 +154,14 @@ def test_another_seed_gives_other_images(tmp_path, small_camera, rendered):
 
 def test_resume_renders_only_missing_images(tmp_path, small_camera, capsys):
     out = tmp_path / "resume"
-    assert _render(out, small_camera, n=3) == 0
+    assert _render(out, small_camera, "--val-fraction", "0", n=3) == 0
     victim = sorted(out.glob("labels/*/*.txt"))[1]
     img_before = {p: p.read_bytes() for p in out.glob("images/*/*.png")}
     victim.unlink()
     capsys.readouterr()
-    assert _render(out, small_camera, "--json", n=3) == 0
+    assert _render(out, small_camera, "--val-fraction", "0", n=3) == 2  # not without --resume
+    assert "--resume" in capsys.readouterr().err and not victim.exists()
+    assert _render(out, small_camera, "--val-fraction", "0", "--json", "--resume", n=3) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["rendered"] == 1 and res["skipped"] == 2
     assert victim.is_file()
@@ -199,16 +201,17 @@ def test_killed_render_leaves_no_partial_file_and_resumes(tmp_path, small_camera
                 "--out",
                 str(out),
                 "--images",
-                "8",
+                "16",
                 "--seed",
                 "7",
                 "--camera",
                 str(small_camera),
+                "--resume",
             ]
         )
         == 0
     )
-    assert len(list(out.glob("labels/*/*.txt"))) >= 8
+    assert len(list(out.glob("labels/*/*.txt"))) >= 16
 
 
 # ---------------------------------------------------------------------------------- bad input
@@ -231,16 +234,16 @@ def test_missing_camera_file_is_an_error(tmp_path, capsys):
 def test_unwritable_output_is_an_error(tmp_path, small_camera, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    assert _render(blocker / "ds", small_camera, n=1) == 2
+    assert _render(blocker / "ds", small_camera, "--val-fraction", "0", n=1) == 2
     assert "cannot create" in capsys.readouterr().err
     assert blocker.read_text() == "x"
 
 
 def test_other_settings_into_the_same_folder_are_refused(tmp_path, small_camera, capsys):
     out = tmp_path / "ds"
-    assert _render(out, small_camera, n=1) == 0
+    assert _render(out, small_camera, "--val-fraction", "0", n=1) == 0
     before = _files(out)
-    assert _render(out, small_camera, "--mono", n=2) == 2
+    assert _render(out, small_camera, "--val-fraction", "0", "--mono", "--resume", n=2) == 2
     assert "render.json" in capsys.readouterr().err
     assert _files(out) == before
 
@@ -283,7 +286,7 @@ def test_jpeg_format_and_a_pinhole_camera(tmp_path):
     cam = tmp_path / "pin.yaml"
     PinholeCamera.from_fov(160, 120, np.deg2rad(90)).save(cam)
     out = tmp_path / "pin"
-    assert _render(out, cam, "--format", "jpg", "--seq-len", "2", n=2) == 0
+    assert _render(out, cam, "--format", "jpg", "--seq-len", "1", n=2) == 0
     imgs = sorted(out.glob("images/*/*.jpg"))
     assert len(imgs) == 2
     import cv2
@@ -291,7 +294,7 @@ def test_jpeg_format_and_a_pinhole_camera(tmp_path):
     assert cv2.imread(str(imgs[0])).shape == (120, 160, 3)
     m = json.loads(next(out.glob("meta/*/*.json")).read_text())
     assert m["camera"]["model"] == "pinhole"
-    assert _render(out, cam, "--format", "jpg", "--seq-len", "2", n=2) == 0  # resumes: nothing to do
+    assert _render(out, cam, "--format", "jpg", "--seq-len", "1", "--resume", n=2) == 0  # nothing to do
     assert sorted(out.glob("images/*/*.jpg")) == imgs
 
 
@@ -309,22 +312,25 @@ def test_gate_size_option_reaches_the_labels(tmp_path, small_camera):
 
 def test_a_set_rendered_before_the_distractor_options_resumes(tmp_path, small_camera, capsys):
     out = tmp_path / "old"
-    assert _render(out, small_camera, n=1) == 0
+    assert _render(out, small_camera, "--val-fraction", "0", n=1) == 0
     sp = out / "render.json"
     st = json.loads(sp.read_text())
     for key in ("max_distractors", "frame_weight"):  # as a set rendered by an older agilesight
         del st["config"]["randomization"][key]
     sp.write_text(json.dumps(st))
     capsys.readouterr()
-    assert _render(out, small_camera, "--json", n=2) == 0
+    assert _render(out, small_camera, "--val-fraction", "0", "--json", "--resume", n=2) == 0
     assert json.loads(capsys.readouterr().out)["skipped"] == 1
     # other values of the new options are other settings
-    assert _render(out, small_camera, "--frame-weight", "1", n=3) == 2
+    assert _render(out, small_camera, "--val-fraction", "0", "--frame-weight", "1", "--resume", n=3) == 2
     assert "field 'config' differs" in capsys.readouterr().err
 
 
 def test_distractor_options_reach_the_render_settings(tmp_path, small_camera):
     out = tmp_path / "hn"
-    assert _render(out, small_camera, "--max-distractors", "6", "--frame-weight", "1", n=1) == 0
+    assert (
+        _render(out, small_camera, "--max-distractors", "6", "--frame-weight", "1", "--seq-len", "1", n=2)
+        == 0
+    )
     rand = json.loads((out / "render.json").read_text())["config"]["randomization"]
     assert rand["max_distractors"] == 6 and rand["frame_weight"] == 1.0
