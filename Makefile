@@ -16,7 +16,7 @@ $(STAMP): requirements.txt requirements-dev.txt pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	$(BIN)/agilesight demo --out runs/demo
+	$(BIN)/agilesight demo --out runs/demo --overwrite
 
 lint: setup
 	$(BIN)/ruff check .
