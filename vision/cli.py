@@ -369,8 +369,6 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
     last = Path(args.out) / "last.pt"
     if args.resume and not last.is_file():
         raise UsageError(f"{last}: nothing to resume (no last.pt)")
-    if not args.resume and last.is_file():
-        raise UsageError(f"{args.out}: holds a refiner run already (use --resume or another --out)")
     ra = RefinerTrainArgs(
         data=str(args.data),
         out=str(args.out),

@@ -195,7 +195,7 @@ def test_train_refiner_bad_options_are_one_line_errors(refiner_run, tmp_path, ca
     data, run = refiner_run
     args = ["vision", "train-refiner", "--data", str(data)]
     assert main([*args, "--out", str(run), *TINY]) == 2
-    assert "holds a refiner run already" in _one_line_error(capsys)
+    assert "pass --resume to continue it, --overwrite" in _one_line_error(capsys)
     assert main([*args, "--out", str(tmp_path / "r"), "--epochs", "0"]) == 2
     assert "--epochs and --batch must be at least 1" in _one_line_error(capsys)
     assert main([*args, "--out", str(tmp_path / "r2"), "--resume"]) == 2
