@@ -4,7 +4,9 @@ Checks (severity ``error`` unless said):
 
 - data.yaml: present and valid; ``kpt_shape`` [4, 3] and ``flip_idx`` [1, 0, 3, 2] (agilesight's).
   A ``path`` field that points outside the yaml's own folder (warning: a copied or moved
-  dataset would still be read from there), or that does not exist (warning: Ultralytics fails).
+  dataset would still be read from there), that does not exist (warning: Ultralytics fails), or
+  that is relative (warning: Ultralytics reads it from the working directory, agilesight from the
+  yaml's folder).
 - splits: a ``val`` or ``test`` split that data.yaml names but that holds no image (error:
   Ultralytics' loader fails on it); an empty ``train`` split (warning: fine for a held-out set
   that is only validated on, not for training).
@@ -381,19 +383,31 @@ def _path_issues(dy) -> list[Issue]:
                 "(Ultralytics fails on it: remove the path line)",
             )
         ]
+    out = []
+    if not Path(dy.path).expanduser().is_absolute():
+        out.append(
+            Issue(
+                dy.file,
+                0,
+                "warning",
+                f"field path {dy.path!r} is relative: agilesight reads it from the yaml's folder, "
+                "Ultralytics from the working directory (then its datasets_dir); remove the path line, "
+                "both then use the yaml's folder",
+            )
+        )
     here = dy.file.parent.resolve()
     there = p.resolve()
-    if there == here or here in there.parents:
-        return []
-    return [
-        Issue(
-            dy.file,
-            0,
-            "warning",
-            f"field path points outside the dataset's folder, to {there}: images and labels are read "
-            f"from there, not from {here} (remove the path line to use this folder)",
+    if there != here and here not in there.parents:
+        out.append(
+            Issue(
+                dy.file,
+                0,
+                "warning",
+                f"field path points outside the dataset's folder, to {there}: images and labels are read "
+                f"from there, not from {here} (remove the path line to use this folder)",
+            )
         )
-    ]
+    return out
 
 
 def _check_label_file(

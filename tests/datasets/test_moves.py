@@ -63,7 +63,8 @@ def test_a_relative_path_is_read_against_the_yamls_folder_from_any_cwd(make_yolo
     rep = check_dataset(outer / "d.yaml")
     assert any("outside the dataset's folder" in i.message for i in rep.warnings)
     shutil.copy(outer / "dot.yaml", src / "dot.yaml")
-    assert not [i for i in check_dataset(src / "dot.yaml").warnings if "field path" in i.message]  # .: here
+    (w,) = [i.message for i in check_dataset(src / "dot.yaml").warnings if "field path" in i.message]
+    assert "is relative" in w and "Ultralytics" in w  # inside the folder, but read from the cwd there
 
 
 def test_a_path_that_does_not_exist_is_a_warning(make_yolo, capsys):
