@@ -34,7 +34,7 @@ $(DM_VENV)/.installed:
 	touch $@
 
 demo: setup
-	$(BIN)/agilesight demo --out runs/demo
+	$(BIN)/agilesight demo --out runs/demo --overwrite
 
 lint: setup
 	$(BIN)/ruff check .
