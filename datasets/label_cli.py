@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg, emit_json, progress
+from agilesight.cliutil import add_json_arg, add_overwrite_arg, emit_json, prepare_out_dir, progress
 
 __all__ = ["register"]
 
@@ -31,6 +31,7 @@ def register(group: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="new dataset folder (must not exist or be empty)")
     p.add_argument("--model", default=None, help="detector (.onnx or .pt); default: the shipped model")
     p.add_argument("--conf", type=float, default=0.25, help="lowest detection score kept (default 0.25)")
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_prelabel)
 
@@ -60,6 +61,7 @@ def register(group: argparse._SubParsersAction) -> None:
         help="Label Studio: the folder image URLs are relative to (default OUT; Label Studio's "
         "LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT)",
     )
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_export)
 
@@ -83,6 +85,7 @@ def register(group: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--images", help="folder holding the images (needed for Label Studio)")
     p.add_argument("--out", required=True, help="new dataset folder (must not exist or be empty)")
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_import)
 
@@ -93,6 +96,7 @@ def _run_prelabel(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.conf <= 1.0:
         raise UsageError(f"--conf {args.conf}: must be in [0, 1]")
+    prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.images])
     res = prelabel(args.images, args.out, model=args.model, conf=args.conf, progress=progress)
     if not emit_json(args, res):
         print(f"pre-labelled {res['images']} images ({res['objects']} objects) → {res['data_yaml']}")
@@ -104,6 +108,7 @@ def _run_export(args: argparse.Namespace) -> int:
 
     from agilesight.datasets.formats import read_dataset
 
+    prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.src])
     ds = read_dataset(args.src)
     if args.to == "labelstudio":
         from agilesight.datasets.labelstudio import export_label_studio
@@ -127,6 +132,7 @@ def _run_import(args: argparse.Namespace) -> int:
     from agilesight.datasets.labelling import write_dataset
     from agilesight.errors import UsageError
 
+    prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[p for p in (args.file, args.images) if p])
     skipped = 0
     with tempfile.TemporaryDirectory(prefix="agilesight-import-") as tmp:
         if args.tool == "labelstudio":

@@ -52,8 +52,39 @@ def _scaled(argv: list[str]) -> list[str]:
             small = min(v, _SMALL[a])
             out[i + 1] = str(int(small)) if float(small).is_integer() and a != "--seconds" else str(small)
     if out[:2] == ["policy", "train"] and "--n-steps" not in out:
-        out += ["--n-steps", "32", "--envs", "2"]
+        out += ["--n-steps", "32", "--envs", "2", "--batch", "64", "--epochs", "1"]
     return out
+
+
+def _accept_label_studio_predictions(tasks: Path, export: Path) -> None:
+    """What Label Studio exports when a person accepts every pre-annotation and submits."""
+    import json
+
+    data = json.loads(tasks.read_text())
+    for i, t in enumerate(data, 1):
+        t["id"] = i
+        t["annotations"] = [{"id": i, "result": t["predictions"][0]["result"], "was_cancelled": False}]
+    export.write_text(json.dumps(data))
+
+
+def _accept_cvat_annotations(xml: Path, export: Path) -> None:
+    """What CVAT exports ("CVAT for images 1.1") when a person keeps the uploaded annotations."""
+    import zipfile
+
+    with zipfile.ZipFile(export, "w") as z:
+        z.write(xml, "annotations.xml")
+
+
+# The README's steps made by a person in a labelling tool: the file it names, and how to make it
+# from what the previous command wrote (runs/ls, runs/cvat).
+_PERSON = {
+    "runs/ls_export.json": lambda: _accept_label_studio_predictions(
+        Path("runs/ls/tasks.json"), Path("runs/ls_export.json")
+    ),
+    "runs/cvat_export.zip": lambda: _accept_cvat_annotations(
+        Path("runs/cvat/annotations.xml"), Path("runs/cvat_export.zip")
+    ),
+}
 
 
 def _expand(argv: list[str]) -> list[str]:
@@ -78,6 +109,8 @@ def test_readme_commands_run_in_order_on_a_fresh_folder(tmp_path, monkeypatch, c
     took = []
     for line in _commands():
         argv = _scaled(_expand(shlex.split(line)[1:]))
+        for f in set(argv) & set(_PERSON):
+            _PERSON[f]()
         t0 = time.perf_counter()
         rc = main(argv)
         err = capsys.readouterr().err.strip().splitlines()

@@ -342,14 +342,15 @@ def test_export_and_import_refuse_an_existing_output(make_yolo, tmp_path, capsys
     out.mkdir()
     (out / "mine.txt").write_text("keep me")
     assert main(["data", "export", str(src), "--to", to, "--out", str(out)]) == 2
-    assert "taken: output exists and is not empty" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip()
+    assert "taken" in err and "--overwrite" in err and len(err.splitlines()) == 1
     assert [p.name for p in out.iterdir()] == ["mine.txt"]
     main(["data", "export", str(src), "--to", "cvat", "--out", str(tmp_path / "c")])
-    assert (
-        main(["data", "import", str(tmp_path / "c" / "annotations.xml"), "--from", "cvat", "--out", str(out)])
-        == 2
-    )
+    imp = ["data", "import", str(tmp_path / "c" / "annotations.xml"), "--from", "cvat", "--out", str(out)]
+    assert main(imp) == 2
     assert [p.name for p in out.iterdir()] == ["mine.txt"]
+    assert main([*imp, "--overwrite"]) == 0  # said so: the folder is emptied, then written
+    assert "mine.txt" not in {p.name for p in out.iterdir()} and (out / "data.yaml").is_file()
 
 
 def test_label_studio_points_placed_without_a_box_form_one_object_per_class(make_yolo, tmp_path):

@@ -11,14 +11,33 @@ from agilesight.cli import main
 
 
 def test_prelabel_keeps_scores_and_exports_them_as_prediction_scores(tmp_path, capsys):
-    assert main(["data", "render", "--out", str(tmp_path / "frames"), "--images", "3", "--seed", "0"]) == 0
+    assert (
+        main(
+            [
+                "data",
+                "render",
+                "--out",
+                str(tmp_path / "frames"),
+                "--images",
+                "3",
+                "--seed",
+                "0",
+                "--val-fraction",
+                "0",
+            ]
+        )
+        == 0
+    )
     pre = tmp_path / "pre"
     capsys.readouterr()
     assert main(["data", "prelabel", str(tmp_path / "frames" / "images"), "--out", str(pre), "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["images"] == 3 and res["objects"] > 0 and res["model_version"] == "agilesight:detector.onnx"
     assert "path" not in yaml.safe_load((pre / "data.yaml").read_text())
-    assert main(["data", "check", str(pre), "--quiet"]) == 0
+    capsys.readouterr()
+    main(["data", "check", str(pre)])  # its labels are sound; it has no val split (not a training set yet)
+    out = capsys.readouterr()
+    assert "1 errors" in out.out + out.err and "split val is empty" in out.out + out.err
     metas = [json.loads(p.read_text()) for p in sorted((pre / "meta" / "train").glob("*.json"))]
     scores = [lab["meta"]["score"] for m in metas for lab in m["labels"]]
     assert len(scores) == res["objects"] and all(0.25 <= s <= 1 for s in scores)
