@@ -17,7 +17,6 @@ Stages and the files they leave in the output folder:
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
@@ -26,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from agilesight.fileio import atomic_write_text, json_default
+from agilesight.fileio import atomic_write_text, json_dumps
 
 __all__ = ["DemoConfig", "DemoResult", "PolicyReplay", "run_demo"]
 
@@ -43,6 +42,7 @@ class DemoConfig:
         oracle_noise: use the true keypoints plus this pixel noise instead of the detector.
         planner: ``apf``, ``policy`` (the shipped policy) or ``policy:PATH``.
         image_stride: log every N-th image into the rerun recording.
+        track_hints: also hand the detector's second stage where each confirmed track projects.
     """
 
     scenario: str = "real2"
@@ -52,6 +52,7 @@ class DemoConfig:
     oracle_noise: float | None = None
     planner: str = "policy"
     image_stride: int = 1
+    track_hints: bool = False
 
 
 @dataclass(frozen=True)
@@ -171,7 +172,7 @@ def run_demo(
     result = run_tracking(
         flight_path,
         tracks_path,
-        TrackRunConfig(model=c.model, oracle_noise_px=c.oracle_noise, seed=c.seed),
+        TrackRunConfig(model=c.model, oracle_noise_px=c.oracle_noise, seed=c.seed, track_hints=c.track_hints),
         progress=progress,
         on_frame=replay,
     )
@@ -203,7 +204,7 @@ def run_demo(
     atomic_write_text(report, _report(c, summary, result.to_dict(), commands, table, pngs, timings))
     atomic_write_text(
         out / "demo.json",
-        json.dumps(
+        json_dumps(
             {
                 "config": asdict(c),
                 "flight": summary,
@@ -211,9 +212,7 @@ def run_demo(
                 "commands": commands,
                 "evaluation": evaluation,
                 "timings": timings,
-            },
-            indent=2,
-            default=json_default,
+            }
         )
         + "\n",
     )

@@ -137,13 +137,14 @@ def alphapilot_dict(images: list[LabelledImage]) -> tuple[dict[str, list[list[fl
     return out, skipped
 
 
-def write_alphapilot(ds: KeypointDataset, out: str | Path) -> tuple[Path, int]:
+def write_alphapilot(ds: KeypointDataset, out: str | Path, overwrite: bool = False) -> tuple[Path, int]:
     """Write every split's images into one AlphaPilot JSON (``out`` a .json file, or a folder: then
-    ``out/labels.json``); refuses to replace an existing file. Returns (the file, gates left out)."""
+    ``out/labels.json``); an existing file is replaced only with ``overwrite``. Returns (the file,
+    gates left out)."""
     out = Path(out)
     f = out if out.suffix.lower() == ".json" else out / "labels.json"
-    if f.exists():
-        raise DatasetError(f"{f}: already exists; choose another --out")
+    if f.exists() and not overwrite:
+        raise DatasetError(f"{f}: already exists; choose another --out (or --overwrite)")
     d, skipped = alphapilot_dict(ds.images)
     atomic_write_text(f, json.dumps(d, indent=1) + "\n")
     return f, skipped

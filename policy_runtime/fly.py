@@ -93,6 +93,8 @@ class FlyOptions:
     #: refiner, None = without, or a file)
     refiner: str | None = "auto"
     corners: str | None = "auto"
+    #: hand the detector's second stage where each confirmed track projects (``--perception detector``)
+    track_hints: bool = False
 
 
 @dataclass
@@ -169,7 +171,9 @@ def fly(opts: FlyOptions) -> FlyResult:
     for case, k in progress(jobs, desc="fly", total=len(jobs)):
         rng = _episode_rng(opts.seed, case, k)
         world = load_world(case, rng)
-        perception = make_perception(opts.perception, world, rng, opts.model, opts.refiner, opts.corners)
+        perception = make_perception(
+            opts.perception, world, rng, opts.model, opts.refiner, opts.corners, opts.track_hints
+        )
         seq = TargetSequencer(world.gate_name, world.final_target(0.0))
         sinks: list[Any] = []
         with contextlib.ExitStack() as stack:
@@ -181,6 +185,8 @@ def fly(opts: FlyOptions) -> FlyResult:
                 from agilesight.policy_runtime.sinks import FlightLogSink
 
                 sinks.append(FlightLogSink(writer, t0_s=LOG_T0_S))
+                if perception is not None:  # the tracks the planner flew on, as `agilesight track` logs them
+                    perception.log_writer, perception.log_t0 = writer, LOG_T0_S
             loop = ControlLoop(planner, ObservationBuilder(seq), sinks, rate_hz=opts.rate_hz)
             r = run_episode(world, loop, dynamics_factory(), perception, cfg, record=writer is not None)
             if writer is not None:

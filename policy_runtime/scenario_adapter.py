@@ -167,6 +167,11 @@ def load_dynamics() -> Callable[[], Callable[[Any, np.ndarray, float, float], An
     return factory
 
 
+#: a confirmed track is written to the flight log while its last update is at most this old (s), as
+#: ``agilesight track`` publishes (``TrackRunConfig.publish_coast``)
+PUBLISH_COAST_S = 0.3
+
+
 class _TrackedPerception:
     """Shared tail of the oracle and detector paths: pose results → world measurements → tracker →
     :class:`ObjectEstimate` list, refreshed at ``rate_hz`` (camera rate).
@@ -195,6 +200,10 @@ class _TrackedPerception:
         self._next = 0.0
         self._stamp: float | None = None
         self._est: list[ObjectEstimate] = []
+        #: a FlightLogWriter the confirmed tracks are written to (``/estimates/<track>``, stamped
+        #: ``t + log_t0`` s), as ``agilesight track`` writes them; None: not written
+        self.log_writer: Any = None
+        self.log_t0 = 0.0
 
     def __call__(
         self, t: float, drone: DroneKinematics, poses: Mapping[str, np.ndarray]
@@ -241,6 +250,11 @@ class _TrackedPerception:
 
         tracks = self.tracker.update(t, ms)
         self._stamp = t
+        if self.log_writer is not None:
+            stamp = int(round((t + self.log_t0) * 1e9))
+            for tr in tracks:
+                if tr.is_confirmed and t - tr.last_update <= PUBLISH_COAST_S:
+                    self.log_writer.estimate(stamp, tr.id, tr.T_W_O(), tr.pose_covariance())
         est = []
         # The gate to fly through is the gate track updated most recently (then: with most hits):
         # a track that lost its measurements to a newer one coasts on a stale velocity.
@@ -357,6 +371,7 @@ class DetectorPerception(_TrackedPerception):
         min_score: tuple[float, float] = (0.25, 0.08),
         refiner: str | None = "auto",
         corners: str | None = "auto",
+        track_hints: bool = False,
     ) -> None:
         from agilesight.calib.camera import FisheyeCamera
 
@@ -377,6 +392,7 @@ class DetectorPerception(_TrackedPerception):
         self.close_gate_inflation = float(close_gate_inflation)
         self.min_score = (float(min_score[0]), float(min_score[1]))
         self.detector.conf = min(self.min_score)
+        self.track_hints = bool(track_hints)
         self._app_seed = int(rng.integers(0, 2**31 - 1))
 
     def close(self) -> None:
@@ -396,11 +412,22 @@ class DetectorPerception(_TrackedPerception):
         # detections per class, best score first (a pole next to the gate, taken for a second gate,
         # would otherwise become a gate track the sequencer may pick).
         left = {c: sum(o.cls == c for o in self.world.objects) for c in sizes}
-        from agilesight.tracking.pipeline import object_sigma_px
+        from agilesight.tracking.pipeline import object_sigma_px, track_hints
 
+        hints = []
+        if self.track_hints:
+            g, c = sizes.get("gate"), sizes.get("cylinder")
+            live = [tk for tk in self.tracker.tracks(t) if tk.is_confirmed]
+            hints = track_hints(
+                live, self.camera, invert_T(T_W_C), g.size if g else 1.5, c.length if c else 1.0
+            )
         ms = []
         dets = sorted(
-            (d for d in self.detector.detect(img) if d.score >= self.min_score[min(int(d.class_id), 1)]),
+            (
+                d
+                for d in self.detector.detect(img, hints)
+                if d.score >= self.min_score[min(int(d.class_id), 1)]
+            ),
             key=lambda d: -float(d.score),
         )
         for k, obj in enumerate(dets):
@@ -427,14 +454,18 @@ def make_perception(
     model: str | None = None,
     refiner: str | None = "auto",
     corners: str | None = "auto",
+    track_hints: bool = False,
 ) -> Any:
     """None for ``truth`` (the simulator reads the true poses), :class:`OraclePerception` for
     ``oracle``, :class:`DetectorPerception` for ``detector`` (``model`` or the shipped detector,
-    behind ``refiner`` / ``corners`` as :meth:`Detector.load` takes them)."""
+    behind ``refiner`` / ``corners`` as :meth:`Detector.load` takes them; ``track_hints``: its second
+    stage also handed where each confirmed track projects)."""
     if kind == "truth":
         return None
     if kind == "oracle":
         return OraclePerception(world, rng)
     if kind == "detector":
-        return DetectorPerception(world, rng, model, refiner=refiner, corners=corners)
+        return DetectorPerception(
+            world, rng, model, refiner=refiner, corners=corners, track_hints=track_hints
+        )
     raise UsageError(f"--perception: unknown mode {kind!r} (expected truth, oracle or detector)")

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg
-from agilesight.fileio import json_default
+from agilesight.cliutil import add_json_arg, add_overwrite_arg, prepare_out_dir
+from agilesight.fileio import json_dumps
 
 __all__ = ["register", "run"]
 
@@ -31,11 +31,21 @@ flight: per truth object, position error mean / SD / RMSE / max (gates 3-D, cyli
 gate yaw error modulo pi and latency, beside the AgilePilot paper's figures; with --out, also
 report.md, eval.json and per-frame error plots (PNG).
 traj: APE (translation) as evo_ape computes it: nearest-timestamp association within
---t-max-diff after --t-offset, optional Umeyama SE(3) alignment; --estimate-offset first finds
-the time offset that best aligns the two (sub-frame).
+--t-max-diff after --t-offset, optional Umeyama SE(3) alignment; poses that share a timestamp
+are kept and counted one by one, as evo keeps them (--drop-duplicate-stamps drops them);
+--estimate-offset first finds the time offset that best aligns the two (sub-frame).
 """
 
-_TRAJ_ONLY = ("gt", "est", "gt_format", "est_format", "align", "correct_scale", "estimate_offset")
+_TRAJ_ONLY = (
+    "gt",
+    "est",
+    "gt_format",
+    "est_format",
+    "align",
+    "correct_scale",
+    "estimate_offset",
+    "drop_duplicate_stamps",
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,6 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--out", metavar="DIR", help="write report.md, eval.json and error plots here")
     f.add_argument("--profile", metavar="P.yaml", help="log profile mapping other topics onto the contract")
     f.add_argument("--no-plots", action="store_true", help="with --out, skip the PNG plots")
+    add_overwrite_arg(f)
     f.add_argument(
         "--max-match-distance",
         type=float,
@@ -80,6 +91,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--estimate-offset", action="store_true", help="find the time offset that best aligns the two first"
     )
     t.add_argument("--max-offset", type=float, default=0.5, metavar="S", help="offset search half-width (s)")
+    t.add_argument(
+        "--drop-duplicate-stamps",
+        action="store_true",
+        help="drop poses that share a timestamp (the first of each kept); by default they are kept "
+        "and counted one by one, as evo_ape does",
+    )
     add_json_arg(p)
     p.set_defaults(func=run)
 
@@ -115,12 +132,15 @@ def _run_traj(args: argparse.Namespace) -> int:
             raise UsageError(f"eval traj: --{name} is for flight logs ('eval FLIGHT.mcap'), not trajectories")
     if args.t_max_diff <= 0:
         raise UsageError(f"--t-max-diff must be positive, got {args.t_max_diff}")
-    ref = read_trajectory(args.gt, args.gt_format)
-    est = read_trajectory(args.est, args.est_format)
+    keep = not args.drop_duplicate_stamps
+    ref = read_trajectory(args.gt, args.gt_format, keep_duplicates=keep)
+    est = read_trajectory(args.est, args.est_format, keep_duplicates=keep)
     t_offset = args.t_offset
     extra: dict = {}
     if args.estimate_offset:
-        r = estimate_offset(ref, est, max_offset=args.max_offset, align=args.align or args.correct_scale)
+        # the offset search interpolates the truth: one pose per stamp
+        ref_s, est_s = (ref.series(), est.series()) if keep else (ref, est)
+        r = estimate_offset(ref_s, est_s, max_offset=args.max_offset, align=args.align or args.correct_scale)
         t_offset = r.t_offset
         extra = {
             "offset_estimated": True,
@@ -151,7 +171,6 @@ def _run_traj(args: argparse.Namespace) -> int:
 
 
 def _run_flight(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     from agilesight.cliutil import emit_json, require_file
@@ -169,6 +188,8 @@ def _run_flight(args: argparse.Namespace) -> int:
     flight = require_file(args.target, "flight log")
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise UsageError(f"{args.out}: --out must be a directory, but a file of that name exists")
+    if args.out:
+        prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[flight, args.tracks or flight])
     profile = LogProfile.load(require_file(args.profile, "log profile")) if args.profile else None
     truth = FlightLog.read(flight, profile)
     if args.tracks:
@@ -192,7 +213,7 @@ def _run_flight(args: argparse.Namespace) -> int:
     if args.out:
         out = Path(args.out)
         write_flight_report(ev, out, str(flight), str(args.tracks or ""), plots=not args.no_plots)
-        atomic_write_text(out / "eval.json", json.dumps(result, indent=2, default=json_default) + "\n")
+        atomic_write_text(out / "eval.json", json_dumps(result) + "\n")
     if not emit_json(args, result):
         print(flight_tables(ev), end="")
         if args.out:

@@ -71,11 +71,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="YAML of tracker settings (TrackerConfig fields; nested 'gate:' / 'cylinder:' for the "
         "motion models, e.g. 'gate: {q_xy: 0.5}')",
     )
+    p.add_argument(
+        "--track-hints",
+        action="store_true",
+        help="also hand the detector's second stage where each confirmed track projects, so that it can find "
+        "a tracked object the first stage misses (off by default: see benchmarks/bench_track_hints.py)",
+    )
     add_json_arg(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
     from pathlib import Path
 
     from agilesight.cliutil import emit_json, progress, require_file
@@ -124,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
         sigma_px=args.sigma_px,
         tracker=tracker,
         operating_point=operating_point,
+        track_hints=args.track_hints,
     )
     res = run_tracking(log, out, config, profile=profile, progress=progress)
     if emit_json(args, res.to_dict()):
@@ -137,12 +145,16 @@ def run(args: argparse.Namespace) -> int:
     for cls in ("gate", "cylinder"):
         m = res.truth.get(cls)
         if m:
+            mota = f"{m['mota']:.3f}" if math.isfinite(m["mota"]) else "– (never in view)"
+            motp = f"{m['motp']:.3f} m" if math.isfinite(m["motp"]) else "– (no match)"
             print(
                 f"  vs truth, {cls}s: {m['id_switches']} ID switches, {m['fragmentations']} fragmentations, "
-                f"MOTA {m['mota']:.3f}, MOTP {m['motp']:.3f} m"
+                f"MOTA {mota}, MOTP {motp}"
             )
     if "gospa" in res.truth:
         print(f"  mean GOSPA (c = 1 m, p = 1): {res.truth['gospa']:.3f} m")
+    if "visibility_note" in res.truth:
+        print(f"  ({res.truth['visibility_note']})")
     if res.skipped:
         print(f"  skipped {res.skipped} images without a drone pose")
     for why, n in sorted(res.pose_failures.items(), key=lambda kv: -kv[1])[:5]:

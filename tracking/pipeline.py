@@ -46,6 +46,8 @@ __all__ = [
     "replay",
     "run_tracking",
     "score_against_truth",
+    "track_hints",
+    "truth_visibility",
 ]
 
 TRUTH_TOPIC = "/truth/keypoints"
@@ -75,6 +77,11 @@ class TrackRunConfig:
         operating_point: keyword arguments of
             :meth:`agilesight.vision.detect.Detector.set_operating_point` (what the refiner is
             handed: ``max_candidates``, ``candidate_conf``, ``second_pass_min``); empty: the defaults.
+        track_hints: hand the detector's second stage, besides the first stage's candidates, where
+            each confirmed track projects in the image (:func:`track_hints`), so that a tracked
+            object the first stage misses can still be found. Off by default: on rendered flights
+            it finds nothing more (the objects still missed are the refiner's misses, not the first
+            stage's) and a false track's hints keep it alive (``benchmarks/bench_track_hints.py``).
     """
 
     oracle_noise_px: float | None = None
@@ -89,6 +96,7 @@ class TrackRunConfig:
     min_score: float = 0.25
     upright: bool = True
     operating_point: dict = field(default_factory=dict)
+    track_hints: bool = False
 
 
 @dataclass(frozen=True)
@@ -104,8 +112,10 @@ class TrackRunResult:
         out: the written track log.
         truth: when the log has mocap truth of its objects, per class ``{"id_switches",
             "fragmentations", "mota", "motp", "objects", "tracks"}`` (CLEAR MOT over the published
-            estimates against the truth objects in view, match threshold 0.5 m) and ``"gospa"``
-            (mean per-image GOSPA, c = 1 m, p = 1, both classes); empty otherwise.
+            estimates against the truth objects in view, match threshold 0.5 m), ``"gospa"``
+            (mean per-image GOSPA, c = 1 m, p = 1, both classes) and ``"visibility"``, how the
+            objects in view were known (:func:`truth_visibility`: ``"truth_keypoints"``,
+            ``"projected"`` or ``"unknown"``) with ``"visibility_note"``; empty otherwise.
     """
 
     frames: int
@@ -181,6 +191,52 @@ def _detector(
     return det.detect
 
 
+def track_hints(
+    tracks: Iterable[Track],
+    camera: Any,
+    T_C_W: np.ndarray,
+    gate_size: float = 1.5,
+    cylinder_length: float = 1.0,
+    margin: float = 0.15,
+) -> list[KeypointObject]:
+    """Where each confirmed track's object projects in the image, as second-stage candidates.
+
+    Per track: its object's keypoints (gate corners in the order seen from the camera, cylinder
+    top / middle / bottom) at the track's pose, projected through ``camera``; a track with a
+    keypoint behind the camera or fewer than two inside the image gives none. The box holds the
+    projected keypoints, grown by ``margin`` of its larger side (and by 4 px) on each side.
+    Hints are named after their track, score 0, ``meta["hint"]`` True.
+    """
+    from agilesight.objects import cylinder_keypoints, gate_keypoints_seen_from
+
+    W, H = int(camera.width), int(camera.height)
+    out = []
+    for tk in tracks:
+        if not tk.is_confirmed:
+            continue
+        T_C_O = T_C_W @ tk.T_W_O()
+        if tk.class_name == "gate":
+            P_O = gate_keypoints_seen_from(invert_T(T_C_O)[:3, 3], gate_size)
+            cls = 0
+        else:
+            P_O = cylinder_keypoints(cylinder_length)
+            cls = 1
+        P_C = P_O @ T_C_O[:3, :3].T + T_C_O[:3, 3]
+        if (P_C[:, 2] <= 0.05).any():
+            continue
+        uv = camera.project(P_C)
+        inside = np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1)
+        inside &= (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+        if inside.sum() < 2:
+            continue
+        lo, hi = np.nanmin(uv, axis=0), np.nanmax(uv, axis=0)
+        grow = margin * float(max(hi - lo)) + 4.0
+        box = np.clip(np.r_[lo - grow, hi + grow], 0.0, [W - 1, H - 1, W - 1, H - 1])
+        kp = np.c_[uv, np.where(inside, 2.0, 0.0)]
+        out.append(KeypointObject(cls, box, kp, score=0.0, name=tk.id, meta={"hint": True}))
+    return out
+
+
 class _Frames:
     """Yields ``(stamp_ns, keypoint objects)`` per image in stamp order."""
 
@@ -212,17 +268,20 @@ class _Frames:
         }
 
     def __iter__(self):
+        """``(stamp_ns, keypoints)`` with ``keypoints(hints)`` the frame's keypoint objects, the
+        detector's second stage also handed ``hints`` (oracle keypoints ignore them)."""
         c = self.config
         if c.oracle_noise_px is not None:
             truth = self._truth()
             rng = np.random.default_rng(c.seed)
             stamps = sorted(set(truth) | {int(s) for s in self.log.image_stamps_ns})
             for s in stamps:
-                yield s, noisy_keypoints(truth.get(s, []), c.oracle_noise_px, rng)
+                objs = noisy_keypoints(truth.get(s, []), c.oracle_noise_px, rng)
+                yield s, (lambda hints, objs=objs: objs)
             return
         detect = _detector(c.model, c.refiner, c.corners, c.operating_point)
         for s, img in self.log.iter_images():
-            yield int(s), [o for o in detect(img) if o.score >= c.min_score]
+            yield int(s), (lambda hints, img=img: [o for o in detect(img, hints) if o.score >= c.min_score])
 
 
 def _sizes(log: Any) -> tuple[dict[str, float], float, dict[str, float], float]:
@@ -285,15 +344,17 @@ def replay(log: Any, config: TrackRunConfig | None = None, tracker: MultiObjectT
     gate_size, gate_size0, cyl_len, cyl_len0 = _sizes(log)
     tracker = tracker or MultiObjectTracker(c.tracker)
     camera, T_B_C = log.camera, log.T_B_C
-    for stamp, objects in _Frames(log, c):
+    for stamp, keypoints in _Frames(log, c):
         T_W_Cs, valid = pose.camera_poses_at(drone, T_B_C, np.array([stamp], dtype=np.int64))
         if not bool(valid[0]):
-            yield FrameResult(stamp, objects, [], [], None)
+            yield FrameResult(stamp, keypoints(()), [], [], None)
             continue
         T_W_C = T_W_Cs[0]
         T_C_W = invert_T(T_W_C)
         t = stamp * 1e-9
         live = [tk for tk in tracker.tracks(t) if tk.is_confirmed]
+        hints = track_hints(live, camera, T_C_W, gate_size0, cyl_len0) if c.track_hints else []
+        objects = keypoints(hints)
         ms: list[Any] = []
         fails: list[str] = []
         for o in objects:
@@ -362,6 +423,7 @@ def run_tracking(
                 "model": c.model,
                 "refiner": c.refiner,
                 "corners": c.corners,
+                "track_hints": c.track_hints and c.oracle_noise_px is None,
                 **({"operating_point": c.operating_point} if c.operating_point else {}),
             },
         )
@@ -389,10 +451,64 @@ def run_tracking(
             published.append((stamp, shown))
             if on_frame is not None:
                 on_frame(fr, w)
-    truth = score_against_truth(log, published, frames.truth_visible())
+    visible, how = truth_visibility(log, [st for st, _ in published], frames.truth_visible())
+    truth = score_against_truth(log, published, visible, visibility=how)
     return TrackRunResult(
         n_frames, skipped, n_obj, n_meas, failures, estimates, dict(tracker.stats), Path(out_path), truth
     )
+
+
+#: How :func:`truth_visibility` knew which objects were in view, and what the text output says.
+VISIBILITY_NOTES = {
+    "truth_keypoints": "objects in view: those with a true keypoint in the image "
+    "(the log's /truth/keypoints)",
+    "projected": "objects in view: those with a keypoint projecting into the image in front of the camera "
+    "(mocap poses through the log's camera)",
+    "unknown": "objects in view unknown (no true keypoints, no camera): every mocap object counted as in "
+    "view, so objects out of view count as misses",
+}
+
+
+def truth_visibility(
+    log: Any, stamps_ns: Iterable[int], from_truth: dict[int, set[str]] | None = None
+) -> tuple[dict[int, set[str]] | None, str]:
+    """Which mocap objects were in view at each image stamp, and how that is known.
+
+    ``"truth_keypoints"`` when ``from_truth`` (the objects with a true keypoint, per stamp) is
+    given; else ``"projected"`` when the log has a camera, its extrinsics and the drone's mocap
+    poses: each object's keypoints at its mocap pose are projected as ``data annotate`` labels
+    them (:func:`agilesight.datasets.annotate.annotate_frame`), and an object is in view when one
+    lands in the image in front of the camera (occluded or not, as the true keypoints count it);
+    else ``(None, "unknown")``.
+    """
+    if from_truth is not None:
+        return from_truth, "truth_keypoints"
+    drone = log.poses.get(log.drone)
+    if log.camera is None or log.T_B_C is None or drone is None or len(drone.stamps_ns) < 2:
+        return None, "unknown"
+    from agilesight.datasets.annotate import SceneBody, annotate_frame
+
+    stamps = np.asarray(sorted({int(s) for s in stamps_ns}), dtype=np.int64)
+    objs = [o for o in log.objects if o.name in log.poses and o.cls in ("gate", "cylinder")]
+    T_B, ok = drone.interpolate(stamps)
+    body_T = {o.name: log.poses[o.name].interpolate(stamps) for o in objs}
+    visible: dict[int, set[str]] = {}
+    for k, st in enumerate(stamps):
+        bodies = [
+            SceneBody(o.name, o.cls, body_T[o.name][0][k], size=o.size, length=o.length, diameter=o.diameter)
+            for o in objs
+            if body_T[o.name][1][k]
+        ]
+        if not ok[k] or not bodies:
+            visible[int(st)] = set()
+            continue
+        T_W_C = T_B[k] @ log.T_B_C
+        # one body at a time: whether another body hides a keypoint does not change whether the
+        # object is in view, and skips the occlusion ray tests
+        visible[int(st)] = {
+            o.name for b in bodies for o in annotate_frame(T_W_C, log.camera, [b], keep_occluded=True)
+        }
+    return visible, "projected"
 
 
 def score_against_truth(
@@ -401,14 +517,17 @@ def score_against_truth(
     visible: dict[int, set[str]] | None,
     threshold: float = 0.5,
     cutoff: float = 1.0,
+    visibility: str | None = None,
 ) -> dict[str, Any]:
     """Identity metrics and GOSPA of published estimates against the log's mocap truth.
 
     Args:
         log: the flight log (``objects``, ``poses``).
         published: per image ``(stamp_ns, [(track id, class, position (3,)), ...])``.
-        visible: per stamp the names of objects with a visible true keypoint (None: all objects).
+        visible: per stamp the names of the objects in view (None: all objects).
         threshold: match distance of the identity metrics (m); cutoff: GOSPA's ``c`` (m).
+        visibility: how ``visible`` was known (:func:`truth_visibility`); recorded in the result
+            as ``"visibility"`` (by default ``"unknown"`` when ``visible`` is None, else ``"given"``).
 
     Returns:
         ``{}`` when the log has no truth poses for its objects, else see :class:`TrackRunResult`.
@@ -455,6 +574,10 @@ def score_against_truth(
                 gospas.append(0.0)
             gospas[k] += gospa(X, Y, cutoff, 1).distance
     out["gospa"] = float(np.mean(gospas)) if gospas else float("nan")
+    how = visibility or ("unknown" if visible is None else "given")
+    out["visibility"] = how
+    if how in VISIBILITY_NOTES:
+        out["visibility_note"] = VISIBILITY_NOTES[how]
     return out
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_group, add_json_arg
+from agilesight.cliutil import add_group, add_json_arg, add_overwrite_arg, prepare_out_dir
 
 __all__ = ["register"]
 
@@ -93,6 +93,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--max-train-images", type=int, default=0, help="use at most N training images (0 = all)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_train)
 
@@ -128,6 +129,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="frames to render when --renders is not given (default: as many as your train images, 16-200)",
     )
     p.add_argument("--resume", action="store_true", help="go on with the run in --out")
+    add_overwrite_arg(p)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--batch", type=int, default=16, help="one-stage batch size (default 16)")
@@ -160,6 +162,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    add_overwrite_arg(p)
     p.add_argument("--init", default=None, help="start from the weights of this refiner checkpoint")
     p.add_argument(
         "--zoom-range",
@@ -239,7 +242,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="detect gates and cylinders in an image, a folder of images or a flight log (MCAP)",
         formatter_class=_RAW,
         epilog="examples:\n  agilesight vision detect frame.png --out runs/det_out\n"
-        "  agilesight vision detect flight.mcap --model det.onnx --conf 0.4 --json dets.json",
+        "  agilesight vision detect flight.mcap --model det.onnx --conf 0.4 --json dets.json\n"
+        "  agilesight vision detect runs/ds_coco/images/val --coco-gt runs/ds_coco/val.json --conf 0.01 "
+        "--out runs/dets",
     )
     p.add_argument("source", help="image, folder of images, or .mcap flight log")
     p.add_argument(
@@ -253,8 +258,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="folder for annotated images and detections.json")
     p.add_argument("--refine", action="store_true", help="sub-pixel refinement of gate corners on the image")
     p.add_argument("--profile", default=None, help="log profile YAML for other people's MCAP logs")
+    p.add_argument(
+        "--coco-gt",
+        default=None,
+        metavar="GT.json",
+        help="COCO keypoints ground truth of these images (e.g. from data convert --to coco): also write "
+        "OUT/coco_results.json with its image and category ids, for vision eval-keypoints",
+    )
     add_refiner_args(p)
     add_candidate_args(p)
+    add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=_run_detect)
 
@@ -262,12 +275,21 @@ def register(sub: argparse._SubParsersAction) -> None:
         "eval-keypoints",
         help="COCO keypoint AP (OKS) of a result file against COCO ground truth (= pycocotools)",
         formatter_class=_RAW,
-        epilog="example:\n"
-        "  agilesight vision eval-keypoints gt.json pred.json --sigmas 0.025,0.025,0.025,0.025",
+        epilog="examples:\n"
+        "  agilesight vision eval-keypoints gt.json pred.json --sigmas 0.025,0.025,0.025,0.025\n"
+        "  agilesight vision eval-keypoints coco/val.json pred.json --sigmas 0.025,0.025,0.025,0.025 "
+        "--sigmas 0.05,0.05,0.05   # gate and cylinder",
     )
     p.add_argument("gt", help="COCO keypoints ground truth JSON")
     p.add_argument("pred", help="COCO results JSON (list of {image_id, category_id, keypoints, score})")
-    p.add_argument("--sigmas", type=_sigmas, default=None, help="per-keypoint sigmas (default 1/K each)")
+    p.add_argument(
+        "--sigmas",
+        type=_sigmas,
+        action="append",
+        default=None,
+        help="per-keypoint sigmas of the categories with that many keypoints; give it once per keypoint "
+        "count (e.g. gate 4, cylinder 3); default 1/K each",
+    )
     add_json_arg(p)
     p.set_defaults(func=_run_eval_kpts)
 
@@ -399,11 +421,10 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
     if args.init is not None:
         require_file(args.init, "init")
     zr = args.zoom_range or (0.5, 4.0)
+    prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume, inputs=[args.data])
     last = Path(args.out) / "last.pt"
     if args.resume and not last.is_file():
         raise UsageError(f"{last}: nothing to resume (no last.pt)")
-    if not args.resume and last.is_file():
-        raise UsageError(f"{args.out}: holds a refiner run already (use --resume or another --out)")
     ra = RefinerTrainArgs(
         data=str(args.data),
         out=str(args.out),
@@ -448,6 +469,7 @@ def _run_train(args: argparse.Namespace) -> int:
     if args.save_period < 0:
         raise UsageError(f"--save-period {args.save_period}: must be >= 0 (0: no epochN.pt)")
     require_file(find_data_yaml(args.data), "data.yaml")
+    prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume, inputs=[args.data])
     ta = TrainArgs(
         data=str(args.data),
         out=str(args.out),
@@ -583,6 +605,11 @@ def _run_finetune(args: argparse.Namespace) -> int:
 
     if args.threads < 1 or args.batch < 1:
         raise UsageError("--threads and --batch must be at least 1")
+    from agilesight.vision.detect import shipped_model_dir
+
+    # the model it starts from is an input too: never emptied by --overwrite
+    inputs = [args.data, args.init or shipped_model_dir()] + ([args.renders] if args.renders else [])
+    prepare_out_dir(args.out, overwrite=args.overwrite, resume=args.resume, inputs=inputs)
     fa = FinetuneArgs(
         data=str(args.data),
         out=str(args.out),
@@ -624,6 +651,8 @@ def _run_export(args: argparse.Namespace) -> int:
 def _run_detect(args: argparse.Namespace) -> int:
     from agilesight.vision.detect_cli import run_detect
 
+    if args.out:
+        prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.source])
     return run_detect(args)
 
 
@@ -635,5 +664,9 @@ def _run_eval_kpts(args: argparse.Namespace) -> int:
     if not emit_json(args, r):
         print(f"AP (OKS 0.50:0.95) {r['AP']:.4f}   AP50 {r['AP50']:.4f}   AP75 {r['AP75']:.4f}")
         for c, v in r["per_class"].items():
-            print(f"  category {c}: AP {v['AP']:.4f}  AP50 {v['AP50']:.4f}")
+            sig = ",".join(f"{x:g}" for x in v["sigmas"])
+            print(
+                f"  category {c} ({v['name']}, {v['keypoints']} keypoints, sigmas {sig}): "
+                f"AP {v['AP']:.4f}  AP50 {v['AP50']:.4f}"
+            )
     return 0

@@ -324,8 +324,8 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
     if a.resume:
         if not (ck / STATE).is_file():
             raise UsageError(f"{ck / STATE}: nothing to resume (no fine-tune run in --out)")
-    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f"--out {out}: exists and is not empty (another --out, or --resume to go on)")
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())):  # the CLI's prepare_out_dir says more
+        raise UsageError(f"--out {out}: folder is not empty (another --out, or --resume to go on)")
     names = det0.config.names
     ds, cmap, tr, va = _read(a.data, names)
     renders_yaml = None

@@ -115,7 +115,7 @@ def test_finetune_writes_a_model_folder_with_a_table_and_resumes(tmp_path, capsy
     assert Detector.load(out).refiner.corners is not None
     # a run in --out is not overwritten
     assert main([*args, "--minutes", "0.15"]) == 2
-    assert "exists and is not empty" in capsys.readouterr().err
+    assert "folder is not empty" in capsys.readouterr().err
 
 
 def _one_line(capsys) -> str:
@@ -132,9 +132,9 @@ def _one_line(capsys) -> str:
         ("unknown_class", "class 0 'person' is not one the model knows"),
         ("minutes", "--minutes 0.0: must be > 0"),
         ("resume", "nothing to resume"),
-        ("out_is_shipped", "is the model folder it starts from"),
+        ("out_is_shipped", "output is the source"),
         ("init_without_checkpoints", "stage detector has no checkpoint"),
-        ("not_empty", "exists and is not empty"),
+        ("not_empty", "folder is not empty"),
     ],
 )
 def test_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path, capsys, case, message):
@@ -156,6 +156,7 @@ def test_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path, capsys, case
         extra = ["--resume"]
     elif case == "out_is_shipped":
         out = SHIPPED
+        extra = ["--overwrite"]
     elif case == "init_without_checkpoints":
         init = tmp_path / "init"
         init.mkdir()
