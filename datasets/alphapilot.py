@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from agilesight.datasets.coco import _find_image, _load_json
-from agilesight.datasets.labels import KeypointDataset, LabelledImage, make_object
+from agilesight.datasets.labels import IMAGE_SUFFIXES, KeypointDataset, LabelledImage, make_object
 from agilesight.datasets.yolo import image_size
 from agilesight.detection import box_from_keypoints
 from agilesight.errors import DatasetError
@@ -72,8 +72,8 @@ def read_alphapilot(
 
     Args:
         path: the JSON file.
-        images_dir: where the image names are resolved (default: the JSON's folder and its
-            ``images/`` folder).
+        images_dir: where the image names are resolved, its subfolders too (default: the JSON's
+            folder and its ``images/`` folder).
         bar_width: the frame's bar width beyond the inner corners: pixels (≥ 1) or a fraction
             (< 1) of the gate's mean side length; None = boxes tight around the corners.
         split: the split every image goes to.
@@ -91,11 +91,17 @@ def read_alphapilot(
         raise DatasetError(f"bar width {bar_width}: must be > 0 (pixels, or a fraction < 1 of the gate side)")
     dirs = [Path(images_dir)] if images_dir is not None else [p.parent, p.parent / "images"]
     images = []
+    index: dict[str, Path | None] | None = None
     for name, gates in data.items():
         where = f"{p}: {name}"
         if not isinstance(gates, list):
             raise DatasetError(f"{where}: expected a list of gates, got {type(gates).__name__}")
         found = _find_image(name, dirs)
+        if found is None and images_dir is not None:  # e.g. a YOLO layout's images/train, images/val
+            index = _image_index(Path(images_dir)) if index is None else index
+            found = index.get(Path(name).name)
+            if Path(name).name in index and found is None:
+                raise DatasetError(f"{where}: two images of that name under {images_dir}")
         if found is None:
             raise DatasetError(f"{where}: image not found in {', '.join(map(str, dirs))}")
         w, h = image_size(found)
@@ -113,6 +119,15 @@ def read_alphapilot(
             objs.append(make_object(_GATE, kp, box))
         images.append(LabelledImage(found, w, h, objs, {"split": split}))
     return KeypointDataset(images=images, root=None)
+
+
+def _image_index(root: Path) -> dict[str, Path | None]:
+    """File name → image under ``root`` (None for a name found twice)."""
+    out: dict[str, Path | None] = {}
+    for q in sorted(root.rglob("*")):
+        if q.suffix.lower() in IMAGE_SUFFIXES and q.is_file():
+            out[q.name] = None if q.name in out else q
+    return out
 
 
 def alphapilot_dict(images: list[LabelledImage]) -> tuple[dict[str, list[list[float]]], int]:

@@ -47,7 +47,7 @@ _SMALL = {
 def _scaled(argv: list[str]) -> list[str]:
     out = list(argv)
     for i, a in enumerate(out[:-1]):
-        if a in _SMALL:
+        if a in _SMALL and out[i + 1].replace(".", "", 1).isdigit():  # data import --images takes a folder
             v = float(out[i + 1])
             small = min(v, _SMALL[a])
             out[i + 1] = str(int(small)) if float(small).is_integer() and a != "--seconds" else str(small)

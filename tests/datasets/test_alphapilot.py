@@ -10,9 +10,10 @@ import pytest
 import yaml
 
 from agilesight.cli import main
-from agilesight.datasets.alphapilot import read_alphapilot
+from agilesight.datasets.alphapilot import read_alphapilot, write_alphapilot
 from agilesight.datasets.formats import detect_format
 from agilesight.datasets.yolo import read_yolo
+from agilesight.errors import DatasetError
 
 CYBERZOO = Path("/work/shared/real-data/cyberzoo")
 
@@ -116,6 +117,15 @@ def test_val_takes_the_end_of_the_sequence(small, tmp_path, capsys):
     assert sorted(p.name for p in (out / "images/train").iterdir()) == ["a.png", "b.png"]
     assert main([*args[:-1], str(tmp_path / "ds2"), "--val", "1.5"]) == 2
     assert "--val 1.5: must be in (0, 1)" in capsys.readouterr().err
+
+
+def test_images_are_found_in_subfolders(make_yolo, tmp_path):
+    src = make_yolo(2, 1)  # images/train/…, images/val/…
+    f, _ = write_alphapilot(read_yolo(src), tmp_path / "corners.json")
+    ds = read_alphapilot(f, src / "images")
+    assert len(ds.images) == 3 and all(im.image_path.is_file() for im in ds.images)
+    with pytest.raises(DatasetError, match="image not found"):
+        read_alphapilot(f, tmp_path / "nowhere")
 
 
 def test_bar_width_needs_alphapilot_source(make_yolo, tmp_path, capsys):
