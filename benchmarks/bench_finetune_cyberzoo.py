@@ -26,7 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CYBERZOO = ROOT.parent / "shared" / "real-data" / "cyberzoo"
 
 
-def _cli(*argv: str) -> dict:
+def cli_json(*argv: str) -> dict:
+    """Run ``agilesight ARGV --json`` in a subprocess; its JSON, or exit with its stderr."""
     cmd = [sys.executable, "-m", "agilesight", *argv, "--json"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
@@ -38,7 +39,7 @@ def _val(model: str | None, data: Path) -> dict:
     argv = ["vision", "val", "--data", str(data)]
     if model:
         argv += ["--model", model]
-    return _cli(*argv)
+    return cli_json(*argv)
 
 
 def _row(name: str, f: dict) -> str:
@@ -68,7 +69,7 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=False)
     sub = {k: labels[k] for k in train + test}
     (work / "labels.json").write_text(json.dumps(sub))
-    conv = _cli(
+    conv = cli_json(
         "data",
         "convert",
         "--from",
@@ -89,7 +90,7 @@ def main() -> None:
     )
 
     t0 = time.perf_counter()
-    ft = _cli(
+    ft = cli_json(
         "vision",
         "finetune",
         "--data",

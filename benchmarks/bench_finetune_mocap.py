@@ -14,18 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-
-def _cli(*argv: str) -> dict:
-    cmd = [sys.executable, "-m", "agilesight", *argv, "--json"]
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode != 0:
-        sys.exit(f"{' '.join(cmd)} failed ({res.returncode}):\n{res.stderr[-3000:]}")
-    return json.loads(res.stdout)
+from bench_finetune_cyberzoo import cli_json  # the script folder is on sys.path
 
 
 def main() -> None:
@@ -43,7 +35,7 @@ def main() -> None:
     flights = {}
     for name, seed in (("labelled", s1), ("tracked", s2)):
         log = w / f"{name}.mcap"
-        _cli(
+        cli_json(
             "data",
             "flight",
             "--out",
@@ -59,12 +51,12 @@ def main() -> None:
         )
         flights[name] = (log, w / f"{name}_profile.yaml")
     log, prof = flights["labelled"]
-    ann = _cli(
+    ann = cli_json(
         "data", "annotate", str(log), "--profile", str(prof), "--out", str(w / "labels"), "--val", "0.3"
     )
     print(f"labelled flight: {ann.get('images')} frames, {ann.get('objects')} objects")
     t0 = time.perf_counter()
-    ft = _cli(
+    ft = cli_json(
         "vision",
         "finetune",
         "--data",
@@ -84,8 +76,8 @@ def main() -> None:
         argv = ["track", str(log), "--profile", str(prof), "--out", str(w / f"tracks_{tag}.mcap")]
         if model:
             argv += ["--model", model]
-        tr = _cli(*argv)
-        ev = _cli("eval", str(log), "--profile", str(prof), "--tracks", str(w / f"tracks_{tag}.mcap"))
+        tr = cli_json(*argv)
+        ev = cli_json("eval", str(log), "--profile", str(prof), "--tracks", str(w / f"tracks_{tag}.mcap"))
         cls = ev["classes"]
         rows.append((name, cls, tr))
     print(

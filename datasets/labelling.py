@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from agilesight.datasets.labels import KeypointDataset, make_object
-from agilesight.datasets.yolo import YoloWriter
+from agilesight.datasets.yolo import write_yolo
 from agilesight.detection import KeypointObject, box_from_keypoints
 from agilesight.errors import DatasetError
 
@@ -108,16 +108,6 @@ def object_score(obj: KeypointObject) -> float:
 def write_dataset(ds: KeypointDataset, out: str | Path) -> Path:
     """Write labels read from a labelling tool as a new YOLO-pose dataset in ``out`` (images copied;
     boxes grown to hold their keypoints; nothing is written unless all of it is); returns the data.yaml."""
-    seen: set[tuple[str, str]] = set()
-    for im in ds.images:
-        key = (im.split, im.stem)
-        if key in seen:
-            raise DatasetError(f"{im.image_path}: two images named {im.stem!r} in split {im.split}")
-        seen.add(key)
     with staged_output(out) as tmp:
-        with YoloWriter(tmp, ds.names, ds.kpt_shape, ds.flip_idx) as w:
-            for im in ds.images:
-                meta = {k: v for k, v in im.meta.items() if k != "split"}
-                objects = [box_holding_keypoints(o) for o in im.objects]
-                w.add(im.split, im.stem, im.image_path, objects, meta, size=(im.width, im.height))
+        write_yolo(ds, tmp, fix=box_holding_keypoints)
     return Path(out) / "data.yaml"

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -523,10 +523,13 @@ class YoloWriter:
             self.close()
 
 
-def write_yolo(ds: KeypointDataset, out: str | Path) -> Path:
+def write_yolo(
+    ds: KeypointDataset, out: str | Path, fix: Callable[[KeypointObject], KeypointObject] | None = None
+) -> Path:
     """Write a whole dataset in the YOLO-pose layout (images copied byte for byte); returns data.yaml.
 
-    Image stems must be unique per split (a DatasetError names the clash otherwise).
+    Image stems must be unique per split (a DatasetError names the clash otherwise); ``fix``, when
+    given, is applied to every object on the way out.
     """
     out = Path(out)
     _refuse_inside(ds.root, out)
@@ -537,7 +540,8 @@ def write_yolo(ds: KeypointDataset, out: str | Path) -> Path:
             if key in seen:
                 raise DatasetError(f"{im.image_path}: two images named {im.stem!r} in split {im.split}")
             seen.add(key)
-            w.add(im.split, im.stem, im.image_path, im.objects, im.meta, size=(im.width, im.height))
+            objects = [fix(o) for o in im.objects] if fix else im.objects
+            w.add(im.split, im.stem, im.image_path, objects, im.meta, size=(im.width, im.height))
     return out / "data.yaml"
 
 
