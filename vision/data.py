@@ -224,6 +224,8 @@ class PoseDataset:
     The objects array rows are ``cls, x1, y1, x2, y2, kx1, ky1, kv1, …`` in input pixels.
     All images must share the size of the first (the camera's frame size) unless ``one_size`` is
     False (a user's frames mixed with renders: each is letterboxed to ``imgsz`` alike).
+    ``ignore_classes`` (per image: class ids its labels leave out) adds a fourth item, those ids,
+    which :func:`collate` hands to the loss as ``targets["cls_ignore"]``.
     """
 
     def __init__(
@@ -236,9 +238,13 @@ class PoseDataset:
         aug_cfg: AugmentConfig | None = None,
         seed: int = 0,
         one_size: bool = True,
+        ignore_classes: list[tuple[int, ...]] | None = None,
     ) -> None:
         if not images:
             raise DatasetError("dataset has no images")
+        if ignore_classes is not None and len(ignore_classes) != len(images):
+            raise ValueError(f"ignore_classes has {len(ignore_classes)} entries for {len(images)} images")
+        self.ignore_classes = ignore_classes
         self.images = images
         self.imgsz = imgsz
         self.channels = channels
@@ -260,7 +266,7 @@ class PoseDataset:
     def __len__(self) -> int:
         return len(self.images)
 
-    def __getitem__(self, i: int) -> tuple[np.ndarray, np.ndarray, Letterbox]:
+    def __getitem__(self, i: int) -> tuple:
         im = self.images[i]
         img = read_image(im.image_path, self.channels)
         if img.shape[:2] != (im.height, im.width):
@@ -289,11 +295,15 @@ class PoseDataset:
             kp[~vis] = 0
             rows[j, 5:] = kp.reshape(-1)
         chw = lb_img[None] if lb_img.ndim == 2 else lb_img.transpose(2, 0, 1)
+        if self.ignore_classes is not None:
+            return np.ascontiguousarray(chw), rows, lb, self.ignore_classes[i]
         return np.ascontiguousarray(chw), rows, lb
 
 
-def collate(items: list[tuple[np.ndarray, np.ndarray, Letterbox]]):
-    """Batch of dataset items → (images float (B, C, H, W) in [0, 1], targets dict, letterboxes)."""
+def collate(items: list[tuple]):
+    """Batch of dataset items → (images float (B, C, H, W) in [0, 1], targets dict, letterboxes);
+    items with a fourth entry (:class:`PoseDataset` ``ignore_classes``) add ``targets["cls_ignore"]``,
+    a list of B tuples of class ids."""
     import torch
 
     imgs = torch.from_numpy(np.stack([it[0] for it in items])).float().div_(255.0)
@@ -309,4 +319,6 @@ def collate(items: list[tuple[np.ndarray, np.ndarray, Letterbox]]):
         "bboxes": torch.from_numpy(r[:, 1:5]).float(),
         "keypoints": torch.from_numpy(r[:, 5:]).float().view(-1, nk, 3),
     }
+    if len(items[0]) > 3:
+        t["cls_ignore"] = [tuple(it[3]) for it in items]
     return imgs, t, [it[2] for it in items]

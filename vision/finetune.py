@@ -34,10 +34,12 @@ import numpy as np
 
 from agilesight.errors import DatasetError, UsageError, VisionError
 
-__all__ = ["FinetuneArgs", "STAGE_SHARE", "finetune", "normalise_objects"]
+__all__ = ["FinetuneArgs", "STAGE_SHARE", "VAL_SELECT", "finetune", "normalise_objects", "unlabelled_classes"]
 
 #: each stage's share of the training time
 STAGE_SHARE = {"detector": 0.5, "refiner": 0.3, "corners": 0.2}
+#: val images (evenly spaced) the one-stage trainer validates on each epoch to keep its best weights
+VAL_SELECT = 64
 STATE = "state.json"
 
 
@@ -96,6 +98,14 @@ def normalise_objects(objects: list, class_map: dict[int, int], width: int, heig
         b = np.clip(b, -0.5, [width - 0.5, height - 0.5, width - 0.5, height - 0.5])
         out.append(make_object(class_map[o.class_id], kp, b, name=o.name))
     return out
+
+
+def unlabelled_classes(images: list, class_map: dict[int, int], model_names: dict[int, str]) -> list[int]:
+    """The model's classes that no train label uses while another class is labelled: classes the
+    user's labels leave out (gates labelled, poles not), whose scores training then leaves alone on
+    the user's frames instead of teaching that those objects are background."""
+    used = {class_map[o.class_id] for im in images for o in im.objects if o.class_id in class_map}
+    return sorted(set(model_names) - used) if used else []
 
 
 def _read(data: str, model_names: dict[int, str], need_val: bool = True):
@@ -384,6 +394,13 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
         state["done"].append("renders")
         checkpoint_state()
     renders_yaml = Path(state["renders"])
+    absent = unlabelled_classes(tr, cmap, names)
+    if absent:
+        log(
+            "the labels leave out "
+            + ", ".join(repr(names[c]) for c in absent)
+            + ": the one-stage network is not taught that they are background on your frames"
+        )
     mix = _write_mix(ck, data_dir / "data.yaml", renders_yaml, names)
     tick()
 
@@ -434,6 +451,8 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
             seed=a.seed,
             max_seconds=before + b,
             mixed_sizes=True,
+            val_max_images=VAL_SELECT,
+            unlabelled_classes={str(data_dir / "images" / "train"): absent} if absent else None,
         )
         with contextlib.redirect_stdout(sys.stderr):  # stdout is for the table (or --json)
             train(ta)
@@ -464,6 +483,7 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
             init_config=True,
             resume=resume,
             max_seconds=before + b,
+            unlabelled_classes={str(data_dir / "images" / "train"): absent} if absent else None,
         )
         with contextlib.redirect_stdout(sys.stderr):
             train_refiner(ra)

@@ -139,9 +139,13 @@ class PoseLoss(nn.Module):
         )
         tss = max(float(tscore.sum()), 1.0)
         loss = torch.zeros(5, device=dev)
-        loss[3] = (
-            F.binary_cross_entropy_with_logits(pcls, tscore.to(pcls.dtype), reduction="none").sum() / tss
-        )
+        bce = F.binary_cross_entropy_with_logits(pcls, tscore.to(pcls.dtype), reduction="none")
+        if targets.get("cls_ignore") is not None:  # classes an image's labels leave out: no push either way
+            keep = torch.ones(b, 1, nc, device=dev, dtype=bce.dtype)
+            for i, cs in enumerate(targets["cls_ignore"]):
+                keep[i, 0, [c for c in cs if 0 <= c < nc]] = 0.0
+            bce = bce * keep
+        loss[3] = bce.sum() / tss
         if fg.any():
             tbox_g = tbox / strides
             w = tscore.sum(-1)[fg].unsqueeze(-1)

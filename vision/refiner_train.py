@@ -82,6 +82,9 @@ class RefinerTrainArgs:
     #: time budget in wall seconds, set-up included (0: none): the learning rate's cosine runs over
     #: it instead of over the epochs, and training stops (after the checkpoint) when it is spent
     max_seconds: float = 0.0
+    #: image folder → class ids its labels leave out: a crop there that matches no label may be one
+    #: of those classes, so its class loss is "background or one of them" (not "background")
+    unlabelled_classes: dict[str, list[int]] | None = None
 
 
 def _jitter(box: np.ndarray, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -116,9 +119,12 @@ def _random_boxes(rng: np.random.Generator, hw: tuple[int, int], n: int) -> np.n
 class _Samples:
     """Images in memory (pyramids), their labels and candidate boxes."""
 
-    def __init__(self, images, candidates: list[np.ndarray]) -> None:
+    def __init__(
+        self, images, candidates: list[np.ndarray], ignore: list[tuple[int, ...]] | None = None
+    ) -> None:
         from agilesight.vision.data import read_image
 
+        self.ignore = ignore or [()] * len(images)  # per image: classes its labels leave out
         self.pyr = [pyramid(read_image(im.image_path, 1)) for im in images]
         self.objs = [list(im.objects) for im in images]
         self.cands = candidates
@@ -198,6 +204,8 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
     vis_t = np.zeros((B, N_KPT_CHANNELS), np.float32)
     vis_w = np.zeros((B, N_KPT_CHANNELS), np.float32)
     cls_w = np.ones(B, np.float32)
+    # rows of classes a background sample may really be (0 = background; none set: plain background)
+    alt = np.zeros((B, 1 + cfg.nc), np.float32)
     for n, (i, box, win, zoom) in enumerate(items):
         img = crop_image(samples.pyr[i], win, S).astype(np.float32)
         if zoom >= 0:  # keypoint heatmaps only
@@ -205,6 +213,9 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
             cls_w[n] = 0.0
         else:
             c, o = samples.target(i, box, a.pos_iou)
+            if c == 0 and samples.ignore[i]:
+                alt[n, 0] = 1.0
+                alt[n, [1 + k for k in samples.ignore[i] if 0 <= k < cfg.nc]] = 1.0
         cls_t[n] = c
         if o is not None:
             if zoom < 0:
@@ -242,19 +253,24 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
 
             img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.2))
         x[n, 0] = np.clip(img, 0, 255) / 255.0
-    return x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w, box_f
+    return x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w, box_f, alt
 
 
 def _loss(model, batch, cfg: RefinerConfig):
     import torch
     import torch.nn.functional as F
 
-    x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w, box_f = (
+    x, cls_t, cls_w, q_t, box_t, kp_t, kp_w, vis_t, vis_w, box_f, alt = (
         torch.from_numpy(np.ascontiguousarray(b)) for b in batch
     )
     hm, cls, box, vis, q, fb = model.heads(x)
     uv, _ = model.soft_argmax(hm)
-    l_cls = (F.cross_entropy(cls, cls_t, reduction="none") * cls_w).sum() / cls_w.sum().clamp(min=1)
+    l_cls_n = F.cross_entropy(cls, cls_t, reduction="none")
+    partial = alt.sum(1) > 0
+    if partial.any():  # -log P(background or a class the labels leave out)
+        lp = cls.log_softmax(1)
+        l_cls_n = torch.where(partial, -torch.logsumexp(lp.masked_fill(alt == 0, -1e9), 1), l_cls_n)
+    l_cls = (l_cls_n * cls_w).sum() / cls_w.sum().clamp(min=1)
     pos = (cls_t > 0).float()
     npos = pos.sum().clamp(min=1)
     l_box = (F.smooth_l1_loss(box, box_t, beta=0.02, reduction="none").sum(1) * pos).sum() / npos
@@ -278,9 +294,10 @@ def _loss(model, batch, cfg: RefinerConfig):
     total = l_cls + 5.0 * l_box + 0.25 * l_kp + 0.2 * l_hm + 0.5 * l_vis
     l_q = torch.zeros(())
     if q is not None:  # predicted IoU of the crop's box with its object's box (0 for background)
+        q_w = cls_w * (~partial).float()  # a crop that may be an unlabelled object: its IoU is unknown
         l_q = (
-            F.binary_cross_entropy_with_logits(q[:, 0], q_t, reduction="none") * cls_w
-        ).sum() / cls_w.sum().clamp(min=1)
+            F.binary_cross_entropy_with_logits(q[:, 0], q_t, reduction="none") * q_w
+        ).sum() / q_w.sum().clamp(min=1)
         total = total + l_q
     l_fb = torch.zeros(())
     if fb is not None:
@@ -409,7 +426,9 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
                 "detector": np.array(str(a.detector or "shipped")),
             }
             np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})
-    samples = _Samples(ims, cands)
+    from agilesight.vision.train import ignored_classes
+
+    samples = _Samples(ims, cands, ignored_classes(ims, a.unlabelled_classes))
     params = model.parameters()
     if a.head_only:
         for q in model.parameters():

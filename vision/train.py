@@ -63,6 +63,9 @@ class TrainArgs:
     max_seconds: float = 0.0
     #: images of different sizes in one run (e.g. a user's frames mixed with renders)
     mixed_sizes: bool = False
+    #: image folder → class ids its labels leave out (a user's frames labelling gates, not poles):
+    #: on its images those classes' scores are neither pushed up nor down (class loss masked)
+    unlabelled_classes: dict[str, list[int]] | None = None
 
 
 class ModelEMA:
@@ -198,8 +201,9 @@ def train(a: TrainArgs) -> dict:
     ds_va, ims_va = load_split(a.data, "val")
     if a.max_train_images:
         ims_tr = ims_tr[: a.max_train_images]
-    if a.val_max_images:
-        ims_va = ims_va[: a.val_max_images]
+    if a.val_max_images and len(ims_va) > a.val_max_images:  # evenly spaced over the split
+        keep = np.unique(np.linspace(0, len(ims_va) - 1, a.val_max_images).round().astype(int))
+        ims_va = [ims_va[i] for i in keep]
     names = dict(ds_tr.names)
     nk = ds_tr.kpt_shape[0]
     from agilesight.objects import NUM_KEYPOINTS
@@ -227,7 +231,14 @@ def train(a: TrainArgs) -> dict:
     model = build_model(cfg).to(device)
     one_size = not a.mixed_sizes
     train_ds = PoseDataset(
-        ims_tr, cfg.imgsz, cfg.in_channels, nk, augment=True, seed=a.seed, one_size=one_size
+        ims_tr,
+        cfg.imgsz,
+        cfg.in_channels,
+        nk,
+        augment=True,
+        seed=a.seed,
+        one_size=one_size,
+        ignore_classes=ignored_classes(ims_tr, a.unlabelled_classes),
     )
     PoseDataset(ims_va, cfg.imgsz, cfg.in_channels, nk, one_size=one_size)  # validates sizes
 
@@ -380,6 +391,18 @@ def train(a: TrainArgs) -> dict:
         "epochs": a.epochs,
         "rank": rank,
     }
+
+
+def ignored_classes(images: list, unlabelled: dict[str, list[int]] | None) -> list[tuple[int, ...]] | None:
+    """Per image, the classes its labels leave out (the first folder of ``unlabelled`` it lies in)."""
+    if not unlabelled:
+        return None
+    folders = [(Path(f).resolve(), tuple(int(c) for c in cs)) for f, cs in unlabelled.items()]
+    out = []
+    for im in images:
+        p = Path(im.image_path).resolve()
+        out.append(next((cs for f, cs in folders if p.is_relative_to(f)), ()))
+    return out
 
 
 _HIST_KEYS = (

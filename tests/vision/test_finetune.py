@@ -178,3 +178,26 @@ def test_bad_inputs_are_one_line_errors_and_write_nothing(tmp_path, capsys, case
         assert sorted(p.name for p in out.iterdir()) == ["mine.txt"]
     elif case != "out_is_shipped":
         assert not out.exists()
+
+
+def test_a_class_the_labels_leave_out_reaches_both_trainers(tmp_path):
+    """Gates labelled, poles not: poles are 'unlabelled' on the user's frames (not background), and
+    the one-stage batches carry it; a set of negatives only leaves nothing out."""
+    from agilesight.datasets.yolo import read_yolo
+    from agilesight.vision.data import PoseDataset, collate
+    from agilesight.vision.finetune import unlabelled_classes
+    from agilesight.vision.train import ignored_classes
+
+    data = people_dataset(tmp_path / "mine", 3, 1)
+    ims = read_yolo(data).split("train")
+    names = Detector.load().config.names
+    assert unlabelled_classes(ims, {0: 0}, names) == [1]
+    negatives = [im for im in ims if not im.objects]
+    assert negatives and unlabelled_classes(negatives, {0: 0}, names) == []
+    ignore = ignored_classes(ims, {str(tmp_path / "mine" / "images" / "train"): [1]})
+    assert ignore == [(1,)] * len(ims)
+    assert ignored_classes(ims, {str(tmp_path / "elsewhere"): [1]}) == [()] * len(ims)
+    _, t, _ = collate(
+        [PoseDataset(ims, (64, 64), 1, 4, one_size=False, ignore_classes=ignore)[i] for i in (0, 1)]
+    )
+    assert t["cls_ignore"] == [(1,), (1,)]

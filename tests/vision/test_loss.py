@@ -154,3 +154,20 @@ def test_ciou_of_identical_boxes_is_one_and_penalises_centre_offset():
     assert iou == pytest.approx(50 / 150, rel=1e-5)
     assert ciou == pytest.approx(iou - 25 / 325, rel=1e-4)
     assert math.isfinite(ciou)
+
+
+def test_a_class_the_labels_leave_out_is_not_pushed_down_on_that_image():
+    """cls_ignore: an image whose labels leave out cylinders pays no class loss for cylinder scores."""
+    cfg = _cfg()
+    crit = PoseLoss(cfg)
+    low = _perfect_feats(cfg, GATE_BOX, GATE_KPTS)
+    high = [f.clone() for f in low]
+    for f in high:
+        f[:, 4 * cfg.reg_max + 1] = 8.0  # every anchor scores "cylinder"
+    t = _targets(0, GATE_BOX, GATE_KPTS)
+    cls_low = crit(low, t)[1][3].item()
+    cls_high = crit(high, t)[1][3].item()
+    cls_high_ignored = crit(high, {**t, "cls_ignore": [(1,)]})[1][3].item()
+    assert cls_high > 5 * cls_low
+    assert cls_high_ignored == pytest.approx(crit(low, {**t, "cls_ignore": [(1,)]})[1][3].item(), rel=1e-5)
+    assert cls_high_ignored < cls_low  # the ignored class's own (small) negative term is gone too

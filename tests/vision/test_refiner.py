@@ -508,3 +508,37 @@ def test_second_passes_do_not_depend_on_conf():
         got = ref.apply(img, cand, conf=conf, iou=0.5)
         assert calls == [1]  # one pass only
         assert [round(o.score, 3) for o in got] == ([0.03] if conf < 0.03 else [])
+
+
+def test_a_crop_that_may_be_an_unlabelled_class_pays_background_or_that_class():
+    """A background crop on a frame whose labels leave out cylinders: its class loss is
+    -log P(background or cylinder), and its quality (IoU) target is not used."""
+    import torch
+
+    from agilesight.vision.refiner import RefinerConfig, build_refiner
+    from agilesight.vision.refiner_train import N_KPT_CHANNELS, _loss
+
+    torch.manual_seed(0)
+    cfg = RefinerConfig(crop=64, width=8, quality=True)
+    model = build_refiner(cfg).eval()
+    x = np.random.default_rng(0).random((1, 1, 64, 64)).astype(np.float32)
+    z = np.zeros
+    batch = [
+        x,
+        z(1, np.int64),
+        np.ones(1, np.float32),
+        z(1, np.float32),
+        z((1, 4), np.float32),
+        z((1, N_KPT_CHANNELS, 2), np.float32),
+        z((1, N_KPT_CHANNELS), np.float32),
+        z((1, N_KPT_CHANNELS), np.float32),
+        z((1, N_KPT_CHANNELS), np.float32),
+        z((1, 4), np.float32),
+    ]
+    with torch.no_grad():
+        p = model.heads(torch.from_numpy(x))[1].softmax(1)[0].numpy()
+        _, plain = _loss(model, [*batch, z((1, 1 + cfg.nc), np.float32)], cfg)
+        _, partial = _loss(model, [*batch, np.array([[1.0, 0.0, 1.0]], np.float32)], cfg)
+    assert plain["cls"] == pytest.approx(-np.log(p[0]), rel=1e-4)
+    assert partial["cls"] == pytest.approx(-np.log(p[0] + p[2]), rel=1e-4)
+    assert plain["quality"] > 0 and partial["quality"] == 0
