@@ -137,7 +137,23 @@ def _points(result: list[dict]) -> dict[tuple[str, str], np.ndarray]:
 
 def test_round_trip_through_a_label_studio_server(tmp_path, label_studio, capsys):
     ls = label_studio
-    assert main(["data", "render", "--out", str(tmp_path / "frames"), "--images", "3", "--seed", "0", "--val-fraction", "0"]) == 0
+    assert (
+        main(
+            [
+                "data",
+                "render",
+                "--out",
+                str(tmp_path / "frames"),
+                "--images",
+                "3",
+                "--seed",
+                "0",
+                "--val-fraction",
+                "0",
+            ]
+        )
+        == 0
+    )
     assert (
         main(["data", "prelabel", str(tmp_path / "frames" / "images"), "--out", str(tmp_path / "pre")]) == 0
     )
