@@ -8,7 +8,9 @@ without a trailing frame number and separator (``flight3_000120`` → ``flight3`
 ``numpy.random.default_rng(seed)`` and taken into val until val holds the requested fraction
 of the images (whichever of stopping before or after the last group comes closer), so frames of
 one group never straddle train and val. With ``0 < val < 1`` both splits get at least one group;
-a dataset of a single group cannot be split (DatasetError, nothing written).
+a dataset of a single group cannot be split (DatasetError, nothing written) unless ``cut`` says
+to cut sequences into blocks of ``block`` consecutive frame numbers (``flight3_000120`` →
+``flight3`` block 1): frames of one video then meet across a split only at block edges.
 
 Outputs never move or change the user's files: by default list files ``DIR/split_train.txt``,
 ``DIR/split_val.txt`` (``./images/...`` lines, as Ultralytics reads list files) and
@@ -31,17 +33,18 @@ __all__ = ["assign_groups", "group_of", "split_dataset"]
 _TRAILING = re.compile(r"^(.*?)[_\-. ]?(\d+)$")
 
 
-def group_of(im: LabelledImage, block: int = 100) -> str:
+def group_of(im: LabelledImage, block: int = 100, cut: bool = False) -> str:
     """The sequence group of an image (see the module docstring for the rule)."""
+    m = _TRAILING.match(im.stem)
+    cut_at = f":{int(m.group(2)) // max(1, block)}" if cut and m is not None else ""
     seq = im.meta.get("seq")
     if seq is not None and str(seq) != "":
-        return f"seq:{seq}"
-    m = _TRAILING.match(im.stem)
+        return f"seq:{seq}{cut_at}"
     if m is None:
         return f"name:{im.stem}"
     prefix, num = m.group(1), m.group(2)
     if prefix:
-        return f"prefix:{prefix}"
+        return f"prefix:{prefix}{cut_at}"
     return f"block:{int(num) // max(1, block)}"
 
 
@@ -74,8 +77,10 @@ def split_dataset(
     block: int = 100,
     copy_to: str | Path | None = None,
     overwrite: bool = False,
+    cut: bool = False,
 ) -> dict:
-    """Split the dataset at ``path`` (all its images, whatever split they are in now).
+    """Split the dataset at ``path`` (all its images, whatever split they are in now); ``cut``
+    cuts sequences into blocks of ``block`` frames (:func:`group_of`).
 
     Without ``copy_to``, the list files and split.yaml of an earlier split are replaced only with
     ``overwrite`` (DatasetError naming the file otherwise, before anything is written).
@@ -93,12 +98,13 @@ def split_dataset(
     root = Path(ds.root)
     groups: dict[str, list[LabelledImage]] = {}
     for im in ds.images:
-        groups.setdefault(group_of(im, block), []).append(im)
+        groups.setdefault(group_of(im, block, cut), []).append(im)
     if 0 < val < 1 and len(groups) < 2:
         raise DatasetError(
             f"{path}: all {len(ds.images)} images are one group ({next(iter(groups))}), which cannot be "
             "split without frames of one sequence in both train and val (see 'data split --help' for "
-            "how groups are found; a smaller --block splits numeric file names finer)"
+            "how groups are found; --cut-sequences cuts a sequence into blocks of --block frames, "
+            "a smaller --block cuts finer)"
         )
     chosen = assign_groups({k: len(v) for k, v in groups.items()}, val, seed)
     split_of = {id(im): ("val" if g in chosen else "train") for g, ims in groups.items() for im in ims}
@@ -123,7 +129,7 @@ def split_dataset(
                     raise DatasetError(f"{im.image_path}: two images named {im.stem!r} would land in {s}")
                 seen.add((s, stem))
                 meta = {k: v for k, v in im.meta.items() if k != "split"}
-                meta.setdefault("seq", group_of(im, block))  # keeps the grouping if it is split again
+                meta.setdefault("seq", group_of(im, block, cut))  # keeps the grouping if it is split again
                 w.add(s, stem, im.image_path, im.objects, meta, size=(im.width, im.height))
         data_yaml = out / "data.yaml"
     else:
@@ -143,7 +149,7 @@ def split_dataset(
             "names": {int(k): v for k, v in sorted(ds.names.items())},
             "kpt_shape": list(ds.kpt_shape),
             "flip_idx": list(ds.flip_idx),
-            "split": {"val": val, "seed": seed, "block": block},
+            "split": {"val": val, "seed": seed, "block": block, "cut_sequences": cut},
         }
         data_yaml = root / "split.yaml"
         atomic_write_text(data_yaml, yaml.safe_dump(d, sort_keys=False, default_flow_style=None))

@@ -73,13 +73,25 @@ def register(group: argparse._SubParsersAction) -> None:
         "loads split.yaml); no image or label is moved or changed, and an earlier split's files are replaced "
         "only with --overwrite. With --copy OUT: a new full layout in OUT.",
         epilog="examples:\n  agilesight data split runs/ds --val 0.2 --seed 0\n"
-        "  agilesight data split runs/ds --val 0.2 --seed 0 --copy runs/ds_split",
+        "  agilesight data split runs/ds --val 0.2 --seed 0 --copy runs/ds_split\n"
+        "  agilesight data split runs/one_video --val 0.2 --cut-sequences --block 50   # blocks of 50 frames",
         formatter_class=_RAW,
     )
     p.add_argument("dir", help="dataset folder (with data.yaml)")
     p.add_argument("--val", type=float, default=0.2, help="fraction of images in val (default 0.2)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--block", type=int, default=100, help="group size for numeric file names (default 100)")
+    p.add_argument(
+        "--block",
+        type=int,
+        default=100,
+        help="group size for numeric file names, and with --cut-sequences for frame numbers (default 100)",
+    )
+    p.add_argument(
+        "--cut-sequences",
+        action="store_true",
+        help="cut each sequence into blocks of --block consecutive frame numbers (e.g. a dataset of one "
+        "video: its frames then meet across the split only at block edges)",
+    )
     p.add_argument(
         "--copy", metavar="OUT", help="write a new dataset with the split into OUT instead of lists"
     )
@@ -269,6 +281,7 @@ def _run_split(args: argparse.Namespace) -> int:
         block=args.block,
         copy_to=args.copy,
         overwrite=args.overwrite,
+        cut=args.cut_sequences,
     )
     if not emit_json(args, res):
         print(

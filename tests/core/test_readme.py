@@ -31,7 +31,7 @@ def test_readme_command_parses(line: str) -> None:
 # What the run-through below scales down (flag → largest value it keeps); the commands are otherwise run
 # exactly as the README shows them, in its order, in an empty folder.
 _SMALL = {
-    "--images": 12,
+    "--images": 24,  # 3 sequences of 8: train keeps 2, so what is made from it can be split
     "--epochs": 1,
     "--steps": 256,
     "--bc-steps": 256,
@@ -41,6 +41,7 @@ _SMALL = {
     "--minutes": 0.3,
     "--workers": 1,
     "--copies": 1,
+    "--block": 4,
 }
 
 

@@ -209,7 +209,10 @@ def test_round_trip_through_a_label_studio_server(tmp_path, label_studio, capsys
     rc = main(["data", "import", str(export_file), "--from", "labelstudio", "--images", str(tmp_path / "ls"),
                "--out", str(out)])  # fmt: skip
     assert rc == 0, capsys.readouterr()
-    assert main(["data", "check", str(out), "--quiet"]) == 0, capsys.readouterr()
+    # an import is all train (data check says so: an empty val split); split it, then check
+    assert main(["data", "check", str(out), "--quiet"]) == 2
+    assert main(["data", "split", str(out), "--val", "0.34", "--cut-sequences", "--block", "1"]) == 0
+    assert main(["data", "check", str(out / "split.yaml"), "--quiet"]) == 0, capsys.readouterr()
 
     from agilesight.datasets.labels import DEFAULT_KEYPOINT_NAMES, FILE_OFFSET
     from agilesight.datasets.yolo import read_yolo

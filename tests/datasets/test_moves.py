@@ -154,6 +154,11 @@ def test_split_of_a_single_group_is_refused_and_writes_nothing(make_yolo, tmp_pa
     assert sorted(p.name for p in src.rglob("*")) == before
     assert main(["data", "split", str(src), "--val", "0.2", "--copy", str(tmp_path / "c")]) == 2
     assert not (tmp_path / "c").exists()
+    # one video: cut into blocks of frames, it splits (frames meet across the split at block edges only)
+    argv = ["data", "split", str(src), "--val", "0.34", "--cut-sequences", "--block", "1", "--json"]
+    assert main(argv) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["groups"] == 3 and res["val"] >= 1 and res["train"] >= 1
 
 
 def test_assign_groups_keeps_a_group_in_train_when_val_is_below_one():

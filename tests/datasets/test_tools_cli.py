@@ -108,6 +108,10 @@ def test_group_rules():
     assert group_of(LabelledImage("a/lab-run2-17.png", 1, 1)) == "prefix:lab-run2"
     assert group_of(LabelledImage("a/000120.png", 1, 1)) == "block:1"
     assert group_of(LabelledImage("a/s1_0000005.png", 1, 1, meta={"seq": 4})) == "seq:4"
+    # --cut-sequences: blocks of frame numbers within a sequence
+    assert group_of(LabelledImage("a/flight3_000120.png", 1, 1), 100, cut=True) == "prefix:flight3:1"
+    assert group_of(LabelledImage("a/s1_0000105.png", 1, 1, meta={"seq": 4}), 50, cut=True) == "seq:4:2"
+    assert group_of(LabelledImage("a/000120.png", 1, 1), 100, cut=True) == "block:1"
 
 
 def test_split_many_groups_hits_fraction(make_yolo, tmp_path):

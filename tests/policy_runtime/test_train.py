@@ -74,7 +74,7 @@ def test_resume_continues_the_run(run_dir, tmp_path) -> None:
 def test_fresh_run_refuses_a_used_folder(run_dir, capsys) -> None:
     before = (run_dir / "last.zip").read_bytes()
     assert main(["policy", "train", "--out", str(run_dir), "--steps", "512", *TINY]) == 2
-    assert "already holds a run" in _err(capsys)
+    assert "--out folder is not empty" in _err(capsys)
     assert (run_dir / "last.zip").read_bytes() == before
 
 
