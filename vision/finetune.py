@@ -255,25 +255,36 @@ def _export(ck: Path, out: Path) -> dict:
     return stages
 
 
-def _row(name: str, f: dict) -> str:
-    g = f["corner_match"].get("gate", next(iter(f["corner_match"].values())))
-    return (
-        f"| {name} | {g['n_gt']} | {g['recall']:.3f} | {g['precision']:.3f} | {g['corner_px']:.2f} | "
-        f"{g['corner_px_at_360']:.2f} |"
-    )
+def _num(v, digits: int) -> str:
+    return "–" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _row(name: str, cls: str, g: dict) -> str:
+    cells = [
+        _num(g["recall"], 3),
+        _num(g["precision"], 3),
+        _num(g["corner_px"], 2),
+        _num(g["corner_px_at_360"], 2),
+    ]
+    return f"| {name} | {cls} | {g['n_gt']} | " + " | ".join(cells) + " |"
 
 
 def table(state: dict) -> str:
-    """The before/after table (Markdown) of a run's state."""
+    """The before/after table (Markdown) of a run's state: per split, each class labelled in it."""
     lines = [
-        "| model, split | gates | recall | precision | corner error px | at 360 px height |",
-        "| --- | ---: | ---: | ---: | ---: | ---: |",
+        "| model, split | class | labelled | recall | precision | corner error px | at 360 px height |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     for key, label in (("val", "val"), ("renders_val", "renders val")):
-        for when in ("before", "after"):
-            f = state.get(when, {}).get(key)
-            if f:
-                lines.append(_row(f"{when}, {label}", f))
+        figs = {w: state.get(w, {}).get(key) for w in ("before", "after")}
+        classes = [c for f in figs.values() if f for c in f["corner_match"]]
+        for cls in dict.fromkeys(classes):
+            labelled = [f["corner_match"][cls] for f in figs.values() if f and cls in f["corner_match"]]
+            if not any(g["n_gt"] for g in labelled) and cls != classes[0]:
+                continue  # a class this split has no labels of (the first class always shows)
+            for when, f in figs.items():
+                if f and cls in f["corner_match"]:
+                    lines.append(_row(f"{when}, {label}", cls, f["corner_match"][cls]))
     return "\n".join(lines)
 
 
@@ -394,6 +405,11 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
         state["done"].append("renders")
         checkpoint_state()
     renders_yaml = Path(state["renders"])
+    if not any(im.objects for im in va):
+        log(
+            "warning: the val split has no labelled objects, so the before/after table on it is empty "
+            "(put frames with objects in val, e.g. another stretch of the flight)"
+        )
     absent = unlabelled_classes(tr, cmap, names)
     if absent:
         log(

@@ -95,7 +95,8 @@ def test_finetune_writes_a_model_folder_with_a_table_and_resumes(tmp_path, capsy
     det = Detector.load(out)
     assert det.refiner is not None and det.refiner.corners is not None and det.folder.root == out
     card = (out / "MODEL_CARD.md").read_text()
-    assert "| before, val |" in card and "| after, val |" in card and "| after, renders val |" in card
+    assert "| before, val | gate | 2 |" in card and "| after, val | gate | 2 |" in card
+    assert "| after, renders val | gate |" in card
     assert f"agilesight vision finetune --data {data} --out {out} --minutes 0.15 --renders {renders}" in card
     # labels as people make them were normalised: 4 corners v = 2, boxes hold them
     lab = (out / "checkpoints/data/labels/train/f000.txt").read_text().split()
@@ -201,3 +202,23 @@ def test_a_class_the_labels_leave_out_reaches_both_trainers(tmp_path):
         [PoseDataset(ims, (64, 64), 1, 4, one_size=False, ignore_classes=ignore)[i] for i in (0, 1)]
     )
     assert t["cls_ignore"] == [(1,), (1,)]
+
+
+@pytest.mark.slow
+def test_a_val_split_without_objects_is_said(tmp_path, capsys):
+    data = people_dataset(tmp_path / "mine", 3, 1)  # val: one negative frame
+    renders = make_dataset(tmp_path / "renders", 2, 1, (160, 120), seed=5)
+    argv = [
+        "vision",
+        "finetune",
+        "--data",
+        str(data),
+        "--out",
+        str(tmp_path / "ft"),
+        "--renders",
+        str(renders),
+    ]
+    assert main([*argv, "--minutes", "0.1", "--json"]) == 0
+    err = capsys.readouterr().err
+    assert "val split has no labelled objects" in err
+    assert "the labels leave out 'cylinder'" in err
