@@ -526,12 +526,14 @@ def _summary(m: dict) -> str:
     if cm:
         lines.append("corner match (found: keypoints on average within 10 % of the object's diagonal)")
         lines.append(
-            f"{'class':10s} {'n_gt':>6s} {'n_det':>6s} {'R':>7s} {'P':>7s} {'err px':>7s} {'@360':>7s}"
+            f"{'class':10s} {'n_gt':>6s} {'n_det':>6s} {'R':>7s} {'P':>7s} {'err px':>7s} {'@360':>7s} "
+            f"{'R@P.8':>7s} {'at conf':>7s}"
         )
         for name, c in cm.items():
             lines.append(
                 f"{name:10s} {c['n_gt']:6d} {c['n_det']:6d} {c['recall']:7.3f} {c['precision']:7.3f} "
-                f"{c['corner_px']:7.2f} {c['corner_px_at_360']:7.2f}"
+                f"{c['corner_px']:7.2f} {c['corner_px_at_360']:7.2f} {c['recall_at_p']:7.3f} "
+                f"{c['conf_at_p']:7.3f}"
             )
     bands = [(name, c["by_height"]) for name, c in m["per_class"].items() if "by_height" in c]
     if bands:

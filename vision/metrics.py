@@ -29,6 +29,7 @@ __all__ = [
     "box_iou_matrix",
     "coco_evaluate",
     "corner_match",
+    "recall_at_precision",
     "eval_keypoints_json",
     "oks_matrix",
 ]
@@ -43,6 +44,8 @@ STRICT_SIGMAS: tuple[float, ...] = (0.025, 0.025, 0.025, 0.025)
 CORNER_MATCH_FRACTION = 0.1
 #: corner errors are also reported scaled to this image height (px)
 CORNER_REF_HEIGHT = 360.0
+#: the precision at which :func:`corner_match` reports the best recall (``recall_at_p``)
+CORNER_MATCH_PRECISION = 0.8
 
 IOU_THRS = np.linspace(0.5, 0.95, int(np.round((0.95 - 0.5) / 0.05)) + 1, endpoint=True)
 REC_THRS = np.linspace(0.0, 1.00, int(np.round((1.00 - 0.0) / 0.01)) + 1, endpoint=True)
@@ -377,6 +380,7 @@ def corner_match(
     heights: list[int] | None = None,
     conf: float = 0.25,
     fraction: float = CORNER_MATCH_FRACTION,
+    p_min: float = CORNER_MATCH_PRECISION,
 ) -> dict:
     """Recall, precision and corner error by the corner-match rule, per class.
 
@@ -386,21 +390,23 @@ def corner_match(
     closest unmatched object. ``corner_px``: mean distance of the found objects' labelled
     keypoints; ``corner_px_at_360``: the same with each image's distances scaled to an image
     CORNER_REF_HEIGHT px tall (``heights`` per image). Precision is found / detections.
+    ``recall_at_p``: the best recall over score thresholds (any, not only ``conf``) at which
+    precision is ≥ ``p_min``, ``conf_at_p`` that threshold (a detection's match does not depend on
+    the detections scored below it, so one matching serves every threshold).
     """
     out: dict = {}
     for c, name in sorted(names.items()):
-        n_gt = n_det = tp = 0
-        errs: list[float] = []
-        errs_ref: list[float] = []
+        n_gt = 0
+        # per detection: score, matched, its keypoint distances and those at the reference height
+        dets: list[tuple[float, bool, np.ndarray, np.ndarray]] = []
         for n, (pl, gl) in enumerate(zip(preds, gts, strict=True)):
             g = [o for o in gl if o.class_id == c and (o.keypoints[:, 2] > 0).any()]
-            p = sorted((o for o in pl if o.class_id == c and o.score >= conf), key=lambda o: -o.score)
+            p = sorted((o for o in pl if o.class_id == c), key=lambda o: -o.score)
             n_gt += len(g)
-            n_det += len(p)
             used: set[int] = set()
             scale = CORNER_REF_HEIGHT / heights[n] if heights is not None else 1.0
             for o in p:
-                best, bj, bd = None, -1, None
+                best, bj, bd = None, -1, np.zeros(0)
                 for j, t in enumerate(g):
                     if j in used:
                         continue
@@ -412,16 +418,37 @@ def corner_match(
                         best, bj, bd = m, j, d
                 if bj >= 0:
                     used.add(bj)
-                    tp += 1
-                    errs += bd.tolist()
-                    errs_ref += (bd * scale).tolist()
+                dets.append((float(o.score), bj >= 0, bd, bd * scale))
+        at = [d for d in dets if d[0] >= conf]
+        tp = sum(d[1] for d in at)
+        errs = np.concatenate([d[2] for d in at if d[1]] or [np.zeros(0)])
+        errs_ref = np.concatenate([d[3] for d in at if d[1]] or [np.zeros(0)])
+        r_at_p, conf_at_p = recall_at_precision([(d[0], int(d[1])) for d in dets], n_gt, p_min)
         out[name] = {
             "n_gt": n_gt,
-            "n_det": n_det,
+            "n_det": len(at),
             "found": tp,
             "recall": tp / n_gt if n_gt else float("nan"),
-            "precision": tp / n_det if n_det else float("nan"),
-            "corner_px": float(np.mean(errs)) if errs else float("nan"),
-            "corner_px_at_360": float(np.mean(errs_ref)) if errs_ref else float("nan"),
+            "precision": tp / len(at) if at else float("nan"),
+            "corner_px": float(np.mean(errs)) if errs.size else float("nan"),
+            "corner_px_at_360": float(np.mean(errs_ref)) if errs_ref.size else float("nan"),
+            "p_min": p_min,
+            "recall_at_p": r_at_p if n_gt else float("nan"),
+            "conf_at_p": conf_at_p,
         }
     return out
+
+
+def recall_at_precision(scored: list[tuple[float, int]], n_gt: int, p_min: float) -> tuple[float, float]:
+    """Best recall over score thresholds whose precision is ≥ ``p_min``, and that threshold."""
+    if not scored or n_gt == 0:
+        return 0.0, 1.0
+    s = sorted(scored, key=lambda t: -t[0])
+    tp = np.cumsum([x[1] for x in s])
+    n = np.arange(1, len(s) + 1)
+    prec, rec = tp / n, tp / n_gt
+    ok = np.where(prec >= p_min)[0]
+    if not ok.size:
+        return 0.0, 1.0
+    i = ok[np.argmax(rec[ok])]
+    return float(rec[i]), float(s[i][0])

@@ -25,7 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from agilesight.detection import KeypointObject
-from agilesight.vision.metrics import STRICT_SIGMAS, ULTRALYTICS_SIGMAS, coco_evaluate, corner_match
+from agilesight.vision.metrics import (
+    STRICT_SIGMAS,
+    ULTRALYTICS_SIGMAS,
+    coco_evaluate,
+    corner_match,
+    recall_at_precision,
+)
 
 __all__ = ["evaluate_detections", "match_objects", "validate"]
 
@@ -177,7 +183,7 @@ def evaluate_detections(
                 band = _band_of(g[gi])
                 bands[band] += d.tolist()
                 band_found[band] += 1
-        r_at_p97, thr_p97 = _recall_at_precision(scored, n_gt, 0.97)
+        r_at_p97, thr_p97 = recall_at_precision(scored, n_gt, 0.97)
         per_class[name] = {
             "precision": tp / (tp + fp) if tp + fp else 0.0,
             "recall": tp / n_gt if n_gt else 0.0,
@@ -233,21 +239,6 @@ def _band(lo: float, hi: float | None, errs: list[float]) -> dict:
         "mean": float(e.mean()) if e.size else float("nan"),
         "median": float(np.median(e)) if e.size else float("nan"),
     }
-
-
-def _recall_at_precision(scored: list[tuple[float, int]], n_gt: int, p_min: float) -> tuple[float, float]:
-    """Best recall over score thresholds whose precision is ≥ ``p_min``, and that threshold."""
-    if not scored or n_gt == 0:
-        return 0.0, 1.0
-    s = sorted(scored, key=lambda t: -t[0])
-    tp = np.cumsum([x[1] for x in s])
-    n = np.arange(1, len(s) + 1)
-    prec, rec = tp / n, tp / n_gt
-    ok = np.where(prec >= p_min)[0]
-    if not ok.size:
-        return 0.0, 1.0
-    i = ok[np.argmax(rec[ok])]
-    return float(rec[i]), float(s[i][0])
 
 
 def validate(detector, images: list, conf: float = 0.25, progress_desc: str | None = "val") -> dict:

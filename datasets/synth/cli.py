@@ -92,6 +92,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="weight of non-square frames (hard negatives) among distractors, against box 0.35, "
         "sphere 0.2, column 0.3 (default 0.15)",
     )
+    p.add_argument(
+        "--textures",
+        default=None,
+        metavar="DIR",
+        help="a folder of photographs (png/jpg/…) to texture walls, floor, distractors and gates with "
+        "(random crops); 'skimage': the photographs scikit-image ships (default: procedural textures only)",
+    )
+    p.add_argument(
+        "--photo-fraction",
+        type=float,
+        default=0.5,
+        metavar="P",
+        help="with --textures: probability that a surface is photo-textured (default 0.5)",
+    )
     add_json_arg(p)
     p.set_defaults(func=run_render)
 
@@ -170,7 +184,9 @@ def run_render(args: argparse.Namespace) -> int:
         raise UsageError(f"--max-distractors must be >= 0, got {args.max_distractors}")
     if not 0.0 <= args.frame_weight <= 100.0:
         raise UsageError(f"--frame-weight must be in [0, 100], got {args.frame_weight}")
-    from agilesight.datasets.synth.randomize import RandomizationConfig
+    if not 0.0 <= args.photo_fraction <= 1.0:
+        raise UsageError(f"--photo-fraction must be in [0, 1], got {args.photo_fraction}")
+    from agilesight.datasets.synth.randomize import RandomizationConfig, texture_photos
 
     camera = _camera(args.camera)
     rand = RandomizationConfig(
@@ -178,6 +194,8 @@ def run_render(args: argparse.Namespace) -> int:
         max_distance=args.max_distance,
         max_distractors=args.max_distractors,
         frame_weight=args.frame_weight,
+        textures=texture_photos(args.textures) if args.textures else (),
+        p_photo=args.photo_fraction,
     )
     cfg = SamplerConfig(
         seed=args.seed,

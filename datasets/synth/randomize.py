@@ -36,6 +36,7 @@ __all__ = [
     "sample_camera_pose",
     "sample_effects",
     "sample_layout",
+    "texture_photos",
 ]
 
 _TEXTURE_KINDS = ("plain", "checker", "stripes", "grid", "gradient", "noise")
@@ -63,6 +64,11 @@ class RandomizationConfig:
     p_noise: float = 0.5
     p_defocus: float = 0.5
     p_vignette: float = 0.5
+    #: photographs (image files) to texture walls, floor, distractors and gates with; none: only
+    #: procedural textures (and the random stream of the sets rendered without photos)
+    textures: tuple[str, ...] = ()
+    #: probability that a surface is photo-textured when ``textures`` is given
+    p_photo: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -92,11 +98,64 @@ class ImageEffects:
     vignette: float = 0.0
 
 
+_PHOTO_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+#: the photographs among scikit-image's bundled images (``skimage/data``), not its charts and masks
+SKIMAGE_PHOTOS = (
+    "astronaut.png", "brick.png", "camera.png", "cell.png", "chelsea.png", "clock_motion.png",
+    "coffee.png", "coins.png", "grass.png", "gravel.png", "hubble_deep_field.jpg", "ihc.png",
+    "microaneurysms.png", "moon.png", "motorcycle_left.png", "motorcycle_right.png", "page.png",
+    "retina.jpg", "rocket.jpg", "text.png",
+)  # fmt: skip
+
+
+def texture_photos(source: str) -> tuple[str, ...]:
+    """The photo files of ``--textures SOURCE``: a folder's images (sorted, each checked to read)
+    or, for ``skimage``, the photographs scikit-image ships. UsageError naming the folder or file."""
+    import importlib.util
+    from pathlib import Path
+
+    import cv2
+
+    from agilesight.errors import UsageError
+
+    if source == "skimage":
+        spec = importlib.util.find_spec("skimage")
+        if spec is None or not spec.submodule_search_locations:
+            raise UsageError("--textures skimage: scikit-image is not installed (pip install scikit-image)")
+        folder = Path(next(iter(spec.submodule_search_locations))) / "data"
+        files = [folder / n for n in SKIMAGE_PHOTOS if (folder / n).is_file()]
+        if not files:
+            raise UsageError(f"--textures skimage: no photographs in {folder}")
+    else:
+        folder = Path(source)
+        if not folder.is_dir():
+            raise UsageError(f"{folder}: --textures: not a folder")
+        files = sorted(f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in _PHOTO_SUFFIXES)
+        if not files:
+            raise UsageError(f"{folder}: --textures: no images ({', '.join(_PHOTO_SUFFIXES)}) in this folder")
+    for f in files:
+        img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+        if img is None or min(img.shape[:2]) < 8:
+            raise UsageError(f"{f}: --textures: not an image OpenCV can read")
+    return tuple(str(f.resolve()) for f in files)
+
+
 def _color(rng: np.random.Generator) -> tuple[int, int, int]:
     return tuple(int(v) for v in rng.integers(0, 256, 3))  # type: ignore[return-value]
 
 
-def _appearance(rng: np.random.Generator, p_texture: float = 0.5) -> Appearance:
+def _appearance(
+    rng: np.random.Generator, p_texture: float = 0.5, cfg: RandomizationConfig | None = None
+) -> Appearance:
+    if cfg is not None and cfg.textures and rng.random() < cfg.p_photo:
+        tex = TextureSpec(
+            kind="photo",
+            path=cfg.textures[int(rng.integers(0, len(cfg.textures)))],
+            seed=int(rng.integers(0, 2**31)),
+            size=256,
+        )
+        g = float(rng.uniform(0.6, 1.0))
+        return Appearance(rgba=(g, g, g, 1.0), texture=tex)
     if rng.random() < p_texture:
         tex = TextureSpec(
             kind=str(rng.choice(_TEXTURE_KINDS)),
@@ -156,7 +215,7 @@ def sample_layout(rng: np.random.Generator, cfg: RandomizationConfig | None = No
                 name=f"gate_{i + 1}",
                 T_W_O=make_T(rot_z(yaw), [xy[0], xy[1], z]),
                 spec=spec,
-                appearance=_appearance(rng, 0.4),
+                appearance=_appearance(rng, 0.4, cfg),
                 stand=bool(rng.random() < 0.5),
             )
         )
@@ -196,13 +255,13 @@ def sample_layout(rng: np.random.Generator, cfg: RandomizationConfig | None = No
         if kind == "frame":
             zc = he[2] + 0.1 + float(rng.uniform(0.0, 0.8))
         R = rot_z(float(rng.uniform(-np.pi, np.pi)))
-        distractors.append(Distractor(kind, make_T(R, [xy[0], xy[1], zc]), he, _appearance(rng, 0.6)))  # type: ignore[arg-type]
+        distractors.append(Distractor(kind, make_T(R, [xy[0], xy[1], zc]), he, _appearance(rng, 0.6, cfg)))  # type: ignore[arg-type]
     walls = bool(rng.random() < cfg.p_walls)
     env = Environment(
-        floor=_appearance(rng, 0.85),
+        floor=_appearance(rng, 0.85, cfg),
         floor_tile_m=float(rng.uniform(0.5, 4.0)),
         walls=walls,
-        wall=_appearance(rng, 0.7),
+        wall=_appearance(rng, 0.7, cfg),
         room_size=float(rng.uniform(20.0, 40.0)),
         wall_height=float(rng.uniform(3.0, 8.0)),
         sky_rgb=_color(rng),

@@ -11,6 +11,7 @@ opening, x along the normal, z up. Cylinder frame: base centre, z up. Colours ar
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import tempfile
 from dataclasses import dataclass, field
@@ -38,7 +39,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class TextureSpec:
-    """A procedural texture: ``kind`` in plain, checker, stripes, noise, grid, gradient."""
+    """A texture: ``kind`` in plain, checker, stripes, noise, grid, gradient (procedural, in
+    ``color_a``/``color_b``), or photo (a crop of the image file ``path`` drawn from ``seed``)."""
 
     kind: str = "plain"
     color_a: tuple[int, int, int] = (255, 255, 255)
@@ -46,6 +48,7 @@ class TextureSpec:
     scale: int = 8
     seed: int = 0
     size: int = 64
+    path: str = ""
 
 
 @dataclass(frozen=True)
@@ -134,6 +137,8 @@ class SceneSpec:
 def make_texture(spec: TextureSpec) -> np.ndarray:
     """The texture image (size × size × 3 uint8 RGB) of a :class:`TextureSpec` (deterministic)."""
     n = int(spec.size)
+    if spec.kind == "photo":
+        return _photo_crop(spec.path, spec.seed, n)
     a = np.array(spec.color_a, dtype=float)
     b = np.array(spec.color_b, dtype=float)
     yy, xx = np.mgrid[0:n, 0:n]
@@ -157,10 +162,37 @@ def make_texture(spec: TextureSpec) -> np.ndarray:
         t = 0.7 * t + 0.3 * rng.random((n, n))
     else:
         raise RenderError(
-            f"texture kind {spec.kind!r} unknown (plain, checker, stripes, grid, gradient, noise)"
+            f"texture kind {spec.kind!r} unknown (plain, checker, stripes, grid, gradient, noise, photo)"
         )
     img = a[None, None] * (1 - t[..., None]) + b[None, None] * t[..., None]
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=64)
+def _photo(path: str) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(path, cv2.IMREAD_COLOR)
+    if img is None or min(img.shape[:2]) < 8:
+        raise RenderError(f"{path}: not an image OpenCV can read (a texture photo)")
+    return img[..., ::-1].copy()
+
+
+def _photo_crop(path: str, seed: int, n: int) -> np.ndarray:
+    """A square crop (¼ to all of the short side, anywhere, a quarter turn or mirrored at random)
+    of the photo at ``path``, resampled to ``n`` × ``n`` RGB; deterministic in ``seed``."""
+    import cv2
+
+    img = _photo(path)
+    rng = np.random.default_rng(seed)
+    h, w = img.shape[:2]
+    side = max(int(min(h, w) * rng.uniform(0.25, 1.0)), 8)
+    y = int(rng.integers(0, h - side + 1))
+    x = int(rng.integers(0, w - side + 1))
+    crop = np.rot90(img[y : y + side, x : x + side], int(rng.integers(0, 4)))
+    if rng.random() < 0.5:
+        crop = crop[:, ::-1]
+    return cv2.resize(np.ascontiguousarray(crop), (n, n), interpolation=cv2.INTER_AREA)
 
 
 class PyBulletScene:

@@ -48,3 +48,23 @@ def test_one_to_one_by_score_and_low_scores_ignored():
     assert (m["n_gt"], m["n_det"], m["found"]) == (1, 3, 1)
     assert m["precision"] == pytest.approx(1 / 3) and m["corner_px"] == pytest.approx(np.sqrt(2))
     assert np.isnan(corner_match(preds, gt, NAMES)["cylinder"]["recall"])
+
+
+def test_recall_at_precision_over_every_threshold():
+    # 4 labelled gates; by score 0.9 found, 0.8 false, 0.7 found, 0.6 found, 0.5 false, 0.05 found:
+    # precision at each threshold 1, 1/2, 2/3, 3/4, 3/5, 4/6.
+    gt = [[_gate(SQUARE)], [_gate(SQUARE)], [_gate(SQUARE)], [_gate(SQUARE)], []]
+    preds = [
+        [_gate(SQUARE, score=0.9), _gate(SQUARE + 500, score=0.8)],
+        [_gate(SQUARE, score=0.7)],
+        [_gate(SQUARE, score=0.6)],
+        [_gate(SQUARE, score=0.05)],
+        [_gate(SQUARE, score=0.5)],
+    ]
+    m = corner_match(preds, gt, NAMES, conf=0.25, p_min=0.8)["gate"]
+    assert (m["found"], m["n_det"]) == (3, 5)  # at conf 0.25
+    assert m["recall_at_p"] == pytest.approx(0.25) and m["conf_at_p"] == pytest.approx(0.9)
+    m = corner_match(preds, gt, NAMES, p_min=0.7)["gate"]
+    assert m["recall_at_p"] == pytest.approx(0.75) and m["conf_at_p"] == pytest.approx(0.6)
+    m = corner_match(preds, gt, NAMES, p_min=0.6)["gate"]  # 4 found of 6 at the lowest score
+    assert m["recall_at_p"] == pytest.approx(1.0) and m["conf_at_p"] == pytest.approx(0.05)

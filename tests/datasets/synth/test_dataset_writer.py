@@ -334,3 +334,58 @@ def test_distractor_options_reach_the_render_settings(tmp_path, small_camera):
     )
     rand = json.loads((out / "render.json").read_text())["config"]["randomization"]
     assert rand["max_distractors"] == 6 and rand["frame_weight"] == 1.0
+
+
+def test_photo_textures_reach_the_render_and_its_settings(tmp_path, small_camera):
+    import cv2
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(1)
+    cv2.imwrite(str(photos / "a.jpg"), rng.integers(0, 256, (64, 96, 3), dtype=np.uint8))
+    (photos / "notes.txt").write_text("not a photo: skipped by its suffix")
+    plain, textured = tmp_path / "plain", tmp_path / "tex"
+    assert _render(plain, small_camera, "--seq-len", "1", "--val-fraction", "0", n=2, seed=5) == 0
+    assert (
+        _render(
+            textured,
+            small_camera,
+            "--seq-len",
+            "1",
+            "--val-fraction",
+            "0",
+            "--textures",
+            str(photos),
+            "--photo-fraction",
+            "1",
+            n=2,
+            seed=5,
+        )
+        == 0
+    )
+    rand = json.loads((textured / "render.json").read_text())["config"]["randomization"]
+    assert rand["textures"] == [str((photos / "a.jpg").resolve())] and rand["p_photo"] == 1.0
+    a, b = _files(plain), _files(textured)
+    pngs = [k for k in a if k.endswith(".png")]
+    assert pngs and all(a[k] != b[k] for k in pngs)
+
+
+def test_bad_texture_folders_are_one_line_errors_and_write_nothing(tmp_path, small_camera, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "readme.md").write_text("no images here")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "x.png").write_text("not a png")
+    cases = [
+        (["--textures", str(empty)], "no images"),
+        (["--textures", str(tmp_path / "nope")], "not a folder"),
+        (["--textures", str(bad)], "x.png"),
+        (["--textures", str(empty), "--photo-fraction", "1.5"], "--photo-fraction"),
+    ]
+    for extra, msg in cases:
+        out = tmp_path / "o"
+        assert _render(out, small_camera, *extra, n=1) == 2
+        err = capsys.readouterr().err.strip()
+        assert msg in err and len(err.splitlines()) == 1
+        assert not out.exists()

@@ -101,3 +101,52 @@ def test_frame_weight_sets_the_share_of_hard_negative_frames():
     # the default weights reproduce the sets rendered before the option existed
     a = sample_layout(np.random.default_rng(3), RandomizationConfig(frame_weight=0.15))
     assert a.scene.layout_key() == sample_layout(np.random.default_rng(3)).scene.layout_key()
+
+
+def test_photo_textures_on_surfaces_and_none_without_photos(tmp_path):
+    import cv2
+
+    from agilesight.datasets.synth.randomize import RandomizationConfig
+
+    photo = tmp_path / "p.png"
+    cv2.imwrite(str(photo), np.random.default_rng(0).integers(0, 256, (90, 120, 3), dtype=np.uint8))
+    cfg = RandomizationConfig(textures=(str(photo),), p_photo=1.0)
+    scene = sample_layout(np.random.default_rng(4), cfg).scene
+    apps = [scene.environment.floor, scene.environment.wall, *(g.appearance for g in scene.gates)]
+    apps += [d.appearance for d in scene.distractors]
+    assert all(a.texture is not None and a.texture.kind == "photo" for a in apps)
+    assert {a.texture.path for a in apps} == {str(photo)}
+    assert all(c.appearance.texture is None or c.appearance.texture.kind != "photo" for c in scene.cylinders)
+    # no photos given: the random stream of the sets rendered before photo textures existed
+    plain = RandomizationConfig(p_photo=1.0)
+    a = sample_layout(np.random.default_rng(3), plain).scene
+    assert a.layout_key() == sample_layout(np.random.default_rng(3)).scene.layout_key()
+
+
+def test_photo_texture_is_a_seeded_crop_and_an_unreadable_file_is_named(tmp_path):
+    import cv2
+
+    from agilesight.datasets.synth.scene import TextureSpec, make_texture
+    from agilesight.errors import RenderError
+
+    img = np.zeros((100, 160, 3), np.uint8)
+    img[:, :80] = (255, 0, 0)  # left half blue (BGR), right half black
+    photo = tmp_path / "p.png"
+    cv2.imwrite(str(photo), img)
+    crops = [make_texture(TextureSpec(kind="photo", path=str(photo), seed=s, size=48)) for s in range(12)]
+    assert all(c.shape == (48, 48, 3) and c.dtype == np.uint8 for c in crops)
+    assert np.array_equal(crops[0], make_texture(TextureSpec(kind="photo", path=str(photo), seed=0, size=48)))
+    # RGB out: blue in channel 2 wherever the crop shows the left half, never in channel 0
+    assert crops[0][..., 0].max() == 0 and max(c[..., 2].max() for c in crops) == 255
+    assert len({c.tobytes() for c in crops}) > 6  # crops differ by seed
+    bad = tmp_path / "bad.png"
+    bad.write_text("not an image")
+    with pytest.raises(RenderError, match="bad.png"):
+        make_texture(TextureSpec(kind="photo", path=str(bad), seed=0))
+
+
+def test_skimage_photographs_are_found():
+    from agilesight.datasets.synth.randomize import SKIMAGE_PHOTOS, texture_photos
+
+    files = texture_photos("skimage")
+    assert len(files) == len(SKIMAGE_PHOTOS) and all(f.endswith(SKIMAGE_PHOTOS) for f in files)
