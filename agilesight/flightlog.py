@@ -194,22 +194,13 @@ class FlightLogWriter:
     def camera_info(
         self, stamp_ns: int, camera: Any, topic: str = "/camera/camera_info", frame_id: str = "camera"
     ) -> None:
-        """``sensor_msgs/msg/CameraInfo`` of a FisheyeCamera (``equidistant``, d = k1..k4) or a
-        PinholeCamera (``plumb_bob``, zeros)."""
-        fx, fy, cx, cy = (float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy))
-        if hasattr(camera, "k"):
-            model, d = "equidistant", [float(v) for v in camera.k]
-        else:
-            model, d = "plumb_bob", [0.0] * 5
+        """``sensor_msgs/msg/CameraInfo`` of a camera (:func:`agilesight.calib.formats.camera_info_fields`:
+        a FisheyeCamera ``equidistant``, d = k1..k4; a PinholeCamera ``plumb_bob``, zeros)."""
+        from agilesight.calib.formats import camera_info_fields
+
         msg = {
             "header": header(stamp_ns, frame_id),
-            "height": int(camera.height),
-            "width": int(camera.width),
-            "distortion_model": model,
-            "d": d,
-            "k": [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-            "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            "p": [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+            **camera_info_fields(camera),
             "binning_x": 0,
             "binning_y": 0,
             "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},

@@ -679,24 +679,25 @@ def _decode_metadata(raw: dict[str, str], path: Path) -> dict[str, Any]:
 
 
 def _camera_from_info(msg: Any, where: str) -> Any:
-    from agilesight.calib.camera import FisheyeCamera, PinholeCamera
+    """The camera of a CameraInfo message (:func:`agilesight.calib.formats.camera_from_camera_info`),
+    or None with a warning naming what it cannot read."""
+    from agilesight.calib.formats import camera_from_camera_info
+    from agilesight.errors import CameraFileError
 
-    K = np.asarray(msg.k, dtype=float).reshape(-1)
-    d = np.asarray(msg.d, dtype=float).reshape(-1)
-    if K.size != 9 or K[0] <= 0 or K[4] <= 0 or msg.width <= 0 or msg.height <= 0:
-        _warn(f"{where}: CameraInfo without valid K / size; no camera model read")
+    header = getattr(msg, "header", None)
+    fields = {
+        "k": [float(v) for v in msg.k],
+        "d": [float(v) for v in msg.d],
+        "distortion_model": str(msg.distortion_model),
+        "width": int(msg.width),
+        "height": int(msg.height),
+        "header": {"frame_id": str(getattr(header, "frame_id", ""))},
+    }
+    try:
+        return camera_from_camera_info(fields, where)
+    except CameraFileError as e:
+        _warn(f"{e}; no camera model read (give 'camera:' in a profile)")
         return None
-    kw = dict(fx=K[0], fy=K[4], cx=K[2], cy=K[5], width=int(msg.width), height=int(msg.height))
-    model = str(msg.distortion_model)
-    if model in ("equidistant", "fisheye", "kannala_brandt") and d.size >= 4:
-        return FisheyeCamera(k=tuple(d[:4]), **kw)
-    if not np.any(d):
-        return PinholeCamera(**kw)
-    _warn(
-        f"{where}: distortion model {model!r} with non-zero coefficients is not read "
-        f"(realsense-ros writes 'plumb_bob' for the T265's equidistant model); give 'camera:' in a profile"
-    )
-    return None
 
 
 def _static_chain(

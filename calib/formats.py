@@ -62,7 +62,9 @@ from agilesight.fileio import atomic_write_text
 
 __all__ = [
     "FORMATS",
+    "camera_from_camera_info",
     "camera_from_dict",
+    "camera_info_fields",
     "camera_to_dict",
     "detect_format",
     "dumps_camera",
@@ -407,26 +409,43 @@ def _from_ros(d: dict, source: str) -> Camera:
     raise f.fail(f.name("distortion_model"), f"is {model!r}: expected equidistant (or plumb_bob zeros)")
 
 
-def _to_ros(cam: Camera) -> str:
+def camera_info_fields(cam: Camera) -> dict:
+    """The calibration fields of a ROS ``sensor_msgs/msg/CameraInfo`` for ``cam``: ``equidistant``
+    with ``d`` = k1..k4 for a FisheyeCamera, ``plumb_bob`` with zeros for a PinholeCamera; ``k``,
+    ``r``, ``p`` row-major."""
     fisheye = isinstance(cam, FisheyeCamera)
-    D = list(cam.k) if fisheye else [0.0] * 5
-    d = {
-        "image_width": cam.width,
-        "image_height": cam.height,
-        "camera_name": "camera",
-        "camera_matrix": {
-            "rows": 3,
-            "cols": 3,
-            "data": [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0],
-        },
+    fx, fy, cx, cy = float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)
+    return {
+        "height": int(cam.height),
+        "width": int(cam.width),
         "distortion_model": "equidistant" if fisheye else "plumb_bob",
-        "distortion_coefficients": {"rows": 1, "cols": len(D), "data": D},
-        "rectification_matrix": {"rows": 3, "cols": 3, "data": [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]},
-        "projection_matrix": {
-            "rows": 3,
-            "cols": 4,
-            "data": [cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        },
+        "d": [float(v) for v in cam.k] if fisheye else [0.0] * 5,
+        "k": [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        "p": [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+    }
+
+
+def camera_from_camera_info(info: dict, source: str = "<CameraInfo>") -> Camera:
+    """The camera of a ROS CameraInfo message's fields (``k``, ``d``, ``distortion_model``,
+    ``width``, ``height``, optionally ``header.frame_id``), by the rules of the ROS camera files:
+    equidistant as KB4, plumb_bob zeros as a pinhole, realsense-ros's ``plumb_bob`` T265 (4
+    coefficients, a fisheye frame or T265 size) as equidistant. CameraFileError naming ``source``
+    and the field otherwise."""
+    return _from_ros(info, source)
+
+
+def _to_ros(cam: Camera) -> str:
+    f = camera_info_fields(cam)
+    d = {
+        "image_width": f["width"],
+        "image_height": f["height"],
+        "camera_name": "camera",
+        "camera_matrix": {"rows": 3, "cols": 3, "data": f["k"]},
+        "distortion_model": f["distortion_model"],
+        "distortion_coefficients": {"rows": 1, "cols": len(f["d"]), "data": f["d"]},
+        "rectification_matrix": {"rows": 3, "cols": 3, "data": f["r"]},
+        "projection_matrix": {"rows": 3, "cols": 4, "data": f["p"]},
     }
     return yaml.safe_dump(d, sort_keys=False, default_flow_style=None)
 

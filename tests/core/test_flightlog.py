@@ -521,3 +521,53 @@ def test_tf_chain_on_nav2_map_to_base_link_follows_amcl(real_data: Path) -> None
         log = FlightLog.read(real_data / "nav2_turtlebot.mcap", prof)
     r = ape(log.poses["amcl"], log.poses["drone"], t_max_diff=0.05)
     assert r.stats["n"] > 100 and r.stats["rmse"] < 0.1  # the localiser's pose and its own tf agree
+
+
+def _realsense_camera_info(path: Path, model: str, d: list[float], frame_id: str) -> None:
+    """A CameraInfo the way realsense-ros records the T265 (no other topic needed here)."""
+    from mcap_ros2.writer import Writer
+
+    cam = FisheyeCamera.t265()
+    with open(path, "wb") as f:
+        w = Writer(f)
+        schema = w.register_msgdef("sensor_msgs/msg/CameraInfo", msgdef("sensor_msgs/msg/CameraInfo"))
+        msg = {
+            "header": header(T0, frame_id),
+            "height": 800,
+            "width": 848,
+            "distortion_model": model,
+            "d": d,
+            "k": [2 * cam.fx, 0.0, 2 * cam.cx + 0.5, 0.0, 2 * cam.fy, 2 * cam.cy + 0.5, 0.0, 0.0, 1.0],
+            "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            "p": [0.0] * 12,
+            "binning_x": 0,
+            "binning_y": 0,
+            "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
+        }
+        w.write_message("/camera/fisheye1/camera_info", schema, msg, log_time=T0, publish_time=T0)
+        w.finish()
+
+
+def test_camera_info_reads_as_the_ros_camera_file_reader_reads_it(tmp_path: Path) -> None:
+    from agilesight.calib.formats import loads_camera
+
+    k = [-0.0077, 0.0435, -0.0407, 0.0077]
+    p = tmp_path / "rs.mcap"
+    # realsense-ros labels the T265's equidistant model plumb_bob (5 numbers, the last 0)
+    _realsense_camera_info(p, "plumb_bob", [*k, 0.0], "camera_fisheye1_optical_frame")
+    cam = FlightLog.read(p).camera
+    assert (
+        isinstance(cam, FisheyeCamera) and cam.k == pytest.approx(k) and (cam.width, cam.height) == (848, 800)
+    )
+    K = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
+    ros_yaml = (
+        "image_width: 848\nimage_height: 800\ncamera_name: camera_fisheye1_optical_frame\n"
+        f"camera_matrix: {{rows: 3, cols: 3, data: {K}}}\n"
+        f"distortion_model: plumb_bob\ndistortion_coefficients: {{rows: 1, cols: 5, data: {[*k, 0.0]}}}\n"
+    )
+    assert loads_camera(ros_yaml, "rs.yaml") == cam
+    # a real radial-tangential model is not read: one warning naming the topic, no camera
+    p2 = tmp_path / "radtan.mcap"
+    _realsense_camera_info(p2, "plumb_bob", [0.1, -0.2, 0.001, 0.002, 0.05], "camera_color_optical_frame")
+    with pytest.warns(FlightLogWarning, match="fisheye1/camera_info.*radial-tangential"):
+        assert FlightLog.read(p2).camera is None
