@@ -288,16 +288,21 @@ def table(state: dict) -> str:
     return "\n".join(lines)
 
 
-def _card(a: FinetuneArgs, init_root: Path, state: dict) -> str:
+def _card(a: FinetuneArgs, init_root: Path, state: dict, init_card: Path | None = None) -> str:
+    """The fine-tuned folder's MODEL_CARD.md; ``init_card``, the card of the folder it started from,
+    is named for the architecture, the original training data and figures, and the known limits."""
     s = state
     t = s.get("stage_seconds", {})
+    origin = ""
+    if init_card is not None and init_card.is_file():
+        origin = f"\nArchitecture, original training data, figures and known limits: `{init_card}`.\n"
     return f"""# agilesight detector, fine-tuned
 
 What: the detector of `{init_root}` (one-stage network, refiner and corner model) adapted to the
 frames of `{a.data}` by `agilesight vision finetune`: every stage trained on from its weights, with
 rendered frames mixed in so that the synthetic figures stay. `Detector.load(DIR)` and every `--model DIR`
 take this folder; `model.yaml` names the stages (`.onnx` for inference, `.pt` checkpoints; float ONNX).
-
+{origin}
 ## Data
 
 - fine-tuning frames: {s["n_train"]} train images ({s["n_train_objects"]} objects), val split
@@ -521,7 +526,7 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
             state["after"]["renders_val"] = _figures(det1, rval)
     checkpoint_state()
     write_model_yaml(out, stages)
-    atomic_write_text(out / "MODEL_CARD.md", _card(a, init_root, state))
+    atomic_write_text(out / "MODEL_CARD.md", _card(a, init_root, state, folder.card))
     checkpoint_state()
     tick()
     bar.close()

@@ -8,11 +8,11 @@ The calibration inputs are what the model sees at run time: letterboxed frames f
 detector, the crops the two-stage pipeline cuts for a refiner or corner model, taken on images of
 a dataset.
 
-Measured on this project's models (model card): the corner model keeps its accuracy and runs
-1.4× (2 threads) to 2× (1 thread) faster on 13 crops; the object refiner loses keypoint accuracy
-(its heatmaps come from the quantized top-down path) and the 256 px one-stage network is not
-faster (too few channels for int8 kernels to pay off), so the shipped package quantizes the
-corner model only.
+Measured on this project's models (``docs/experiments/detector.md``, session 5): the corner model
+keeps its accuracy and runs 1.4× (2 threads) to 2× (1 thread) faster on 13 crops; the object refiner
+loses keypoint accuracy (its heatmaps come from the quantized top-down path) and the 256 px
+one-stage network is not faster (too few channels for int8 kernels to pay off), so the shipped
+package quantizes the corner model only.
 """
 
 from __future__ import annotations

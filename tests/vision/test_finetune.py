@@ -98,6 +98,7 @@ def test_finetune_writes_a_model_folder_with_a_table_and_resumes(tmp_path, capsy
     assert "| before, val | gate | 2 |" in card and "| after, val | gate | 2 |" in card
     assert "| after, renders val | gate |" in card
     assert f"agilesight vision finetune --data {data} --out {out} --minutes 0.15 --renders {renders}" in card
+    assert f"known limits: `{SHIPPED / 'MODEL_CARD.md'}`" in card  # the card of the model it started from
     # labels as people make them were normalised: 4 corners v = 2, boxes hold them
     lab = (out / "checkpoints/data/labels/train/f000.txt").read_text().split()
     assert len(lab) == 5 + 12 and lab[7::3] == ["2"] * 4 and float(lab[3]) > 0
