@@ -46,7 +46,9 @@ test: setup lint labelstudio datumaro
 test-fast: setup
 	$(BIN)/python -m pytest -q -m "not slow"
 
+# the benchmarks' reference implementations (pyproject's [bench] extra) beside the venv's pins, which stay as they are
 bench: setup
+	$(BIN)/pip install -q -r requirements-bench.txt -c requirements.txt -c requirements-dev.txt
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
 
 clean:

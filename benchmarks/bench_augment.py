@@ -8,9 +8,10 @@ Affine, HueSaturationValue with additive shifts of similar size to our gains, Ga
 GaussNoise, CoarseDropout) with KeypointParams/BboxParams; ours is one combined warpAffine, LUT
 HSV, and exact keypoint maths. OpenCV runs single-threaded for both (cv2.setNumThreads(1)).
 
-Albumentations is NOT a dependency of agilesight; install it for this benchmark only::
+Albumentations is not a dependency of the package, only of the benchmarks (pyproject's ``bench``
+extra, pinned in requirements-bench.txt; ``make bench`` installs it)::
 
-    .venv/bin/pip install albumentations==2.0.8
+    .venv/bin/pip install -r requirements-bench.txt -c requirements.txt -c requirements-dev.txt
 
 Run::
 
