@@ -354,7 +354,7 @@ class DetectorPerception(_TrackedPerception):
             delete the gate in front of the drone.
         min_score: detection confidence thresholds (gate, cylinder), set when the detector was one
             stage and scored true poles 0.05–0.25 (gates 0.4–0.8); kept with the two-stage detector
-            (93 % against 81 % in the detector loop, see the policy card); the tracker's M-of-N
+            (93 % against 81 % in the detector loop, docs/experiments/policy.md); the tracker's M-of-N
             confirmation filters the odd false pole.
     """
 
