@@ -9,7 +9,8 @@ coordinate ``u`` to ``s·(u + 0.5) − 0.5`` (``fx' = s·fx``, ``cx' = s·(cx + 
 Kannala-Brandt projection of a point (x, y, z): ``θ = atan2(√(x²+y²), z)``,
 ``θd = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)``, ``u = fx · θd · x/ρ + cx``,
 ``v = fy · θd · y/ρ + cy``. For z > 0 this is exactly what ``cv2.fisheye.projectPoints``
-computes (with zero skew); unlike OpenCV, it is also defined for rays beyond 90°.
+computes (with zero skew); unlike OpenCV, it is also defined for rays beyond 90°. The formulas
+live once, in :mod:`agilesight.calib.kb4`; :class:`FisheyeCamera` calls them.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from agilesight.calib import kb4
 
 __all__ = ["Camera", "FisheyeCamera", "PinholeCamera"]
 
@@ -119,7 +122,10 @@ class FisheyeCamera(Camera):
             raise ValueError(f"width and height must be positive, got {self.width}×{self.height}")
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
-        object.__setattr__(self, "_theta_max", self._compute_theta_max())
+        params = np.array([self.fx, self.fy, self.cx, self.cy, *k])
+        params.flags.writeable = False
+        object.__setattr__(self, "_kb4", params)
+        object.__setattr__(self, "_theta_max", kb4.theta_max(k, min(self.max_fov / 2, np.pi)))
 
     # ------------------------------------------------------------------ presets and scaling
     @classmethod
@@ -158,42 +164,24 @@ class FisheyeCamera(Camera):
         """Largest valid angle off the optical axis (radians)."""
         return self._theta_max  # type: ignore[attr-defined]
 
-    # ------------------------------------------------------------------ distortion polynomial
-    def _poly(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """θd(θ) and its derivative dθd/dθ."""
-        k1, k2, k3, k4 = self.k
-        t2 = theta * theta
-        thetad = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-        dthetad = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-        return thetad, dthetad
+    @property
+    def kb4_params(self) -> np.ndarray:
+        """``[fx, fy, cx, cy, k1, k2, k3, k4]`` (8,) read-only: the ``params`` of :mod:`.kb4`."""
+        return self._kb4  # type: ignore[attr-defined]
 
-    def _compute_theta_max(self) -> float:
-        limit = min(self.max_fov / 2, np.pi)
-        th = np.linspace(0.0, limit, 20001)
-        _, d = self._poly(th)
-        bad = np.nonzero(d <= 0)[0]
-        return float(th[bad[0] - 1]) if len(bad) else float(limit)
+    @property
+    def theta_d_max(self) -> float:
+        """``θd(θ_max)``: the radius of the image circle in normalised (``(u − cx)/fx``) units."""
+        return float(kb4.distortion(self.theta_max, *self.k)[0])
 
     # ------------------------------------------------------------------ projection
     def project(self, P_C: np.ndarray) -> np.ndarray:
         """Project camera-frame points (N×3) to pixels (N×2).
 
-        Points at the camera centre give NaN. Use :meth:`valid` to know which rays are inside
-        the model's field of view.
+        Points at the camera centre, on the backward optical axis or non-finite give NaN. Use
+        :meth:`valid` to know which rays are inside the model's field of view.
         """
-        P = _as_points(P_C, 3, "P_C")
-        x, y, z = P[:, 0], P[:, 1], P[:, 2]
-        rho = np.hypot(x, y)
-        theta = np.arctan2(rho, z)
-        thetad, _ = self._poly(theta)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            # On the axis θd/ρ → 1/z (the pinhole limit).
-            scale = np.where(rho > 1e-12 * np.maximum(np.abs(z), 1e-300), thetad / rho, 1.0 / z)
-        uv = np.empty((len(P), 2))
-        uv[:, 0] = self.fx * scale * x + self.cx
-        uv[:, 1] = self.fy * scale * y + self.cy
-        uv[~np.isfinite(P).all(axis=1) | ((rho == 0) & (z <= 0))] = np.nan
-        return uv
+        return kb4.project(self._kb4, _as_points(P_C, 3, "P_C"))  # type: ignore[attr-defined]
 
     def valid(self, P_C: np.ndarray) -> np.ndarray:
         """Boolean (N,) mask: the ray of each point lies within the model's field of view."""
@@ -207,67 +195,15 @@ class FisheyeCamera(Camera):
 
     def project_jacobian(self, P_C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (N×2) and the Jacobian d(u, v)/d(x, y, z) (N×2×3) of the projection."""
-        P = _as_points(P_C, 3, "P_C")
-        x, y, z = P[:, 0], P[:, 1], P[:, 2]
-        rho2 = x * x + y * y
-        rho = np.sqrt(rho2)
-        r2 = rho2 + z * z
-        theta = np.arctan2(rho, z)
-        g, dg = self._poly(theta)
-        J = np.zeros((len(P), 2, 3))
-        axis = rho < 1e-9 * np.maximum(np.abs(z), 1e-300)
-        off = ~axis
-        # Off the axis: u = fx·s·x + cx with s = g(θ)/ρ.
-        ro, xo, yo, zo, go, dgo, r2o = rho[off], x[off], y[off], z[off], g[off], dg[off], r2[off]
-        s = go / ro
-        dth_dx = zo * xo / (ro * r2o)
-        dth_dy = zo * yo / (ro * r2o)
-        dth_dz = -ro / r2o
-        ds_dth = dgo / ro
-        ds_dx = ds_dth * dth_dx - go * xo / ro**3
-        ds_dy = ds_dth * dth_dy - go * yo / ro**3
-        ds_dz = ds_dth * dth_dz
-        J[off, 0, 0] = self.fx * (s + xo * ds_dx)
-        J[off, 0, 1] = self.fx * xo * ds_dy
-        J[off, 0, 2] = self.fx * xo * ds_dz
-        J[off, 1, 0] = self.fy * yo * ds_dx
-        J[off, 1, 1] = self.fy * (s + yo * ds_dy)
-        J[off, 1, 2] = self.fy * yo * ds_dz
-        # On the axis the model is a pinhole to first order.
-        za = z[axis]
-        J[axis, 0, 0] = self.fx / za
-        J[axis, 1, 1] = self.fy / za
-        J[axis, 0, 2] = -self.fx * x[axis] / za**2
-        J[axis, 1, 2] = -self.fy * y[axis] / za**2
-        return self.project(P), J
+        rows = kb4.project_jacobian(self._kb4, _as_points(P_C, 3, "P_C"))  # type: ignore[attr-defined]
+        return rows[:, :2].copy(), rows[:, 2:].reshape(-1, 2, 3)
 
     def unproject(self, uv: np.ndarray) -> np.ndarray:
         """Unit rays (N×3) in the camera frame for pixels (N×2), by Newton inversion of θd(θ).
 
         Pixels outside the image circle (θd beyond θd(θ_max)) give NaN rays.
         """
-        uv = _as_points(uv, 2, "uv")
-        xd = (uv[:, 0] - self.cx) / self.fx
-        yd = (uv[:, 1] - self.cy) / self.fy
-        thetad = np.hypot(xd, yd)
-        thetad_max, _ = self._poly(np.array(self.theta_max))
-        ok = np.isfinite(thetad) & (thetad <= thetad_max * (1 + 1e-12))
-        td = np.where(ok, thetad, 0.0)
-        theta = np.minimum(td, self.theta_max)
-        for _ in range(50):
-            g, dg = self._poly(theta)
-            step = (g - td) / dg
-            theta = np.clip(theta - step, 0.0, self.theta_max)
-            # Quadratic convergence: a step below 1e-12 rad leaves an error far below 1e-15 rad
-            # (a tighter test can stall on rounding noise and run every iteration).
-            if np.all(np.abs(step) < 1e-12):
-                break
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sc = np.where(td > 1e-300, np.sin(theta) / td, 1.0)
-        rays = np.stack([xd * sc, yd * sc, np.cos(theta)], axis=1)
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        rays[~ok] = np.nan
-        return rays
+        return kb4.unproject(self._kb4, self.theta_max, _as_points(uv, 2, "uv"))  # type: ignore[attr-defined]
 
     def image_circle_mask(self) -> np.ndarray:
         """Boolean (height, width) mask of pixels whose ray is within the field of view."""

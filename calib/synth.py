@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agilesight.calib.board import CheckerBoard
-from agilesight.calib.camera import Camera, FisheyeCamera
+from agilesight.calib.camera import Camera
 from agilesight.errors import RenderError
 
 __all__ = ["BoardView", "RenderSettings", "SubpixelRays", "render_view", "sample_board_poses", "synth_views"]
@@ -91,44 +91,14 @@ class SubpixelRays:
         vv = (v[:, :, None] + dv.ravel()[None, None, :]).ravel()
         rays = np.empty((3, uu.size), dtype=np.float32)
         chunk = 1 << 20
-        fast = isinstance(camera, FisheyeCamera)
         for a in range(0, uu.size, chunk):
             uv = np.stack([uu[a : a + chunk], vv[a : a + chunk]], 1)
-            rays[:, a : a + chunk] = (_fisheye_rays(camera, uv) if fast else camera.unproject(uv)).T
+            rays[:, a : a + chunk] = camera.unproject(uv).T
         self.camera = camera
         self.supersample = S
         self.rays = rays.reshape(3, camera.height, camera.width, S * S)
         #: (H, W) float32 fraction of each pixel's samples inside the image circle.
         self.coverage = np.isfinite(self.rays[0]).mean(axis=2).astype(np.float32)
-
-
-def _fisheye_rays(cam: FisheyeCamera, uv: np.ndarray) -> np.ndarray:
-    """Unit rays of pixels (N×2) for rendering: :meth:`FisheyeCamera.unproject`'s Newton inversion
-    stopped at |Δθ| < 1e-12 rad (far below float32 precision of the stored rays); NaN outside the
-    image circle."""
-    k1, k2, k3, k4 = cam.k
-    xd = (uv[:, 0] - cam.cx) / cam.fx
-    yd = (uv[:, 1] - cam.cy) / cam.fy
-    td = np.hypot(xd, yd)
-    t2m = cam.theta_max**2
-    td_max = cam.theta_max * (1 + t2m * (k1 + t2m * (k2 + t2m * (k3 + t2m * k4))))
-    ok = td <= td_max * (1 + 1e-12)
-    td = np.where(ok, td, 0.0)
-    th = np.minimum(td, cam.theta_max)
-    for _ in range(30):
-        t2 = th * th
-        g = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-        dg = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-        step = (g - td) / dg
-        th = np.clip(th - step, 0.0, cam.theta_max)
-        if np.abs(step).max() < 1e-12:
-            break
-    with np.errstate(invalid="ignore", divide="ignore"):
-        sc = np.where(td > 1e-300, np.sin(th) / td, 1.0)
-    rays = np.stack([xd * sc, yd * sc, np.cos(th)], axis=1)
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    rays[~ok] = np.nan
-    return rays
 
 
 def _rot_from_normal(n: np.ndarray, spin: float) -> np.ndarray:

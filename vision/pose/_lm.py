@@ -1,6 +1,6 @@
 """A small Levenberg–Marquardt for rigid poses seen through a camera (3–4 points, 4 or 6 DoF).
 
-Plain Python floats for the per-point work (see :mod:`._kernels`) and one augmented product
+Plain Python floats for the per-point work (the camera through :mod:`._kernels`) and one augmented product
 ``[J r]ᵀ[J r]`` plus a LAPACK Cholesky solve (``dposv``) per iteration: at this size that is
 many times faster than ``scipy.optimize.least_squares``.
 
@@ -21,7 +21,6 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg.lapack import dposv
 
-from agilesight.calib.camera import FisheyeCamera
 from agilesight.vision.pose import _kernels
 
 __all__ = ["LMOutcome", "exp_so3", "lm_pose", "matmul3", "pixel_residuals", "spd_inverse", "upright_R"]
@@ -97,34 +96,6 @@ def pixel_residuals(
 ) -> tuple[list[float], float]:
     """Residuals ``[u0 − ū0, v0 − v̄0, …]`` (px) of object points under ``(R, t)``; their sum of squares."""
     res: list[float] = []
-    if type(camera) is FisheyeCamera:
-        # Kannala–Brandt projection inline (the formulas of FisheyeCamera.project).
-        fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
-        k1, k2, k3, k4 = camera.k
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-        tx, ty, tz = t
-        sqrt, atan2 = math.sqrt, math.atan2
-        cost = 0.0
-        for (a, b, c), (ou, ov) in zip(obj, obs, strict=True):
-            x = r00 * a + r01 * b + r02 * c + tx
-            y = r10 * a + r11 * b + r12 * c + ty
-            z = r20 * a + r21 * b + r22 * c + tz
-            rho2 = x * x + y * y
-            if rho2 > 1e-18 * z * z and rho2 > 0.0:
-                rho = sqrt(rho2)
-                th = atan2(rho, z)
-                t2 = th * th
-                sc = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
-            elif z > 0.0:
-                sc = 1.0 / z
-            else:
-                return [math.nan] * (2 * len(obj)), math.inf
-            ru = fx * sc * x + cx - ou
-            rv = fy * sc * y + cy - ov
-            res.append(ru)
-            res.append(rv)
-            cost += ru * ru + rv * rv
-        return res, cost if math.isfinite(cost) else math.inf
     for (u, v), (ou, ov) in zip(_kernels.project(camera, _points(R, t, obj)), obs, strict=True):
         res.append(u - ou)
         res.append(v - ov)
@@ -152,116 +123,46 @@ def _eval(
     six = up is None
     if not six:
         ux, uy, uz = up  # type: ignore[misc]
-    if type(camera) is FisheyeCamera:
-        fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
-        k1, k2, k3, k4 = camera.k
-        atan2, sqrt = math.atan2, math.sqrt
-        for (c0, c1, c2), (ou, ov) in zip(obj, obs, strict=True):
-            qx = r00 * c0 + r01 * c1 + r02 * c2
-            qy = r10 * c0 + r11 * c1 + r12 * c2
-            qz = r20 * c0 + r21 * c1 + r22 * c2
-            # Kannala–Brandt projection and Jacobian (the formulas of FisheyeCamera.project_jacobian).
-            x, y, z = qx + tx, qy + ty, qz + tz
-            rho2 = x * x + y * y
-            zz = z * z
-            if rho2 > 1e-18 * zz and rho2 > 0.0:
-                r2 = rho2 + zz
-                rho = sqrt(rho2)
-                th = atan2(rho, z)
-                t2 = th * th
-                s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
-                dg = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-                a = (dg * z / r2 - s) / rho2
-                sz = -dg / r2
-            elif z > 0.0:
-                s = 1.0 / z
-                a = 0.0
-                sz = -s * s
-            else:
-                m = 7 if six else 5
-                return np.full((m, m), np.nan), [math.nan] * (2 * len(obj)), math.inf
-            fxs = fx * s
-            fys = fy * s
-            ru = fxs * x + cx - ou
-            rv = fys * y + cy - ov
-            xa = x * a
-            ya = y * a
-            a0, a1, a2 = fxs + fx * x * xa, fx * y * xa, fx * x * sz
-            b0, b1, b2 = fy * x * ya, fys + fy * y * ya, fy * y * sz
-            res.append(ru)
-            res.append(rv)
-            if six:
-                rows += (
-                    a0,
-                    a1,
-                    a2,
-                    qy * a2 - qz * a1,
-                    qz * a0 - qx * a2,
-                    qx * a1 - qy * a0,
-                    ru,
-                    b0,
-                    b1,
-                    b2,
-                    qy * b2 - qz * b1,
-                    qz * b0 - qx * b2,
-                    qx * b1 - qy * b0,
-                    rv,
-                )
-            else:
-                dx, dy, dz = uy * qz - uz * qy, uz * qx - ux * qz, ux * qy - uy * qx
-                rows += (
-                    a0,
-                    a1,
-                    a2,
-                    a0 * dx + a1 * dy + a2 * dz,
-                    ru,
-                    b0,
-                    b1,
-                    b2,
-                    b0 * dx + b1 * dy + b2 * dz,
-                    rv,
-                )
-    else:
-        pj = _kernels.project_jacobian(camera, _points(R, t, obj))
-        for (c0, c1, c2), ((u, v), (a0, a1, a2, b0, b1, b2)), (ou, ov) in zip(obj, pj, obs, strict=True):
-            qx = r00 * c0 + r01 * c1 + r02 * c2
-            qy = r10 * c0 + r11 * c1 + r12 * c2
-            qz = r20 * c0 + r21 * c1 + r22 * c2
-            ru = u - ou
-            rv = v - ov
-            res.append(ru)
-            res.append(rv)
-            if six:
-                rows += (
-                    a0,
-                    a1,
-                    a2,
-                    qy * a2 - qz * a1,
-                    qz * a0 - qx * a2,
-                    qx * a1 - qy * a0,
-                    ru,
-                    b0,
-                    b1,
-                    b2,
-                    qy * b2 - qz * b1,
-                    qz * b0 - qx * b2,
-                    qx * b1 - qy * b0,
-                    rv,
-                )
-            else:
-                dx, dy, dz = uy * qz - uz * qy, uz * qx - ux * qz, ux * qy - uy * qx
-                rows += (
-                    a0,
-                    a1,
-                    a2,
-                    a0 * dx + a1 * dy + a2 * dz,
-                    ru,
-                    b0,
-                    b1,
-                    b2,
-                    b0 * dx + b1 * dy + b2 * dz,
-                    rv,
-                )
+    pj = _kernels.project_jacobian(camera, _points(R, t, obj))
+    for (c0, c1, c2), (u, v, a0, a1, a2, b0, b1, b2), (ou, ov) in zip(obj, pj, obs, strict=True):
+        qx = r00 * c0 + r01 * c1 + r02 * c2
+        qy = r10 * c0 + r11 * c1 + r12 * c2
+        qz = r20 * c0 + r21 * c1 + r22 * c2
+        ru = u - ou
+        rv = v - ov
+        res.append(ru)
+        res.append(rv)
+        if six:
+            rows += (
+                a0,
+                a1,
+                a2,
+                qy * a2 - qz * a1,
+                qz * a0 - qx * a2,
+                qx * a1 - qy * a0,
+                ru,
+                b0,
+                b1,
+                b2,
+                qy * b2 - qz * b1,
+                qz * b0 - qx * b2,
+                qx * b1 - qy * b0,
+                rv,
+            )
+        else:
+            dx, dy, dz = uy * qz - uz * qy, uz * qx - ux * qz, ux * qy - uy * qx
+            rows += (
+                a0,
+                a1,
+                a2,
+                a0 * dx + a1 * dy + a2 * dz,
+                ru,
+                b0,
+                b1,
+                b2,
+                b0 * dx + b1 * dy + b2 * dz,
+                rv,
+            )
     Jr = np.array(rows)
     Jr.shape = (len(res), 7 if six else 5)
     M = Jr.T @ Jr

@@ -32,7 +32,6 @@ from functools import cache
 
 import numpy as np
 
-from agilesight.calib.camera import FisheyeCamera
 from agilesight.vision.pose import _kernels
 from agilesight.vision.pose.gate import check_inputs
 
@@ -137,7 +136,7 @@ def _vertical(
         pts = [(p[0] + si * ux, p[1] + si * uy, p[2] + si * uz) for si in s]
         a = b = c = d = e = f = g0 = g1 = g2 = 0.0
         res: list[float] = []
-        for ((u, v), (j0, j1, j2, k0, k1, k2)), (ou, ov) in zip(
+        for (u, v, j0, j1, j2, k0, k1, k2), (ou, ov) in zip(
             _kernels.project_jacobian(camera, pts), obs, strict=True
         ):
             ru, rv = u - ou, v - ov
@@ -191,8 +190,7 @@ def _collinear_eval(
     obs: list[tuple[float, float]],
 ) -> tuple[list[float], list[float], list[float], float, tuple]:
     """Normal matrix ``JᵀJ`` (15 upper-triangle entries, row-major) and gradient ``Jᵀr`` (5) over
-    (δbase, δaxis in the tangent basis), residuals, cost, tangent basis — for any camera model (the
-    fisheye takes the unrolled :func:`_collinear_eval_kb4`).
+    (δbase, δaxis in the tangent basis), residuals, cost, tangent basis.
 
     Plain floats, by blocks: a point at ``s`` along the axis has the Jacobian ``[A, s·A·E]`` with
     ``A`` its 2×3 projection Jacobian, so ``JᵀJ = [[ΣAᵀA, Σ s AᵀA E], [·, Eᵀ(Σ s² AᵀA)E]]``.
@@ -207,7 +205,7 @@ def _collinear_eval(
     h0 = h1 = h2 = k0 = k1 = k2 = 0.0  # Σ Aᵀr, Σ s Aᵀr
     cost = 0.0
     res: list[float] = []
-    for ((u, v), (a0, a1, a2, b0, b1, b2)), si, (ou, ov) in zip(
+    for (u, v, a0, a1, a2, b0, b1, b2), si, (ou, ov) in zip(
         _kernels.project_jacobian(camera, P), s, obs, strict=True
     ):
         ru, rv = u - ou, v - ov
@@ -277,133 +275,6 @@ def _collinear_eval(
     ]
     grad = [h0, h1, h2, k0 * f0 + k1 * f1 + k2 * f2, k0 * g0 + k1 * g1 + k2 * g2]
     return N, grad, res, cost if math.isfinite(cost) else math.inf, (e1, e2)
-
-
-def _kb4_constants(cam: FisheyeCamera) -> tuple[float, ...]:
-    """``fx fy cx cy k1 k2 k3 k4`` and the coefficients ``3k1 5k2 7k3 9k4`` of θd'(θ)."""
-    k1, k2, k3, k4 = cam.k
-    return (cam.fx, cam.fy, cam.cx, cam.cy, k1, k2, k3, k4, 3 * k1, 5 * k2, 7 * k3, 9 * k4)
-
-
-def _collinear_eval_kb4(
-    kc: tuple[float, ...],
-    base: Sequence[float],
-    axis: Sequence[float],
-    length: float,
-    obs: list[tuple[float, float]],
-) -> tuple[list[float], list[float], list[float], float, tuple] | None:
-    """:func:`_collinear_eval` for a fisheye camera and all three keypoints (top at ``s = L``,
-    middle ``L/2``, bottom 0), unrolled, with the KB4 projection and its Jacobian rows ``a``, ``b``
-    (of u and v) inlined (the formulas of :func:`._kernels.project_jacobian`); None where a point
-    lies on the optical axis (left to the generic path). ``kc``: :func:`_kb4_constants`.
-
-    A point at ``s`` has the Jacobian rows ``[a, (s/L) a·F, (s/L) a·G]`` (likewise ``b``) with
-    ``F, G = L·e1, L·e2``: so the top's and the middle's projections on ``F/1``, ``F/2`` are all the
-    axis blocks need.
-    """
-    fx, fy, cx, cy, k1, k2, k3, k4, c1, c2, c3, c4 = kc
-    sqrt, atan2 = math.sqrt, math.atan2
-    p0, p1, p2 = base
-    x0, x1, x2 = axis
-    (ou_t, ov_t), (ou_m, ov_m), (ou_b, ov_b) = obs
-    h = 0.5 * length
-    X, Y, Z = p0 + length * x0, p1 + length * x1, p2 + length * x2
-    # top: residuals tu tv, Jacobian rows ta tb
-    rho2 = X * X + Y * Y
-    if not (rho2 > 1e-18 * Z * Z and rho2 > 0.0):
-        return None
-    r2 = rho2 + Z * Z
-    rho = sqrt(rho2)
-    th = atan2(rho, Z)
-    t2 = th * th
-    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
-    dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
-    a = (dg * Z / r2 - s) / rho2
-    sz = -dg / r2
-    tu = fx * s * X + cx - ou_t
-    tv = fy * s * Y + cy - ov_t
-    xya = X * Y * a
-    ta0, ta1, ta2 = fx * (s + X * X * a), fx * xya, fx * X * sz
-    tb0, tb1, tb2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
-    X, Y, Z = p0 + h * x0, p1 + h * x1, p2 + h * x2
-    # middle
-    rho2 = X * X + Y * Y
-    if not (rho2 > 1e-18 * Z * Z and rho2 > 0.0):
-        return None
-    r2 = rho2 + Z * Z
-    rho = sqrt(rho2)
-    th = atan2(rho, Z)
-    t2 = th * th
-    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
-    dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
-    a = (dg * Z / r2 - s) / rho2
-    sz = -dg / r2
-    mu = fx * s * X + cx - ou_m
-    mv = fy * s * Y + cy - ov_m
-    xya = X * Y * a
-    ma0, ma1, ma2 = fx * (s + X * X * a), fx * xya, fx * X * sz
-    mb0, mb1, mb2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
-    # bottom
-    rho2 = p0 * p0 + p1 * p1
-    if not (rho2 > 1e-18 * p2 * p2 and rho2 > 0.0):
-        return None
-    r2 = rho2 + p2 * p2
-    rho = sqrt(rho2)
-    th = atan2(rho, p2)
-    t2 = th * th
-    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
-    dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
-    a = (dg * p2 / r2 - s) / rho2
-    sz = -dg / r2
-    bu = fx * s * p0 + cx - ou_b
-    bv = fy * s * p1 + cy - ov_b
-    xya = p0 * p1 * a
-    ba0, ba1, ba2 = fx * (s + p0 * p0 * a), fx * xya, fx * p0 * sz
-    bb0, bb1, bb2 = fy * xya, fy * (s + p1 * p1 * a), fy * p1 * sz
-    # The tangent basis of _tangent_basis, inlined.
-    if abs(x0) < 0.9:  # e1 = ax × e_x
-        f0, f1, f2 = 0.0, x2, -x1
-    else:  # e1 = ax × e_y
-        f0, f1, f2 = -x2, 0.0, x0
-    k = sqrt(f0 * f0 + f1 * f1 + f2 * f2)
-    f0, f1, f2 = f0 / k, f1 / k, f2 / k
-    g0, g1, g2 = x1 * f2 - x2 * f1, x2 * f0 - x0 * f2, x0 * f1 - x1 * f0
-    E = ((f0, f1, f2), (g0, g1, g2))
-    F0, F1, F2, G0, G1, G2 = length * f0, length * f1, length * f2, length * g0, length * g1, length * g2
-    taF = ta0 * F0 + ta1 * F1 + ta2 * F2
-    taG = ta0 * G0 + ta1 * G1 + ta2 * G2
-    tbF = tb0 * F0 + tb1 * F1 + tb2 * F2
-    tbG = tb0 * G0 + tb1 * G1 + tb2 * G2
-    maF = h * (ma0 * f0 + ma1 * f1 + ma2 * f2)
-    maG = h * (ma0 * g0 + ma1 * g1 + ma2 * g2)
-    mbF = h * (mb0 * f0 + mb1 * f1 + mb2 * f2)
-    mbG = h * (mb0 * g0 + mb1 * g1 + mb2 * g2)
-    N = [
-        ta0 * ta0 + tb0 * tb0 + ma0 * ma0 + mb0 * mb0 + ba0 * ba0 + bb0 * bb0,
-        ta0 * ta1 + tb0 * tb1 + ma0 * ma1 + mb0 * mb1 + ba0 * ba1 + bb0 * bb1,
-        ta0 * ta2 + tb0 * tb2 + ma0 * ma2 + mb0 * mb2 + ba0 * ba2 + bb0 * bb2,
-        ta0 * taF + tb0 * tbF + ma0 * maF + mb0 * mbF,
-        ta0 * taG + tb0 * tbG + ma0 * maG + mb0 * mbG,
-        ta1 * ta1 + tb1 * tb1 + ma1 * ma1 + mb1 * mb1 + ba1 * ba1 + bb1 * bb1,
-        ta1 * ta2 + tb1 * tb2 + ma1 * ma2 + mb1 * mb2 + ba1 * ba2 + bb1 * bb2,
-        ta1 * taF + tb1 * tbF + ma1 * maF + mb1 * mbF,
-        ta1 * taG + tb1 * tbG + ma1 * maG + mb1 * mbG,
-        ta2 * ta2 + tb2 * tb2 + ma2 * ma2 + mb2 * mb2 + ba2 * ba2 + bb2 * bb2,
-        ta2 * taF + tb2 * tbF + ma2 * maF + mb2 * mbF,
-        ta2 * taG + tb2 * tbG + ma2 * maG + mb2 * mbG,
-        taF * taF + tbF * tbF + maF * maF + mbF * mbF,
-        taF * taG + tbF * tbG + maF * maG + mbF * mbG,
-        taG * taG + tbG * tbG + maG * maG + mbG * mbG,
-    ]
-    grad = [
-        ta0 * tu + tb0 * tv + ma0 * mu + mb0 * mv + ba0 * bu + bb0 * bv,
-        ta1 * tu + tb1 * tv + ma1 * mu + mb1 * mv + ba1 * bu + bb1 * bv,
-        ta2 * tu + tb2 * tv + ma2 * mu + mb2 * mv + ba2 * bu + bb2 * bv,
-        taF * tu + tbF * tv + maF * mu + mbF * mv,
-        taG * tu + tbG * tv + maG * mu + mbG * mv,
-    ]
-    cost = tu * tu + tv * tv + mu * mu + mv * mv + bu * bu + bv * bv
-    return N, grad, [tu, tv, mu, mv, bu, bv], cost if math.isfinite(cost) else math.inf, E
 
 
 def _chol5_step(N: Sequence[float], damp: float, g: Sequence[float]) -> tuple | None:
@@ -531,10 +402,7 @@ def _collinear_solve(
     s = (length, length / 2, 0.0)
     lam = 0.0
     it = 0
-    kb4 = type(camera) is FisheyeCamera
-    kc = _kb4_constants(camera) if kb4 else ()  # type: ignore[arg-type]
-    out = _collinear_eval_kb4(kc, base, axis, length, obs) if kb4 else None
-    N, g, res, cost, E = out if out is not None else _collinear_eval(camera, base, axis, s, obs)
+    N, g, res, cost, E = _collinear_eval(camera, base, axis, s, obs)
     L = None  # factor of the undamped normal matrix at the current pose
     while refine and it < max_iterations and math.isfinite(cost):
         it += 1
@@ -554,10 +422,7 @@ def _collinear_solve(
         x2 = axis[2] - d3 * f2 - d4 * h2
         na = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
         axis_n = [x0 / na, x1 / na, x2 / na]
-        out = _collinear_eval_kb4(kc, base_n, axis_n, length, obs) if kb4 else None
-        N_n, g_n, res_n, cost_n, E_n = (
-            out if out is not None else _collinear_eval(camera, base_n, axis_n, s, obs)
-        )
+        N_n, g_n, res_n, cost_n, E_n = _collinear_eval(camera, base_n, axis_n, s, obs)
         if cost_n < cost:
             base, axis, N, g, res, cost, E = base_n, axis_n, N_n, g_n, res_n, cost_n, E_n
             L = None

@@ -3,8 +3,8 @@
 Pipeline of :func:`solve_gate`:
 
 1. Corner pixels → exact unit rays with the camera model's own Kannala–Brandt inversion (not
-   ``cv2.fisheye.undistortPoints``, which loses accuracy at wide angles; :mod:`._kernels`
-   evaluates ``FisheyeCamera.unproject``'s formulas in plain floats, equal to 1e-15), then normalised
+   ``cv2.fisheye.undistortPoints``, which loses accuracy at wide angles; the kernel of
+   :mod:`agilesight.calib.kb4` that ``FisheyeCamera.unproject`` runs too), then normalised
    coordinates in a *virtual* pinhole camera ``V`` rotated to look along the mean ray, so that a
    gate far off the optical axis of the fisheye is as well conditioned as one in the centre.
 2. ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` with ``K = I`` gives the two planar
