@@ -25,7 +25,18 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["distortion", "project", "project_jacobian", "theta_max", "unproject"]
+__all__ = [
+    "distortion",
+    "line_normal_equations",
+    "line_normal_equations_rows",
+    "pose_normal_equations",
+    "pose_residuals",
+    "project",
+    "project_jacobian",
+    "rows_normal_equations",
+    "theta_max",
+    "unproject",
+]
 
 # Near the axis (ρ² ≤ 1e-18 z²) the pinhole limit replaces θd/ρ, which is 1/z to rounding there.
 _AXIS = 1e-18
@@ -136,6 +147,134 @@ def unproject(params, th_max, uv):
         rays[i, 1] = y / nr
         rays[i, 2] = z / nr
     return rays
+
+
+@njit(cache=True, nogil=True)
+def _rigid(R, t, obj):
+    """``q = R·c`` and ``P = q + t`` (N, 3) of object points ``obj`` (N, 3)."""
+    n = obj.shape[0]
+    q = np.empty((n, 3))
+    P = np.empty((n, 3))
+    for i in range(n):
+        c0, c1, c2 = obj[i, 0], obj[i, 1], obj[i, 2]
+        for r in range(3):
+            v = R[r, 0] * c0 + R[r, 1] * c1 + R[r, 2] * c2
+            q[i, r] = v
+            P[i, r] = v + t[r]
+    return q, P
+
+
+@njit(cache=True, nogil=True)
+def rows_normal_equations(pj, q, obs, up, six):
+    """``M = [J r]ᵀ[J r]`` and the residuals ``r`` (2N,) ``[u0 − ū0, v0 − v̄0, …]`` of a rigid pose
+    from the projection rows ``pj`` (N, 8, as :func:`project_jacobian`) of its points ``R·c + t``,
+    ``q = R·c`` (N, 3) and the observed pixels ``obs`` (N, 2). Any camera model's rows will do.
+
+    Pose parameters (the Jacobian ``J`` w.r.t. them): ``six`` — ``[δt, δθ]`` with ``t ← t + δt``,
+    ``R ← exp([δθ]×) R`` (left perturbation, camera frame): row ``[a, q × a]`` for a projection
+    row ``a = ∂u/∂P``; else ``[δt, δψ]``, a turn about the unit axis ``up`` (3,): ``[a, a·(up × q)]``.
+    ``M`` is (7, 7) or (5, 5); its last diagonal entry is the cost ``Σ r²``.
+    """
+    n = pj.shape[0]
+    m = 7 if six else 5
+    Jr = np.empty((2 * n, m))
+    ux, uy, uz = up[0], up[1], up[2]
+    for i in range(n):
+        a0, a1, a2, b0, b1, b2 = pj[i, 2], pj[i, 3], pj[i, 4], pj[i, 5], pj[i, 6], pj[i, 7]
+        qx, qy, qz = q[i, 0], q[i, 1], q[i, 2]
+        ja = Jr[2 * i]
+        jb = Jr[2 * i + 1]
+        ja[0], ja[1], ja[2] = a0, a1, a2
+        jb[0], jb[1], jb[2] = b0, b1, b2
+        if six:
+            ja[3], ja[4], ja[5] = qy * a2 - qz * a1, qz * a0 - qx * a2, qx * a1 - qy * a0
+            jb[3], jb[4], jb[5] = qy * b2 - qz * b1, qz * b0 - qx * b2, qx * b1 - qy * b0
+        else:
+            dx, dy, dz = uy * qz - uz * qy, uz * qx - ux * qz, ux * qy - uy * qx
+            ja[3] = a0 * dx + a1 * dy + a2 * dz
+            jb[3] = b0 * dx + b1 * dy + b2 * dz
+        ja[m - 1] = pj[i, 0] - obs[i, 0]
+        jb[m - 1] = pj[i, 1] - obs[i, 1]
+    M = np.empty((m, m))
+    for j in range(m):
+        for k in range(j, m):
+            acc = 0.0
+            for i in range(2 * n):
+                acc += Jr[i, j] * Jr[i, k]
+            M[j, k] = acc
+            M[k, j] = acc
+    return M, Jr[:, m - 1].copy()
+
+
+@njit(cache=True, nogil=True)
+def pose_normal_equations(params, R, t, obj, obs, up, six):
+    """:func:`rows_normal_equations` of the object points ``obj`` (N, 3) under the rigid pose
+    ``R`` (3, 3), ``t`` (3,) seen through this camera model: the Jacobian of the projection
+    w.r.t. the pose, as the pose solvers' normal equations."""
+    q, P = _rigid(R, t, obj)
+    return rows_normal_equations(project_jacobian(params, P), q, obs, up, six)
+
+
+@njit(cache=True, nogil=True)
+def pose_residuals(params, R, t, obj, obs):
+    """Residuals (2N,) ``[u0 − ū0, v0 − v̄0, …]`` of ``obj`` under ``(R, t)`` and their sum of squares."""
+    _, P = _rigid(R, t, obj)
+    uv = project(params, P)
+    n = uv.shape[0]
+    res = np.empty(2 * n)
+    cost = 0.0
+    for i in range(n):
+        ru = uv[i, 0] - obs[i, 0]
+        rv = uv[i, 1] - obs[i, 1]
+        res[2 * i] = ru
+        res[2 * i + 1] = rv
+        cost += ru * ru + rv * rv
+    return res, cost
+
+
+@njit(cache=True, nogil=True)
+def line_normal_equations_rows(pj, s, obs, e1, e2):
+    """Normal equations of points ``b + sᵢ·x`` on a line (a pole's axis) from their projection
+    rows ``pj`` (N, 8, as :func:`project_jacobian`), positions ``s`` (N,) along the unit axis ``x``
+    and observed pixels ``obs`` (N, 2). Parameters: ``δb`` (3) and ``δx`` in the tangent basis
+    ``e1``, ``e2`` of ``x`` (2): a projection row ``a`` gives ``[a, sᵢ a·e1, sᵢ a·e2]``.
+
+    Returns one flat array: the 15 upper-triangle entries of ``JᵀJ`` (row-major), ``Jᵀr`` (5),
+    the residuals ``r`` (2N, ``[u0 − ū0, v0 − v̄0, …]``) and ``Σ r²``.
+    """
+    n = pj.shape[0]
+    out = np.zeros(21 + 2 * n)
+    j = np.empty(5)
+    for i in range(n):
+        si = s[i]
+        for c in range(2):
+            a0, a1, a2 = pj[i, 2 + 3 * c], pj[i, 3 + 3 * c], pj[i, 4 + 3 * c]
+            r = pj[i, c] - obs[i, c]
+            j[0], j[1], j[2] = a0, a1, a2
+            j[3] = si * (a0 * e1[0] + a1 * e1[1] + a2 * e1[2])
+            j[4] = si * (a0 * e2[0] + a1 * e2[1] + a2 * e2[2])
+            k = 0
+            for p in range(5):
+                jp = j[p]
+                for q in range(p, 5):
+                    out[k] += jp * j[q]
+                    k += 1
+                out[15 + p] += jp * r
+            out[20 + 2 * i + c] = r
+            out[20 + 2 * n] += r * r
+    return out
+
+
+@njit(cache=True, nogil=True)
+def line_normal_equations(params, base, axis, s, obs, e1, e2):
+    """:func:`line_normal_equations_rows` of the points ``base + sᵢ·axis`` (``base``, ``axis``:
+    3-tuples, camera frame) seen through this camera model."""
+    n = s.shape[0]
+    P = np.empty((n, 3))
+    for i in range(n):
+        for r in range(3):
+            P[i, r] = base[r] + s[i] * axis[r]
+    return line_normal_equations_rows(project_jacobian(params, P), s, obs, e1, e2)
 
 
 def theta_max(k: tuple[float, float, float, float], limit: float) -> float:

@@ -21,6 +21,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg.lapack import dposv
 
+from agilesight.calib import kb4
+from agilesight.calib.camera import FisheyeCamera
 from agilesight.vision.pose import _kernels
 
 __all__ = ["LMOutcome", "exp_so3", "lm_pose", "matmul3", "pixel_residuals", "spd_inverse", "upright_R"]
@@ -91,83 +93,55 @@ def pixel_residuals(
     camera: object,
     R: Mat3,
     t: Sequence[float],
-    obj: Sequence[Sequence[float]],
-    obs: Sequence[tuple[float, float]],
+    obj: Sequence[Sequence[float]] | np.ndarray,
+    obs: Sequence[tuple[float, float]] | np.ndarray,
 ) -> tuple[list[float], float]:
     """Residuals ``[u0 − ū0, v0 − v̄0, …]`` (px) of object points under ``(R, t)``; their sum of squares."""
-    res: list[float] = []
-    for (u, v), (ou, ov) in zip(_kernels.project(camera, _points(R, t, obj)), obs, strict=True):
-        res.append(u - ou)
-        res.append(v - ov)
-    cost = sum([x * x for x in res])
+    if type(camera) is FisheyeCamera:
+        r, cost = kb4.pose_residuals(
+            camera.kb4_params, np.array(R), np.array(t, dtype=float), _rows(obj, 3), _rows(obs, 2)
+        )
+        res = r.tolist()
+    else:
+        res = []
+        for (u, v), (ou, ov) in zip(_kernels.project(camera, _points(R, t, obj)), obs, strict=True):
+            res.append(u - ou)
+            res.append(v - ov)
+        cost = sum([x * x for x in res])
     return res, cost if math.isfinite(cost) else math.inf
+
+
+def _rows(a: Sequence[Sequence[float]] | np.ndarray, dim: int) -> np.ndarray:
+    """``a`` as a float (N, dim) array (no copy when it is one)."""
+    return np.asarray(a, dtype=float).reshape(-1, dim)
+
+
+_NO_AXIS = np.zeros(3)
 
 
 def _eval(
     camera: object,
     R: Mat3,
     t: Sequence[float],
-    obj: Sequence[Sequence[float]],
-    obs: Sequence[tuple[float, float]],
-    up: Sequence[float] | None,
+    obj: np.ndarray,
+    obs: np.ndarray,
+    up: np.ndarray | None,
 ) -> tuple[np.ndarray, list[float], float]:
-    """``M = [J r]ᵀ[J r]`` (augmented normal matrix), residuals and cost at ``(R, t)``.
-
-    Row ``j`` of the projection Jacobian ``a = d(uv_j)/dP`` gives the pose row
-    ``[a, q × a]`` (6 DoF: ``dP/dθ = −[q]×`` with ``q = R·c``) or ``[a, a·(up × q)]`` (4 DoF).
-    """
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-    tx, ty, tz = t
-    res: list[float] = []
-    rows: list[float] = []  # flat, row-major [J r]
+    """``M = [J r]ᵀ[J r]`` (augmented normal matrix), residuals and cost at ``(R, t)``: the
+    camera's projection Jacobian turned into pose rows by :func:`agilesight.calib.kb4.rows_normal_equations`
+    (6 DoF, or 4 with ``up`` the world up axis in the camera frame). ``obj`` (N, 3), ``obs`` (N, 2)."""
+    Ra = np.array(R)
+    ta = np.array(t, dtype=float)
     six = up is None
-    if not six:
-        ux, uy, uz = up  # type: ignore[misc]
-    pj = _kernels.project_jacobian(camera, _points(R, t, obj))
-    for (c0, c1, c2), (u, v, a0, a1, a2, b0, b1, b2), (ou, ov) in zip(obj, pj, obs, strict=True):
-        qx = r00 * c0 + r01 * c1 + r02 * c2
-        qy = r10 * c0 + r11 * c1 + r12 * c2
-        qz = r20 * c0 + r21 * c1 + r22 * c2
-        ru = u - ou
-        rv = v - ov
-        res.append(ru)
-        res.append(rv)
-        if six:
-            rows += (
-                a0,
-                a1,
-                a2,
-                qy * a2 - qz * a1,
-                qz * a0 - qx * a2,
-                qx * a1 - qy * a0,
-                ru,
-                b0,
-                b1,
-                b2,
-                qy * b2 - qz * b1,
-                qz * b0 - qx * b2,
-                qx * b1 - qy * b0,
-                rv,
-            )
-        else:
-            dx, dy, dz = uy * qz - uz * qy, uz * qx - ux * qz, ux * qy - uy * qx
-            rows += (
-                a0,
-                a1,
-                a2,
-                a0 * dx + a1 * dy + a2 * dz,
-                ru,
-                b0,
-                b1,
-                b2,
-                b0 * dx + b1 * dy + b2 * dz,
-                rv,
-            )
-    Jr = np.array(rows)
-    Jr.shape = (len(res), 7 if six else 5)
-    M = Jr.T @ Jr
+    axis = _NO_AXIS if up is None else up
+    if type(camera) is FisheyeCamera:
+        M, r = kb4.pose_normal_equations(camera.kb4_params, Ra, ta, obj, obs, axis, six)
+    else:
+        q = obj @ Ra.T
+        pj = np.array(_kernels.project_jacobian(camera, (q + ta).tolist()), dtype=float).reshape(-1, 8)
+        M, r = kb4.rows_normal_equations(pj, q, obs, axis, six)
     cost = float(M[-1, -1])
-    return M, res, cost if math.isfinite(cost) else math.inf
+    return M, r.tolist(), cost if math.isfinite(cost) else math.inf
 
 
 _EYE = {k: np.eye(k) for k in (3, 4, 5, 6)}
@@ -233,10 +207,12 @@ def lm_pose(
         :class:`LMOutcome`; ``JtJ`` is evaluated at the returned pose, or one sub-σ step before it
         (see ``last_step_tol``), for the covariance.
     """
-    up = None if frame_C_W is None else frame_C_W[2]
+    up = None if frame_C_W is None else np.array(frame_C_W[2], dtype=float)
     if up is not None:
         R = upright_R(frame_C_W, psi)  # type: ignore[arg-type]
     t = list(t)
+    obj = _rows(obj, 3)
+    obs = _rows(obs, 2)
     M, res, cost = _eval(camera, R, t, obj, obs, up)
     cost0 = cost
     n = M.shape[0] - 1

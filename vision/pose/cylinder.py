@@ -32,6 +32,8 @@ from functools import cache
 
 import numpy as np
 
+from agilesight.calib import kb4
+from agilesight.calib.camera import FisheyeCamera
 from agilesight.vision.pose import _kernels
 from agilesight.vision.pose.gate import check_inputs
 
@@ -186,95 +188,25 @@ def _collinear_eval(
     camera: object,
     base: Sequence[float],
     axis: Sequence[float],
-    s: Sequence[float],
-    obs: list[tuple[float, float]],
+    s: np.ndarray,
+    obs: np.ndarray,
 ) -> tuple[list[float], list[float], list[float], float, tuple]:
     """Normal matrix ``JᵀJ`` (15 upper-triangle entries, row-major) and gradient ``Jᵀr`` (5) over
-    (δbase, δaxis in the tangent basis), residuals, cost, tangent basis.
-
-    Plain floats, by blocks: a point at ``s`` along the axis has the Jacobian ``[A, s·A·E]`` with
-    ``A`` its 2×3 projection Jacobian, so ``JᵀJ = [[ΣAᵀA, Σ s AᵀA E], [·, Eᵀ(Σ s² AᵀA)E]]``.
-    """
-    e1, e2 = _tangent_basis(axis)
-    p0, p1, p2 = base
-    x0, x1, x2 = axis
-    P = [(p0 + si * x0, p1 + si * x1, p2 + si * x2) for si in s]
-    n00 = n01 = n02 = n11 = n12 = n22 = 0.0  # Σ AᵀA
-    m00 = m01 = m02 = m11 = m12 = m22 = 0.0  # Σ s AᵀA
-    q00 = q01 = q02 = q11 = q12 = q22 = 0.0  # Σ s² AᵀA
-    h0 = h1 = h2 = k0 = k1 = k2 = 0.0  # Σ Aᵀr, Σ s Aᵀr
-    cost = 0.0
-    res: list[float] = []
-    for (u, v, a0, a1, a2, b0, b1, b2), si, (ou, ov) in zip(
-        _kernels.project_jacobian(camera, P), s, obs, strict=True
-    ):
-        ru, rv = u - ou, v - ov
-        res.append(ru)
-        res.append(rv)
-        cost += ru * ru + rv * rv
-        c00 = a0 * a0 + b0 * b0
-        c01 = a0 * a1 + b0 * b1
-        c02 = a0 * a2 + b0 * b2
-        c11 = a1 * a1 + b1 * b1
-        c12 = a1 * a2 + b1 * b2
-        c22 = a2 * a2 + b2 * b2
-        g0 = a0 * ru + b0 * rv
-        g1 = a1 * ru + b1 * rv
-        g2 = a2 * ru + b2 * rv
-        n00 += c00
-        n01 += c01
-        n02 += c02
-        n11 += c11
-        n12 += c12
-        n22 += c22
-        h0 += g0
-        h1 += g1
-        h2 += g2
-        if si != 0.0:
-            m00 += si * c00
-            m01 += si * c01
-            m02 += si * c02
-            m11 += si * c11
-            m12 += si * c12
-            m22 += si * c22
-            k0 += si * g0
-            k1 += si * g1
-            k2 += si * g2
-            si2 = si * si
-            q00 += si2 * c00
-            q01 += si2 * c01
-            q02 += si2 * c02
-            q11 += si2 * c11
-            q12 += si2 * c12
-            q22 += si2 * c22
-    f0, f1, f2 = e1
-    g0, g1, g2 = e2
-    # Σ s AᵀA E (3×2) and Eᵀ Σ s² AᵀA E (2×2).
-    w0 = q00 * f0 + q01 * f1 + q02 * f2
-    w1 = q01 * f0 + q11 * f1 + q12 * f2
-    w2 = q02 * f0 + q12 * f1 + q22 * f2
-    z0 = q00 * g0 + q01 * g1 + q02 * g2
-    z1 = q01 * g0 + q11 * g1 + q12 * g2
-    z2 = q02 * g0 + q12 * g1 + q22 * g2
-    N = [
-        n00,
-        n01,
-        n02,
-        m00 * f0 + m01 * f1 + m02 * f2,
-        m00 * g0 + m01 * g1 + m02 * g2,
-        n11,
-        n12,
-        m01 * f0 + m11 * f1 + m12 * f2,
-        m01 * g0 + m11 * g1 + m12 * g2,
-        n22,
-        m02 * f0 + m12 * f1 + m22 * f2,
-        m02 * g0 + m12 * g1 + m22 * g2,
-        w0 * f0 + w1 * f1 + w2 * f2,
-        w0 * g0 + w1 * g1 + w2 * g2,
-        z0 * g0 + z1 * g1 + z2 * g2,
-    ]
-    grad = [h0, h1, h2, k0 * f0 + k1 * f1 + k2 * f2, k0 * g0 + k1 * g1 + k2 * g2]
-    return N, grad, res, cost if math.isfinite(cost) else math.inf, (e1, e2)
+    (δbase, δaxis in the tangent basis), residuals, cost, tangent basis; ``s`` (n,) the points'
+    positions along the axis, ``obs`` (n, 2) their pixels (see
+    :func:`agilesight.calib.kb4.line_normal_equations`)."""
+    E = _tangent_basis(axis)
+    e1, e2 = E
+    if type(camera) is FisheyeCamera:
+        out = kb4.line_normal_equations(camera.kb4_params, tuple(base), tuple(axis), s, obs, e1, e2)
+    else:
+        P = [(base[0] + si * axis[0], base[1] + si * axis[1], base[2] + si * axis[2]) for si in s.tolist()]
+        pj = np.array(_kernels.project_jacobian(camera, P), dtype=float).reshape(-1, 8)
+        out = kb4.line_normal_equations_rows(pj, s, obs, e1, e2)
+    f = out.tolist()
+    m = 20 + 2 * len(s)
+    cost = f[m]
+    return f[:15], f[15:20], f[20:m], cost if math.isfinite(cost) else math.inf, E
 
 
 def _chol5_step(N: Sequence[float], damp: float, g: Sequence[float]) -> tuple | None:
@@ -399,10 +331,11 @@ def _collinear_solve(
     k = length / sl * lb
     base = [k * b0, k * b1, k * b2]
     axis = [s0 / sl, s1 / sl, s2 / sl]
-    s = (length, length / 2, 0.0)
+    s = np.array([length, length / 2, 0.0])
+    obs_a = np.array(obs, dtype=float)
     lam = 0.0
     it = 0
-    N, g, res, cost, E = _collinear_eval(camera, base, axis, s, obs)
+    N, g, res, cost, E = _collinear_eval(camera, base, axis, s, obs_a)
     L = None  # factor of the undamped normal matrix at the current pose
     while refine and it < max_iterations and math.isfinite(cost):
         it += 1
@@ -422,7 +355,7 @@ def _collinear_solve(
         x2 = axis[2] - d3 * f2 - d4 * h2
         na = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
         axis_n = [x0 / na, x1 / na, x2 / na]
-        N_n, g_n, res_n, cost_n, E_n = _collinear_eval(camera, base_n, axis_n, s, obs)
+        N_n, g_n, res_n, cost_n, E_n = _collinear_eval(camera, base_n, axis_n, s, obs_a)
         if cost_n < cost:
             base, axis, N, g, res, cost, E = base_n, axis_n, N_n, g_n, res_n, cost_n, E_n
             L = None
@@ -769,8 +702,7 @@ def solve_cylinder(
         return _fail(f"reprojection error {rms:.2f} px exceeds max_reprojection_error", vis)
     # One allocation for all the output arrays (disjoint views of it).
     buf = np.array([*p, *ax_l, *covs, *res])
-    r = object.__new__(CylinderResult)  # frozen dataclass: skip the per-field __setattr__ (as gate.py)
-    r.__dict__.update(
+    return CylinderResult(
         ok=True,
         reason="",
         p_C_base=buf[0:3],
@@ -786,4 +718,3 @@ def solve_cylinder(
         sigma_px=sigma_px,
         length=length,
     )
-    return r

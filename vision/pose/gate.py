@@ -129,14 +129,6 @@ class GateResult:
         return None if self.T_C_G is None else self.T_C_G[:3, 3]
 
 
-def _ok_result(**fields: object) -> GateResult:
-    """``GateResult(ok=True, **fields)`` without the frozen dataclass's per-field
-    ``object.__setattr__`` (half its cost); every field is given, so nothing is left unset."""
-    r = object.__new__(GateResult)
-    r.__dict__.update(ok=True, reason="", meta={}, **fields)
-    return r
-
-
 def _fail(reason: str, visible: tuple[bool, ...] = ()) -> GateResult:
     return GateResult(ok=False, reason=reason, visible=visible)
 
@@ -513,8 +505,7 @@ def solve_gate(
             else:
                 best = int(cands[1][2] < cands[0][2])
             wa, sa, ea = cands[1 - best]
-            alternative = object.__new__(GateAlternative)  # frozen: skip per-field __setattr__
-            alternative.__dict__.update(reprojection_error=ea, _ippe=(wa, sa, VT))
+            alternative = GateAlternative(reprojection_error=ea, _ippe=(wa, sa, VT))
             eb = cands[best][2]
             ambiguity = ea / eb if eb > 0 else math.inf
         R0, t0 = _ippe_to_camera(cands[best][0], cands[best][1], VT)
@@ -599,7 +590,8 @@ def _finish(
     T.shape = (4, 4)
     res = np.array(out.residuals)
     res.shape = (n, 2)
-    return _ok_result(
+    return GateResult(
+        ok=True,
         T_C_G=T,
         covariance=C,
         reprojection_error=rms,

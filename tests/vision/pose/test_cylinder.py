@@ -161,28 +161,42 @@ def test_random_garbage_never_raises_or_returns_nan(cam, rng):
             assert r.reason and r.p_C_base is None
 
 
-def test_collinear_fisheye_fast_path_matches_the_generic_camera_path(cam, rng):
-    # The unrolled KB4 normal matrix against the one built from the camera kernels' Jacobians,
-    # and the plain-float Cholesky solve / inverse against numpy.
+def test_collinear_normal_equations_match_finite_differences(cam, rng):
+    # JᵀJ and Jᵀr of the 5 collinear parameters (δbase, δaxis in the tangent basis) against a
+    # central-difference Jacobian of the camera's own projection; then the plain-float Cholesky
+    # solve / inverse against numpy.
     from agilesight.vision.pose import cylinder as cyl
 
-    for _ in range(50):
+    s = np.array([1.0, 0.5, 0.0])
+    for _ in range(30):
         v = random_cylinder_view(rng, cam)
-        obs = [tuple(p) for p in (v.keypoints_px + rng.normal(0.0, 1.0, (3, 2))).tolist()]
-        base = (v.p_C_base + rng.normal(0.0, 0.05, 3)).tolist()
+        obs = v.keypoints_px + rng.normal(0.0, 1.0, (3, 2))
+        base = v.p_C_base + rng.normal(0.0, 0.05, 3)
         axis = v.R_W_C[2] + rng.normal(0.0, 0.05, 3)
-        axis = (axis / np.linalg.norm(axis)).tolist()
-        fast = cyl._collinear_eval_kb4(cyl._kb4_constants(cam), base, axis, 1.0, obs)
-        slow = cyl._collinear_eval(cam, base, axis, (1.0, 0.5, 0.0), obs)
-        assert fast is not None
-        for a, b in zip(fast[:4], slow[:4], strict=True):
-            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-9 * np.max(np.abs(slow[0])))
+        axis /= np.linalg.norm(axis)
+        N_upper, g, res, cost, (e1, e2) = cyl._collinear_eval(cam, base.tolist(), axis.tolist(), s, obs)
+
+        def residuals(p, base=base, axis=axis, obs=obs, e1=e1, e2=e2):
+            x = axis + p[3] * np.asarray(e1) + p[4] * np.asarray(e2)
+            return (cam.project(base + p[:3] + s[:, None] * x) - obs).ravel()
+
+        r0 = residuals(np.zeros(5))
+        J = np.empty((6, 5))
+        for k in range(5):
+            d = np.zeros(5)
+            d[k] = 1e-6
+            J[:, k] = (residuals(d) - residuals(-d)) / 2e-6
+        np.testing.assert_allclose(res, r0, atol=1e-9)
+        assert cost == pytest.approx(float(r0 @ r0), rel=1e-12)
+        JtJ = J.T @ J
+        np.testing.assert_allclose(N_upper, JtJ[np.triu_indices(5)], rtol=1e-5, atol=1e-6 * np.abs(JtJ).max())
+        np.testing.assert_allclose(g, J.T @ r0, rtol=1e-5, atol=1e-6 * np.abs(J.T @ r0).max())
         N = np.zeros((5, 5))
-        N[np.triu_indices(5)] = fast[0]
+        N[np.triu_indices(5)] = N_upper
         N = N + np.triu(N, 1).T
-        L, d, dec = cyl._chol5_step(fast[0], 0.0, fast[1])
-        np.testing.assert_allclose(d, np.linalg.solve(N, fast[1]), rtol=1e-8)
-        assert dec == pytest.approx(float(np.dot(fast[1], d)), rel=1e-8)
+        L, d, dec = cyl._chol5_step(N_upper, 0.0, g)
+        np.testing.assert_allclose(d, np.linalg.solve(N, g), rtol=1e-8)
+        assert dec == pytest.approx(float(np.dot(g, d)), rel=1e-8)
         Ci = 2.0 * np.linalg.inv(N)
         np.testing.assert_allclose(cyl._chol5_inverse(L, 2.0), Ci[np.triu_indices(5)], rtol=1e-7, atol=0)
     assert cyl._chol5_step([1.0, 2.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0, 1.0, 0, 1.0], 0.0, cyl._ZERO5) is None

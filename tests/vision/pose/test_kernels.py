@@ -17,9 +17,9 @@ def test_kernels_match_camera_model(camera, rng):
     P[:, 2] = np.abs(P[:, 2]) + 0.05
     P = P[camera.valid(P)]
     uv, J = camera.project_jacobian(P)
-    out = _kernels.project_jacobian(camera, P.tolist())
-    np.testing.assert_allclose(np.array([o[0] for o in out]), uv, atol=1e-9)
-    np.testing.assert_allclose(np.array([o[1] for o in out]).reshape(-1, 2, 3), J, atol=1e-9, rtol=1e-9)
+    out = np.array(_kernels.project_jacobian(camera, P.tolist()))
+    np.testing.assert_allclose(out[:, :2], uv, atol=1e-9)
+    np.testing.assert_allclose(out[:, 2:].reshape(-1, 2, 3), J, atol=1e-9, rtol=1e-9)
     np.testing.assert_allclose(np.array(_kernels.project(camera, P.tolist())), uv, atol=1e-9)
     rays = camera.unproject(uv)
     mine = _kernels.unproject(camera, uv.tolist())
@@ -29,7 +29,8 @@ def test_kernels_match_camera_model(camera, rng):
 
 def test_jacobian_matches_finite_differences(cam):
     P = [(0.3, -0.2, 1.5), (2.0, 1.0, 0.5), (0.0, 0.0, 3.0), (-1.0, 0.2, -0.1)]
-    for p, (_, J) in zip(P, _kernels.project_jacobian(cam, P), strict=True):
+    for p, row in zip(P, _kernels.project_jacobian(cam, P), strict=True):
+        J = row[2:]
         num = np.zeros((2, 3))
         for k in range(3):
             d = np.zeros(3)
