@@ -61,7 +61,7 @@ def _scale(params, x, y, z):
     rho2 = x * x + y * y
     zz = z * z
     if rho2 > _AXIS * zz and rho2 > 0.0:
-        rho = math.sqrt(rho2)
+        rho = math.hypot(x, y)
         g, dg = distortion(math.atan2(rho, z), params[4], params[5], params[6], params[7])
         s = g / rho
         r2 = rho2 + zz

@@ -164,10 +164,15 @@ def test_check_cond_failures_set_the_named_view_aside_and_retry() -> None:
 
     rng = np.random.default_rng(1)
     poses = sample_board_poses(CAM, BOARD, 10, rng)
+    # From this poor start OpenCV's outcome turns on the last bits of the corners (a change of
+    # 6e-14 px makes InitExtrinsics fail instead), so they are rounded to a micro-pixel: the data no
+    # longer depends on the rounding of the projection (6, 7 or 8 decimals all give the same run).
     obs = [
         ViewObservation(
             f"v{i}",
-            CAM.project(BOARD.object_points() @ T[:3, :3].T + T[:3, 3]) + rng.normal(0, 0.14, (54, 2)),
+            np.round(
+                CAM.project(BOARD.object_points() @ T[:3, :3].T + T[:3, 3]) + rng.normal(0, 0.14, (54, 2)), 6
+            ),
         )
         for i, T in enumerate(poses)
     ]

@@ -1,8 +1,9 @@
 """A small Levenberg–Marquardt for rigid poses seen through a camera (3–4 points, 4 or 6 DoF).
 
-Plain Python floats for the per-point work (the camera through :mod:`._kernels`) and one augmented product
-``[J r]ᵀ[J r]`` plus a LAPACK Cholesky solve (``dposv``) per iteration: at this size that is
-many times faster than ``scipy.optimize.least_squares``.
+Per iteration one augmented product ``[J r]ᵀ[J r]`` from the compiled camera kernels
+(:func:`agilesight.calib.kb4.pose_normal_equations`; other cameras through :mod:`._kernels`) and
+a LAPACK Cholesky solve (``dposv``): at this size that is many times faster than
+``scipy.optimize.least_squares``.
 
 Convention: the pose is ``T_C_O`` (object → camera). Parameters:
 

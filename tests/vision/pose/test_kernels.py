@@ -70,7 +70,7 @@ def test_pixel_scale_is_the_local_magnification(cam):
         assert _kernels.pixel_scale(cam, ray) == pytest.approx(ref, rel=1e-6)
 
 
-def test_inline_residuals_match_the_camera_projection(cam, rng):
+def test_pixel_residuals_match_the_camera_projection(cam, rng):
     from agilesight.vision.pose import _lm
 
     R = _lm.exp_so3(0.2, -0.1, 0.3)
