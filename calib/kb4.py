@@ -13,9 +13,15 @@ Convention: camera frame C is OpenCV's (x right, y down, z forward); pixels use 
 convention of :mod:`agilesight.calib.camera`. ``params`` is always the float64 array
 ``[fx, fy, cx, cy, k1, k2, k3, k4]`` (shape (8,)), as :attr:`FisheyeCamera.kb4_params` holds it.
 
+Besides the Jacobian w.r.t. the point, the pose solvers' normal equations are here: of a rigid
+pose (:func:`pose_normal_equations`, 6 or 4 DoF) and of a pole's axis (:func:`line_normal_equations`);
+their ``*_rows`` forms take any camera model's projection rows.
+
 Why compiled: the pose solvers call these on 3 or 4 points per iteration, where numpy's per-call
 overhead (about a microsecond per ufunc) would dominate; numba runs the one loop below at the
-speed of hand-unrolled code, for 3 points and for a million (the renderers' rays) alike.
+speed of hand-unrolled code, for 3 points and for a million (the renderers' rays) alike. The
+compiled code is cached on disk (``cache=True``, in ``__pycache__``); numba invalidates that cache
+per source file, which is why every compiled function that calls another lives in this one file.
 """
 
 from __future__ import annotations
