@@ -32,6 +32,7 @@ from functools import cache
 
 import numpy as np
 
+from agilesight.calib import kb4
 from agilesight.calib.camera import FisheyeCamera
 from agilesight.vision.pose import _kernels
 from agilesight.vision.pose.gate import check_inputs
@@ -137,7 +138,7 @@ def _vertical(
         pts = [(p[0] + si * ux, p[1] + si * uy, p[2] + si * uz) for si in s]
         a = b = c = d = e = f = g0 = g1 = g2 = 0.0
         res: list[float] = []
-        for ((u, v), (j0, j1, j2, k0, k1, k2)), (ou, ov) in zip(
+        for (u, v, j0, j1, j2, k0, k1, k2), (ou, ov) in zip(
             _kernels.project_jacobian(camera, pts), obs, strict=True
         ):
             ru, rv = u - ou, v - ov
@@ -187,223 +188,25 @@ def _collinear_eval(
     camera: object,
     base: Sequence[float],
     axis: Sequence[float],
-    s: Sequence[float],
-    obs: list[tuple[float, float]],
+    s: np.ndarray,
+    obs: np.ndarray,
 ) -> tuple[list[float], list[float], list[float], float, tuple]:
     """Normal matrix ``JᵀJ`` (15 upper-triangle entries, row-major) and gradient ``Jᵀr`` (5) over
-    (δbase, δaxis in the tangent basis), residuals, cost, tangent basis — for any camera model (the
-    fisheye takes the unrolled :func:`_collinear_eval_kb4`).
-
-    Plain floats, by blocks: a point at ``s`` along the axis has the Jacobian ``[A, s·A·E]`` with
-    ``A`` its 2×3 projection Jacobian, so ``JᵀJ = [[ΣAᵀA, Σ s AᵀA E], [·, Eᵀ(Σ s² AᵀA)E]]``.
-    """
-    e1, e2 = _tangent_basis(axis)
-    p0, p1, p2 = base
-    x0, x1, x2 = axis
-    P = [(p0 + si * x0, p1 + si * x1, p2 + si * x2) for si in s]
-    n00 = n01 = n02 = n11 = n12 = n22 = 0.0  # Σ AᵀA
-    m00 = m01 = m02 = m11 = m12 = m22 = 0.0  # Σ s AᵀA
-    q00 = q01 = q02 = q11 = q12 = q22 = 0.0  # Σ s² AᵀA
-    h0 = h1 = h2 = k0 = k1 = k2 = 0.0  # Σ Aᵀr, Σ s Aᵀr
-    cost = 0.0
-    res: list[float] = []
-    for ((u, v), (a0, a1, a2, b0, b1, b2)), si, (ou, ov) in zip(
-        _kernels.project_jacobian(camera, P), s, obs, strict=True
-    ):
-        ru, rv = u - ou, v - ov
-        res.append(ru)
-        res.append(rv)
-        cost += ru * ru + rv * rv
-        c00 = a0 * a0 + b0 * b0
-        c01 = a0 * a1 + b0 * b1
-        c02 = a0 * a2 + b0 * b2
-        c11 = a1 * a1 + b1 * b1
-        c12 = a1 * a2 + b1 * b2
-        c22 = a2 * a2 + b2 * b2
-        g0 = a0 * ru + b0 * rv
-        g1 = a1 * ru + b1 * rv
-        g2 = a2 * ru + b2 * rv
-        n00 += c00
-        n01 += c01
-        n02 += c02
-        n11 += c11
-        n12 += c12
-        n22 += c22
-        h0 += g0
-        h1 += g1
-        h2 += g2
-        if si != 0.0:
-            m00 += si * c00
-            m01 += si * c01
-            m02 += si * c02
-            m11 += si * c11
-            m12 += si * c12
-            m22 += si * c22
-            k0 += si * g0
-            k1 += si * g1
-            k2 += si * g2
-            si2 = si * si
-            q00 += si2 * c00
-            q01 += si2 * c01
-            q02 += si2 * c02
-            q11 += si2 * c11
-            q12 += si2 * c12
-            q22 += si2 * c22
-    f0, f1, f2 = e1
-    g0, g1, g2 = e2
-    # Σ s AᵀA E (3×2) and Eᵀ Σ s² AᵀA E (2×2).
-    w0 = q00 * f0 + q01 * f1 + q02 * f2
-    w1 = q01 * f0 + q11 * f1 + q12 * f2
-    w2 = q02 * f0 + q12 * f1 + q22 * f2
-    z0 = q00 * g0 + q01 * g1 + q02 * g2
-    z1 = q01 * g0 + q11 * g1 + q12 * g2
-    z2 = q02 * g0 + q12 * g1 + q22 * g2
-    N = [
-        n00,
-        n01,
-        n02,
-        m00 * f0 + m01 * f1 + m02 * f2,
-        m00 * g0 + m01 * g1 + m02 * g2,
-        n11,
-        n12,
-        m01 * f0 + m11 * f1 + m12 * f2,
-        m01 * g0 + m11 * g1 + m12 * g2,
-        n22,
-        m02 * f0 + m12 * f1 + m22 * f2,
-        m02 * g0 + m12 * g1 + m22 * g2,
-        w0 * f0 + w1 * f1 + w2 * f2,
-        w0 * g0 + w1 * g1 + w2 * g2,
-        z0 * g0 + z1 * g1 + z2 * g2,
-    ]
-    grad = [h0, h1, h2, k0 * f0 + k1 * f1 + k2 * f2, k0 * g0 + k1 * g1 + k2 * g2]
-    return N, grad, res, cost if math.isfinite(cost) else math.inf, (e1, e2)
-
-
-def _kb4_constants(cam: FisheyeCamera) -> tuple[float, ...]:
-    """``fx fy cx cy k1 k2 k3 k4`` and the coefficients ``3k1 5k2 7k3 9k4`` of θd'(θ)."""
-    k1, k2, k3, k4 = cam.k
-    return (cam.fx, cam.fy, cam.cx, cam.cy, k1, k2, k3, k4, 3 * k1, 5 * k2, 7 * k3, 9 * k4)
-
-
-def _collinear_eval_kb4(
-    kc: tuple[float, ...],
-    base: Sequence[float],
-    axis: Sequence[float],
-    length: float,
-    obs: list[tuple[float, float]],
-) -> tuple[list[float], list[float], list[float], float, tuple] | None:
-    """:func:`_collinear_eval` for a fisheye camera and all three keypoints (top at ``s = L``,
-    middle ``L/2``, bottom 0), unrolled, with the KB4 projection and its Jacobian rows ``a``, ``b``
-    (of u and v) inlined (the formulas of :func:`._kernels.project_jacobian`); None where a point
-    lies on the optical axis (left to the generic path). ``kc``: :func:`_kb4_constants`.
-
-    A point at ``s`` has the Jacobian rows ``[a, (s/L) a·F, (s/L) a·G]`` (likewise ``b``) with
-    ``F, G = L·e1, L·e2``: so the top's and the middle's projections on ``F/1``, ``F/2`` are all the
-    axis blocks need.
-    """
-    fx, fy, cx, cy, k1, k2, k3, k4, c1, c2, c3, c4 = kc
-    sqrt, atan2 = math.sqrt, math.atan2
-    p0, p1, p2 = base
-    x0, x1, x2 = axis
-    (ou_t, ov_t), (ou_m, ov_m), (ou_b, ov_b) = obs
-    h = 0.5 * length
-    X, Y, Z = p0 + length * x0, p1 + length * x1, p2 + length * x2
-    # top: residuals tu tv, Jacobian rows ta tb
-    rho2 = X * X + Y * Y
-    if not (rho2 > 1e-18 * Z * Z and rho2 > 0.0):
-        return None
-    r2 = rho2 + Z * Z
-    rho = sqrt(rho2)
-    th = atan2(rho, Z)
-    t2 = th * th
-    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
-    dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
-    a = (dg * Z / r2 - s) / rho2
-    sz = -dg / r2
-    tu = fx * s * X + cx - ou_t
-    tv = fy * s * Y + cy - ov_t
-    xya = X * Y * a
-    ta0, ta1, ta2 = fx * (s + X * X * a), fx * xya, fx * X * sz
-    tb0, tb1, tb2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
-    X, Y, Z = p0 + h * x0, p1 + h * x1, p2 + h * x2
-    # middle
-    rho2 = X * X + Y * Y
-    if not (rho2 > 1e-18 * Z * Z and rho2 > 0.0):
-        return None
-    r2 = rho2 + Z * Z
-    rho = sqrt(rho2)
-    th = atan2(rho, Z)
-    t2 = th * th
-    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
-    dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
-    a = (dg * Z / r2 - s) / rho2
-    sz = -dg / r2
-    mu = fx * s * X + cx - ou_m
-    mv = fy * s * Y + cy - ov_m
-    xya = X * Y * a
-    ma0, ma1, ma2 = fx * (s + X * X * a), fx * xya, fx * X * sz
-    mb0, mb1, mb2 = fy * xya, fy * (s + Y * Y * a), fy * Y * sz
-    # bottom
-    rho2 = p0 * p0 + p1 * p1
-    if not (rho2 > 1e-18 * p2 * p2 and rho2 > 0.0):
-        return None
-    r2 = rho2 + p2 * p2
-    rho = sqrt(rho2)
-    th = atan2(rho, p2)
-    t2 = th * th
-    s = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) / rho
-    dg = 1 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * c4)))
-    a = (dg * p2 / r2 - s) / rho2
-    sz = -dg / r2
-    bu = fx * s * p0 + cx - ou_b
-    bv = fy * s * p1 + cy - ov_b
-    xya = p0 * p1 * a
-    ba0, ba1, ba2 = fx * (s + p0 * p0 * a), fx * xya, fx * p0 * sz
-    bb0, bb1, bb2 = fy * xya, fy * (s + p1 * p1 * a), fy * p1 * sz
-    # The tangent basis of _tangent_basis, inlined.
-    if abs(x0) < 0.9:  # e1 = ax × e_x
-        f0, f1, f2 = 0.0, x2, -x1
-    else:  # e1 = ax × e_y
-        f0, f1, f2 = -x2, 0.0, x0
-    k = sqrt(f0 * f0 + f1 * f1 + f2 * f2)
-    f0, f1, f2 = f0 / k, f1 / k, f2 / k
-    g0, g1, g2 = x1 * f2 - x2 * f1, x2 * f0 - x0 * f2, x0 * f1 - x1 * f0
-    E = ((f0, f1, f2), (g0, g1, g2))
-    F0, F1, F2, G0, G1, G2 = length * f0, length * f1, length * f2, length * g0, length * g1, length * g2
-    taF = ta0 * F0 + ta1 * F1 + ta2 * F2
-    taG = ta0 * G0 + ta1 * G1 + ta2 * G2
-    tbF = tb0 * F0 + tb1 * F1 + tb2 * F2
-    tbG = tb0 * G0 + tb1 * G1 + tb2 * G2
-    maF = h * (ma0 * f0 + ma1 * f1 + ma2 * f2)
-    maG = h * (ma0 * g0 + ma1 * g1 + ma2 * g2)
-    mbF = h * (mb0 * f0 + mb1 * f1 + mb2 * f2)
-    mbG = h * (mb0 * g0 + mb1 * g1 + mb2 * g2)
-    N = [
-        ta0 * ta0 + tb0 * tb0 + ma0 * ma0 + mb0 * mb0 + ba0 * ba0 + bb0 * bb0,
-        ta0 * ta1 + tb0 * tb1 + ma0 * ma1 + mb0 * mb1 + ba0 * ba1 + bb0 * bb1,
-        ta0 * ta2 + tb0 * tb2 + ma0 * ma2 + mb0 * mb2 + ba0 * ba2 + bb0 * bb2,
-        ta0 * taF + tb0 * tbF + ma0 * maF + mb0 * mbF,
-        ta0 * taG + tb0 * tbG + ma0 * maG + mb0 * mbG,
-        ta1 * ta1 + tb1 * tb1 + ma1 * ma1 + mb1 * mb1 + ba1 * ba1 + bb1 * bb1,
-        ta1 * ta2 + tb1 * tb2 + ma1 * ma2 + mb1 * mb2 + ba1 * ba2 + bb1 * bb2,
-        ta1 * taF + tb1 * tbF + ma1 * maF + mb1 * mbF,
-        ta1 * taG + tb1 * tbG + ma1 * maG + mb1 * mbG,
-        ta2 * ta2 + tb2 * tb2 + ma2 * ma2 + mb2 * mb2 + ba2 * ba2 + bb2 * bb2,
-        ta2 * taF + tb2 * tbF + ma2 * maF + mb2 * mbF,
-        ta2 * taG + tb2 * tbG + ma2 * maG + mb2 * mbG,
-        taF * taF + tbF * tbF + maF * maF + mbF * mbF,
-        taF * taG + tbF * tbG + maF * maG + mbF * mbG,
-        taG * taG + tbG * tbG + maG * maG + mbG * mbG,
-    ]
-    grad = [
-        ta0 * tu + tb0 * tv + ma0 * mu + mb0 * mv + ba0 * bu + bb0 * bv,
-        ta1 * tu + tb1 * tv + ma1 * mu + mb1 * mv + ba1 * bu + bb1 * bv,
-        ta2 * tu + tb2 * tv + ma2 * mu + mb2 * mv + ba2 * bu + bb2 * bv,
-        taF * tu + tbF * tv + maF * mu + mbF * mv,
-        taG * tu + tbG * tv + maG * mu + mbG * mv,
-    ]
-    cost = tu * tu + tv * tv + mu * mu + mv * mv + bu * bu + bv * bv
-    return N, grad, [tu, tv, mu, mv, bu, bv], cost if math.isfinite(cost) else math.inf, E
+    (δbase, δaxis in the tangent basis), residuals, cost, tangent basis; ``s`` (n,) the points'
+    positions along the axis, ``obs`` (n, 2) their pixels (see
+    :func:`agilesight.calib.kb4.line_normal_equations`)."""
+    E = _tangent_basis(axis)
+    e1, e2 = E
+    if type(camera) is FisheyeCamera:
+        out = kb4.line_normal_equations(camera.kb4_params, tuple(base), tuple(axis), s, obs, e1, e2)
+    else:
+        P = [(base[0] + si * axis[0], base[1] + si * axis[1], base[2] + si * axis[2]) for si in s.tolist()]
+        pj = np.array(_kernels.project_jacobian(camera, P), dtype=float).reshape(-1, 8)
+        out = kb4.line_normal_equations_rows(pj, s, obs, e1, e2)
+    f = out.tolist()
+    m = 20 + 2 * len(s)
+    cost = f[m]
+    return f[:15], f[15:20], f[20:m], cost if math.isfinite(cost) else math.inf, E
 
 
 def _chol5_step(N: Sequence[float], damp: float, g: Sequence[float]) -> tuple | None:
@@ -528,13 +331,11 @@ def _collinear_solve(
     k = length / sl * lb
     base = [k * b0, k * b1, k * b2]
     axis = [s0 / sl, s1 / sl, s2 / sl]
-    s = (length, length / 2, 0.0)
+    s = np.array([length, length / 2, 0.0])
+    obs_a = np.array(obs, dtype=float)
     lam = 0.0
     it = 0
-    kb4 = type(camera) is FisheyeCamera
-    kc = _kb4_constants(camera) if kb4 else ()  # type: ignore[arg-type]
-    out = _collinear_eval_kb4(kc, base, axis, length, obs) if kb4 else None
-    N, g, res, cost, E = out if out is not None else _collinear_eval(camera, base, axis, s, obs)
+    N, g, res, cost, E = _collinear_eval(camera, base, axis, s, obs_a)
     L = None  # factor of the undamped normal matrix at the current pose
     while refine and it < max_iterations and math.isfinite(cost):
         it += 1
@@ -554,10 +355,7 @@ def _collinear_solve(
         x2 = axis[2] - d3 * f2 - d4 * h2
         na = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
         axis_n = [x0 / na, x1 / na, x2 / na]
-        out = _collinear_eval_kb4(kc, base_n, axis_n, length, obs) if kb4 else None
-        N_n, g_n, res_n, cost_n, E_n = (
-            out if out is not None else _collinear_eval(camera, base_n, axis_n, s, obs)
-        )
+        N_n, g_n, res_n, cost_n, E_n = _collinear_eval(camera, base_n, axis_n, s, obs_a)
         if cost_n < cost:
             base, axis, N, g, res, cost, E = base_n, axis_n, N_n, g_n, res_n, cost_n, E_n
             L = None
@@ -904,8 +702,7 @@ def solve_cylinder(
         return _fail(f"reprojection error {rms:.2f} px exceeds max_reprojection_error", vis)
     # One allocation for all the output arrays (disjoint views of it).
     buf = np.array([*p, *ax_l, *covs, *res])
-    r = object.__new__(CylinderResult)  # frozen dataclass: skip the per-field __setattr__ (as gate.py)
-    r.__dict__.update(
+    return CylinderResult(
         ok=True,
         reason="",
         p_C_base=buf[0:3],
@@ -921,4 +718,3 @@ def solve_cylinder(
         sigma_px=sigma_px,
         length=length,
     )
-    return r

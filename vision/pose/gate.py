@@ -3,8 +3,8 @@
 Pipeline of :func:`solve_gate`:
 
 1. Corner pixels → exact unit rays with the camera model's own Kannala–Brandt inversion (not
-   ``cv2.fisheye.undistortPoints``, which loses accuracy at wide angles; :mod:`._kernels`
-   evaluates ``FisheyeCamera.unproject``'s formulas in plain floats, equal to 1e-15), then normalised
+   ``cv2.fisheye.undistortPoints``, which loses accuracy at wide angles; the kernel of
+   :mod:`agilesight.calib.kb4` that ``FisheyeCamera.unproject`` runs too), then normalised
    coordinates in a *virtual* pinhole camera ``V`` rotated to look along the mean ray, so that a
    gate far off the optical axis of the fisheye is as well conditioned as one in the centre.
 2. ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` with ``K = I`` gives the two planar
@@ -127,14 +127,6 @@ class GateResult:
     def position_C(self) -> np.ndarray | None:
         """(3,) gate centre in the camera frame, or None."""
         return None if self.T_C_G is None else self.T_C_G[:3, 3]
-
-
-def _ok_result(**fields: object) -> GateResult:
-    """``GateResult(ok=True, **fields)`` without the frozen dataclass's per-field
-    ``object.__setattr__`` (half its cost); every field is given, so nothing is left unset."""
-    r = object.__new__(GateResult)
-    r.__dict__.update(ok=True, reason="", meta={}, **fields)
-    return r
 
 
 def _fail(reason: str, visible: tuple[bool, ...] = ()) -> GateResult:
@@ -513,8 +505,7 @@ def solve_gate(
             else:
                 best = int(cands[1][2] < cands[0][2])
             wa, sa, ea = cands[1 - best]
-            alternative = object.__new__(GateAlternative)  # frozen: skip per-field __setattr__
-            alternative.__dict__.update(reprojection_error=ea, _ippe=(wa, sa, VT))
+            alternative = GateAlternative(reprojection_error=ea, _ippe=(wa, sa, VT))
             eb = cands[best][2]
             ambiguity = ea / eb if eb > 0 else math.inf
         R0, t0 = _ippe_to_camera(cands[best][0], cands[best][1], VT)
@@ -599,7 +590,8 @@ def _finish(
     T.shape = (4, 4)
     res = np.array(out.residuals)
     res.shape = (n, 2)
-    return _ok_result(
+    return GateResult(
+        ok=True,
         T_C_G=T,
         covariance=C,
         reprojection_error=rms,
