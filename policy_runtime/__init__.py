@@ -11,9 +11,11 @@ Public API::
 
 Training (``agilesight policy train``, :mod:`~agilesight.policy_runtime.train`) runs on
 ``env.BatchFlightEnv`` (the task of :mod:`~agilesight.policy_runtime.tasks` flown by many drones in
-numpy) and is tested step by step against ``env.FlightEnv``, a ``gymnasium.Env`` over the runtime's
-own pieces (``sim.Episode`` flies the ``datasets.synth`` scenarios with the same collision / gate /
-target rules as ``agilesight fly``)::
+numpy); ``agilesight fly``, the demo and ``env.FlightEnv`` (a ``gymnasium.Env``) fly one episode
+with ``sim.Episode``. Both run one simulator, vectorised over episodes: the drone model
+(``datasets.synth.dynamics.step_arrays``), the rules (``sim.judge_step``: collisions with the
+objects' own geometry, the gate, success) and the observation
+(``observation.sequence_gate``, ``observation.build_observations``)::
 
     from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
     from agilesight.policy_runtime.action import action_to_command

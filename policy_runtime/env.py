@@ -3,16 +3,16 @@
 Two implementations of one environment:
 
 - :class:`BatchFlightEnv`, a Stable-Baselines3 ``VecEnv`` that flies N drones at once in numpy
-  (:class:`~agilesight.policy_runtime.batch_dynamics.BatchDrone`): what ``agilesight policy
+  (:class:`~agilesight.datasets.synth.dynamics.BatchDrone`): what ``agilesight policy
   train`` uses;
 - :class:`FlightEnv`, a ``gymnasium.Env`` over ``sim.Episode`` + ``ObservationBuilder`` +
   ``action_to_command``: the exact code path of ``agilesight fly`` and of the runtime.
 
-Both give the same observations (``OBS_LAYOUT``, built as ``build_observation`` builds them from
-truth estimates: object velocities by finite differences over the control period, the target
-sequencer switching to the final target once the gate is crossed inside its opening), the same
-episode outcomes (the rules of :mod:`agilesight.policy_runtime.sim`: floor, cylinders, gate frame,
-gate crossed outside the opening, success, time limit) and the same reward;
+Both run the same code, over N episodes or one: the dynamics (``datasets.synth.dynamics.step_arrays``),
+the rules (:func:`~agilesight.policy_runtime.sim.judge_step`: floor, cylinders, gate frame, gate
+crossed outside the opening, success, time limit), the observation
+(:func:`~agilesight.policy_runtime.observation.sequence_gate` and ``build_observations``, from truth
+estimates: object velocities by finite differences over the control period) and the reward;
 ``tests/policy_runtime/test_env.py`` flies both side by side.
 
 Reward (:class:`RewardConfig`; the paper's terms, plus shaping that is documented and can be
@@ -50,10 +50,19 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from agilesight.datasets.synth.dynamics import BatchDrone, DroneParams
+from agilesight.geometry import rot_z
 from agilesight.policy_runtime.action import MAX_VXY, MAX_VZ, SPEED_LIMIT
 from agilesight.policy_runtime.actor import ACT_SIZE
-from agilesight.policy_runtime.batch_dynamics import BatchDrone
-from agilesight.policy_runtime.observation import OBS_CLIP, OBS_SIZE, ObsScales
+from agilesight.policy_runtime.observation import (
+    OBS_CLIP,
+    OBS_SIZE,
+    ObsScales,
+    build_observations,
+    cylinder_distances,
+    sequence_gate,
+)
+from agilesight.policy_runtime.sim import CylinderArrays, GateArrays, SimConfig, judge_step
 from agilesight.policy_runtime.tasks import N_OBJECTS, Task, TaskWorld, move_objects, sample_task
 
 __all__ = [
@@ -115,59 +124,7 @@ def reward(
     return r
 
 
-# -- vectorised pieces shared with the runtime's rules ----------------------------------------------
-
-
-def _passage_heading(gate_yaw: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """``observation.passage_heading`` over arrays."""
-    d = (gate_yaw - ref + np.pi) % (2 * np.pi) - np.pi
-    return ref + d - np.pi * np.sign(d) * (np.abs(d) > np.pi / 2)
-
-
-def _crossing(
-    p0: np.ndarray,
-    p1: np.ndarray,
-    c: np.ndarray,
-    heading: np.ndarray,
-    size: np.ndarray,
-    margin: float,
-    c_prev: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """``observation.gate_crossing`` over arrays: (crossed (N,), inside (N,))."""
-    c0 = c if c_prev is None else c_prev
-    d = np.stack([np.cos(heading), np.sin(heading)], 1)
-    s0 = np.einsum("ij,ij->i", d, p0[:, :2] - c0[:, :2])
-    s1 = np.einsum("ij,ij->i", d, p1[:, :2] - c[:, :2])
-    crossed = (s0 < 0.0) & (s1 >= 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f = np.where(crossed, s0 / np.where(crossed, s0 - s1, 1.0), 0.0)
-    p = p0 + f[:, None] * (p1 - p0)
-    c = c0 + f[:, None] * (c - c0)
-    lat = -d[:, 1] * (p[:, 0] - c[:, 0]) + d[:, 0] * (p[:, 1] - c[:, 1])
-    vert = p[:, 2] - c[:, 2]
-    h = size / 2 - margin
-    return crossed, crossed & (np.abs(lat) <= h) & (np.abs(vert) <= h)
-
-
-def _cylinder_distance(p: np.ndarray, base: np.ndarray, diam: np.ndarray, length: np.ndarray) -> np.ndarray:
-    """``observation.cylinder_distance`` of points p (N, 3) to cylinders base (N, K, 3) → (N, K)."""
-    radial = np.hypot(p[:, None, 0] - base[..., 0], p[:, None, 1] - base[..., 1]) - diam / 2
-    dz = np.maximum(np.maximum(base[..., 2] - p[:, None, 2], p[:, None, 2] - base[..., 2] - length), 0.0)
-    return np.where(dz == 0.0, radial, np.where(radial <= 0.0, dz, np.hypot(np.maximum(radial, 0.0), dz)))
-
-
-def _gate_frame_hit(p_G: np.ndarray, size: np.ndarray, radius: float, bar: float = 0.15, depth: float = 0.03):
-    """``sim.gate_frame_collision`` over arrays (p_G (N, 3) in the gate frame)."""
-    x, ay, az = p_G[:, 0], np.abs(p_G[:, 1]), np.abs(p_G[:, 2])
-    h_in = size / 2
-    h_out = h_in + bar
-    dx = np.maximum(np.abs(x) - depth / 2, 0.0)
-    oy, oz = np.maximum(ay - h_out, 0.0), np.maximum(az - h_out, 0.0)
-    inside = (ay <= h_in) & (az <= h_in)
-    d_plane = np.where(
-        (oy > 0) | (oz > 0), np.hypot(oy, oz), np.where(inside, np.minimum(h_in - ay, h_in - az), 0.0)
-    )
-    return (np.abs(x) <= depth / 2 + radius) & (np.hypot(d_plane, dx) < radius)
+# -- the action, over arrays ----------------------------------------------------------------------------
 
 
 def _commands(actions: np.ndarray, yaw_now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -231,8 +188,14 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
         self.dt = self.n_sub * config.sim_dt
         self.k_max = int(round(config.time_limit / self.dt))
         self._rngs = [np.random.default_rng([int(seed), i]) for i in range(num_envs)]
-        from agilesight.datasets.synth.dynamics import DroneParams
-
+        self._rules = SimConfig(
+            rate_hz=config.rate_hz,
+            sim_dt=config.sim_dt,
+            drone_radius=config.drone_radius,
+            reach_radius=config.reach_radius,
+            time_limit=config.time_limit,
+            floor_z=config.floor_z,
+        )
         n, m = num_envs, N_OBJECTS
         self.drone = BatchDrone.hovering(np.zeros((n, 3)), np.zeros(n), DroneParams())
         self.tasks: list[Task | None] = [None] * n
@@ -244,6 +207,9 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
         self.size = np.ones((n, m))
         self.length = np.ones((n, m))
         self.gate_yaw = np.zeros(n)
+        self.gate_R = np.tile(np.eye(3), (n, 1, 1, 1))  # (n, 1, 3, 3) R_W_G of the gate
+        self.gate_bar = np.zeros((n, 1))
+        self.gate_depth = np.zeros((n, 1))
         self.target = np.zeros((n, 3))
         self.walk = np.zeros((n, self.k_max + 2, m, 3))
         self.k = np.zeros(n, int)
@@ -354,6 +320,8 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
             self.lo[i], self.hi[i] = t.lo, t.hi
             self.present[i], self.size[i], self.length[i] = t.present, t.size, t.length
             self.gate_yaw[i] = t.yaw[0]
+            self.gate_R[i, 0] = rot_z(float(t.yaw[0]))
+            self.gate_bar[i, 0], self.gate_depth[i, 0] = t.gate_bar_width, t.gate_depth
             self.target[i] = t.target
             steps = self.walk.shape[1]
             self.walk[i] = t.walk_table(steps) if np.any(t.walk > 0) else 0.0
@@ -376,83 +344,71 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
         return np.where(self.passed, to_t, via)
 
     def _judge(self, p_prev: np.ndarray, p: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """``sim.Episode._judge`` for every env after one dynamics step: 0 nothing, −1 gate passed,
-        1 success, 2 collision, 3 gate missed (inactive envs: 0)."""
-        cfg = self.config
-        res = np.zeros(len(p), int)
-        hit = p[:, 2] < cfg.floor_z
-        cd = _cylinder_distance(p, self.obj_p[:, 1:], self.size[:, 1:], self.length[:, 1:]) - cfg.drone_radius
-        hit |= np.any((cd < 0) & self.present[:, 1:], axis=1)
-        c, yaw = self.obj_p[:, 0], self.gate_yaw
-        rel = p - c
-        cy, sy = np.cos(yaw), np.sin(yaw)
-        p_G = np.stack([cy * rel[:, 0] + sy * rel[:, 1], -sy * rel[:, 0] + cy * rel[:, 1], rel[:, 2]], 1)
-        hit |= _gate_frame_hit(p_G, self.size[:, 0], cfg.drone_radius)
-        todo = active & ~hit & ~self.passed
-        unset = todo & np.isnan(self.heading)
-        rel0 = c - p_prev
-        self.heading[unset] = np.arctan2(rel0[unset, 1], rel0[unset, 0])
-        self.heading[todo] = _passage_heading(yaw[todo], self.heading[todo])
-        crossed, inside = _crossing(
-            p_prev, p, c, np.nan_to_num(self.heading), self.size[:, 0], cfg.drone_radius
+        """:func:`~agilesight.policy_runtime.sim.judge_step` for every env after one dynamics step:
+        0 nothing, −1 gate passed, 1 success, 2 collision, 3 gate missed (inactive envs: 0)."""
+        gates = GateArrays(
+            self.obj_p[:, :1],
+            self.gate_R,
+            self.size[:, :1],
+            self.gate_bar,
+            self.gate_depth,
+            self.gate_yaw[:, None],
         )
-        miss = todo & crossed & ~inside
-        gate = todo & inside
-        self.passed |= gate
-        done_ok = active & ~hit & ~todo & (np.linalg.norm(p - self.target, axis=1) <= cfg.reach_radius)
-        res[active & hit] = 2
-        res[miss] = 3
-        res[gate] = -1
-        res[done_ok] = 1
-        return res
+        cyls = CylinderArrays(self.obj_p[:, 1:], self.size[:, 1:], self.length[:, 1:], self.present[:, 1:])
+        j = judge_step(self._rules, p_prev, p, gates, cyls, 0, self.target, self.passed, self.heading, active)
+        self.heading = j.heading
+        self.passed |= j.code == -1
+        return j.code
 
     def _observe(self, idx: np.ndarray) -> np.ndarray:
-        """``ObservationBuilder.observe`` + truth estimates for envs ``idx`` (updates the sequencer)."""
-        s = self._scales
+        """``ObservationBuilder.observe`` of truth estimates for envs ``idx`` (updates the sequencer):
+        :func:`~agilesight.policy_runtime.observation.sequence_gate` and
+        :func:`~agilesight.policy_runtime.observation.build_observations` over the envs."""
         p = self.drone.p[idx]
         objp = self.obj_p[idx]
         prev = self.prev_obj_p[idx]
         vel = np.where(np.isnan(prev), 0.0, (objp - np.nan_to_num(prev)) / self.dt)
         self.prev_obj_p[idx] = objp
         g = objp[:, 0]
-        # target sequencer
-        sp, sh, spp = self.seq_passed[idx], self.seq_heading[idx], self.seq_p_prev[idx]
-        ref = np.where(np.isnan(sh), np.arctan2(g[:, 1] - p[:, 1], g[:, 0] - p[:, 0]), sh)
-        sh = np.where(sp, sh, _passage_heading(self.gate_yaw[idx], ref))
-        has_prev = ~np.isnan(spp[:, 0])
-        g_prev = np.where(np.isnan(self.seq_g_prev[idx]), g, self.seq_g_prev[idx])
-        _, inside = _crossing(
-            np.where(has_prev[:, None], spp, p), p, g, np.nan_to_num(sh), self.size[idx, 0], 0.0, g_prev
+        sp = self.seq_passed[idx]
+        h, x = sequence_gate(
+            self.seq_heading[idx],
+            self.seq_p_prev[idx],
+            self.seq_g_prev[idx],
+            p,
+            g,
+            self.gate_yaw[idx],
+            self.size[idx, 0],
         )
-        sp = sp | (has_prev & inside)
+        sh = np.where(sp, self.seq_heading[idx], h)
+        sp = sp | x.inside
         self.seq_passed[idx], self.seq_heading[idx], self.seq_p_prev[idx] = sp, sh, p
         self.seq_g_prev[idx] = g
-        # observation
         n = len(idx)
-        obs = np.zeros((n, OBS_SIZE))
-        obs[:, 0:3] = p / s.position
-        obs[:, 3:6] = self.drone.rpy()[idx] / s.angle
-        obs[:, 6:9] = self.drone.v[idx] / s.velocity
-        obs[:, 11] = self.drone.yaw_rate[idx] / s.angular_velocity
-        gate_t = ~sp
-        tgt = np.where(gate_t[:, None], g, self.target[idx])
-        obs[:, 12:15] = (tgt - p) / s.position
-        obs[:, 15] = np.where(gate_t, self.size[idx, 0] / s.size, 0.0)
-        obs[:, 16] = np.where(gate_t, np.cos(sh), 0.0)
-        obs[:, 17] = np.where(gate_t, np.sin(sh), 0.0)
-        obs[:, 18] = gate_t
-        obs[:, 19:22] = np.where(gate_t[:, None], vel[:, 0], 0.0) / s.velocity
-        cd = _cylinder_distance(p, objp[:, 1:], self.size[idx, 1:], self.length[idx, 1:])
+        cd = cylinder_distances(p, objp[:, 1:], self.size[idx, 1:], self.length[idx, 1:])
         cd = np.where(self.present[idx, 1:], cd, np.inf)
         has = np.isfinite(cd).any(axis=1)
-        j = np.argmin(cd, axis=1) + 1
-        r = np.arange(n)
-        centre = objp[r, j] + np.stack([np.zeros(n), np.zeros(n), self.length[idx][r, j] / 2], 1)
-        obs[:, 22:25] = np.where(has[:, None], (centre - p) / s.position, 0.0)
-        obs[:, 25] = np.where(has, self.size[idx][r, j] / s.size, 0.0)
-        obs[:, 26:29] = np.where(has[:, None], vel[r, j] / s.velocity, 0.0)
-        obs[:, 29] = has
-        return np.clip(obs, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+        r, j = np.arange(n), np.argmin(cd, axis=1) + 1
+        gate_t = ~sp
+        w = np.zeros((n, 3))
+        w[:, 2] = self.drone.yaw_rate[idx]
+        return build_observations(
+            p,
+            self.drone.rpy()[idx],
+            self.drone.v[idx],
+            w,
+            np.where(gate_t[:, None], g, self.target[idx]),
+            gate_t,
+            self.size[idx, 0],
+            sh,
+            np.where(gate_t[:, None], vel[:, 0], 0.0),
+            objp[r, j],
+            self.size[idx][r, j],
+            self.length[idx][r, j],
+            vel[r, j],
+            has,
+            self._scales,
+        )
 
 
 # -- the exact single environment ----------------------------------------------------------------------

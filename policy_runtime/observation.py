@@ -40,7 +40,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -52,17 +52,24 @@ __all__ = [
     "OBS_SIZE",
     "ObsScales",
     "DroneKinematics",
+    "Crossings",
     "GateCrossing",
     "ObjectEstimate",
     "ObservationBuilder",
     "Observed",
     "TargetSequencer",
     "build_observation",
+    "build_observations",
     "cylinder_distance",
+    "cylinder_distances",
     "gate_crossing",
+    "gate_crossings",
+    "gate_frame_hits",
     "layout_string",
     "nearest_obstacle",
     "passage_heading",
+    "passage_headings",
+    "sequence_gate",
 ]
 
 #: Bump when the meaning, order or scaling of any field changes; loaders compare it.
@@ -217,17 +224,6 @@ class DroneKinematics:
         return cls(pos, q, np.zeros(3) if v is None else v, np.zeros(3) if w is None else w)
 
 
-def passage_heading(gate_yaw: float, reference: float) -> float:
-    """The gate normal direction (``gate_yaw`` or ``gate_yaw + pi``) closest to ``reference`` (rad).
-
-    Gate yaw is observable modulo pi (DESIGN.md); the passage direction is made continuous by
-    choosing, of the two normals, the one nearer to the previous heading (or, at first, to the
-    direction from the drone to the gate).
-    """
-    d = (gate_yaw - reference + np.pi) % (2 * np.pi) - np.pi  # in [-pi, pi)
-    return float(reference + d - np.pi * np.sign(d) * (abs(d) > np.pi / 2))
-
-
 @dataclass(frozen=True)
 class GateCrossing:
     """The drone crossed a gate's plane between two positions.
@@ -250,6 +246,78 @@ class GateCrossing:
         return float(np.hypot(self.lateral, self.vertical))
 
 
+def passage_headings(gate_yaw: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """The gate normal direction (``gate_yaw`` or ``gate_yaw + pi``) closest to ``reference``, for
+    arrays of any (matching) shape (rad).
+
+    Gate yaw is observable modulo pi (DESIGN.md); the passage direction is made continuous by
+    choosing, of the two normals, the one nearer to the previous heading (or, at first, to the
+    direction from the drone to the gate).
+    """
+    d = (gate_yaw - reference + np.pi) % (2 * np.pi) - np.pi  # in [-pi, pi)
+    return reference + d - np.pi * np.sign(d) * (np.abs(d) > np.pi / 2)
+
+
+def passage_heading(gate_yaw: float, reference: float) -> float:
+    """:func:`passage_headings` of one gate (rad)."""
+    return float(passage_headings(np.float64(gate_yaw), np.float64(reference)))
+
+
+class Crossings(NamedTuple):
+    """Gate-plane crossings of N drones between two instants (see :func:`gate_crossings`).
+
+    Attributes:
+        crossed: (N,) the drone went from behind the plane to its front in the passage direction.
+        inside: (N,) crossed, and the crossing point lies inside the opening (minus the margin).
+        point: (N, 3) world crossing point, and ``lateral``, ``vertical`` (N,) its offsets from
+            the gate centre in the gate plane (m); meaningful where ``crossed``.
+    """
+
+    crossed: np.ndarray
+    inside: np.ndarray
+    point: np.ndarray
+    lateral: np.ndarray
+    vertical: np.ndarray
+
+
+def gate_crossings(
+    p_prev: np.ndarray,
+    p_now: np.ndarray,
+    centre: np.ndarray,
+    heading: np.ndarray,
+    size: np.ndarray,
+    margin: float = 0.0,
+    centre_prev: np.ndarray | None = None,
+) -> Crossings:
+    """Did N drones cross their gate's plane in the passage direction between two instants?
+
+    Args:
+        p_prev, p_now: (N, 3) drone positions in W (a NaN ``p_prev``: no crossing).
+        centre: (N, 3) gate centres in W now; ``centre_prev`` at the previous instant (default: the
+            same). With both, the crossing is relative: a gate estimate that jumps past the drone
+            (a range correction of a tracked gate) counts as crossed, as it was.
+        heading: (N,) passage headings (rad), see :func:`passage_headings`.
+        size: (N,) opening sides (m); ``margin`` shrinks them on every side (e.g. the drone radius).
+    """
+    cos, sin = np.cos(heading), np.sin(heading)
+    c1 = centre
+    c0 = c1 if centre_prev is None else centre_prev
+    s0 = cos * (p_prev[:, 0] - c0[:, 0]) + sin * (p_prev[:, 1] - c0[:, 1])
+    s1 = cos * (p_now[:, 0] - c1[:, 0]) + sin * (p_now[:, 1] - c1[:, 1])
+    crossed = (s0 < 0.0) & (s1 >= 0.0)
+    if not crossed.any():  # the common case, answered without the rest
+        zero = np.zeros_like(s0)
+        return Crossings(crossed, crossed, p_now, zero, zero)
+    f = np.divide(s0, s0 - s1, out=np.zeros_like(s0), where=crossed)[:, None]
+    p = p_prev + f * (p_now - p_prev)
+    rel = p - (c1 if centre_prev is None else c0 + f * (c1 - c0))
+    lat = cos * rel[:, 1] - sin * rel[:, 0]
+    vert = rel[:, 2]
+    h = size / 2 - margin
+    inside = crossed & (np.abs(lat) <= h) & (np.abs(vert) <= h)
+    return Crossings(crossed, inside, p, lat, vert)
+
+
 def gate_crossing(
     p_prev: np.ndarray,
     p_now: np.ndarray,
@@ -259,59 +327,164 @@ def gate_crossing(
     margin: float = 0.0,
     centre_prev: np.ndarray | None = None,
 ) -> GateCrossing | None:
-    """Did the drone cross the gate plane in the passage direction between two instants?
-
-    Args:
-        p_prev, p_now: (3,) drone positions in W.
-        centre: (3,) gate centre in W now; ``centre_prev`` at the previous instant (default: the
-            same). With both, the crossing is relative: a gate estimate that jumps past the drone
-            (a range correction of a tracked gate) counts as crossed, as it was.
-        heading: passage heading (rad), see :func:`passage_heading`.
-        size: opening side (m); ``margin`` shrinks it on every side (e.g. the drone radius).
-
-    Returns:
-        A :class:`GateCrossing` when the drone went from behind the plane (negative side) to its
-        front in the passage direction, else None.
-    """
-    d = np.array([np.cos(heading), np.sin(heading), 0.0])
-    c1 = np.asarray(centre, float)
-    c0 = c1 if centre_prev is None else np.asarray(centre_prev, float)
-    s0 = float(d @ (np.asarray(p_prev, float) - c0))
-    s1 = float(d @ (np.asarray(p_now, float) - c1))
-    if not (s0 < 0.0 <= s1):
+    """:func:`gate_crossings` of one drone: a :class:`GateCrossing` when it went from behind the
+    plane (negative side) to its front in the passage direction, else None (shapes (3,))."""
+    x = gate_crossings(
+        np.asarray(p_prev, float).reshape(1, 3),
+        np.asarray(p_now, float).reshape(1, 3),
+        np.asarray(centre, float).reshape(1, 3),
+        np.array([heading], float),
+        np.array([size], float),
+        margin,
+        None if centre_prev is None else np.asarray(centre_prev, float).reshape(1, 3),
+    )
+    if not x.crossed[0]:
         return None
-    f = s0 / (s0 - s1)
-    p = np.asarray(p_prev, float) + f * (np.asarray(p_now, float) - np.asarray(p_prev, float))
-    c = c0 + f * (c1 - c0)
-    lat_dir = np.array([-d[1], d[0], 0.0])
-    lat = float(lat_dir @ (p - c))
-    vert = float(p[2] - c[2])
-    h = size / 2 - margin
-    return GateCrossing(p, lat, vert, bool(abs(lat) <= h and abs(vert) <= h))
+    return GateCrossing(x.point[0], float(x.lateral[0]), float(x.vertical[0]), bool(x.inside[0]))
+
+
+def cylinder_distances(
+    p: np.ndarray, base: np.ndarray, diameter: np.ndarray, length: np.ndarray
+) -> np.ndarray:
+    """Distances (N, K) from points ``p`` (N, 3) to the surfaces of vertical cylinders with base
+    centres ``base`` (N, K, 3), ``diameter`` and ``length`` (N, K) (negative inside; metres)."""
+    rel = p[:, None, :] - base
+    radial = np.hypot(rel[..., 0], rel[..., 1]) - diameter / 2
+    dz = np.maximum(np.maximum(-rel[..., 2], rel[..., 2] - length), 0.0)  # outside the z span
+    return np.where(dz == 0.0, radial, np.hypot(np.maximum(radial, 0.0), dz))
 
 
 def cylinder_distance(p: np.ndarray, cyl: ObjectEstimate) -> float:
-    """Distance (m) from point ``p`` (3,) to the surface of a vertical cylinder (negative inside)."""
-    base = cyl.position
-    radial = float(np.hypot(p[0] - base[0], p[1] - base[1])) - cyl.size / 2
-    dz = max(float(base[2] - p[2]), float(p[2] - base[2] - cyl.length), 0.0)
-    if dz == 0.0:
-        return radial
-    return dz if radial <= 0.0 else float(np.hypot(radial, dz))
+    """:func:`cylinder_distances` from one point ``p`` (3,) to one cylinder estimate (m)."""
+    d = cylinder_distances(
+        np.asarray(p, float).reshape(1, 3),
+        cyl.position.reshape(1, 1, 3),
+        np.array([[cyl.size]]),
+        np.array([[cyl.length]]),
+    )
+    return float(d[0, 0])
+
+
+def gate_frame_hits(
+    p_G: np.ndarray, size: np.ndarray, bar_width: np.ndarray, depth: np.ndarray, radius: float
+) -> np.ndarray:
+    """Do spheres of ``radius`` at ``p_G`` (..., 3), each in its gate's frame, touch the frame bars?
+
+    The frame is the square ring between the opening (side ``size``) and the outer edge
+    (``size + 2·bar_width``), ``depth`` thick along the gate normal x; ``size``, ``bar_width``,
+    ``depth`` have the shape of ``p_G[..., 0]`` (or broadcast to it). Returns a bool array of it.
+    """
+    a = np.abs(p_G)
+    x, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    half_depth = depth / 2
+    near = x <= half_depth + radius
+    if not near.any():  # every sphere clear of every gate plane
+        return near
+    h_in = size / 2
+    h_out = h_in + bar_width
+    dx = np.maximum(x - half_depth, 0.0)
+    oy, oz = np.maximum(ay - h_out, 0.0), np.maximum(az - h_out, 0.0)
+    # distance to the ring in the (y, z) plane: to the outer square from outside it, to the inner
+    # edge from inside the opening, 0 within the bars (one term is 0 wherever the other is not)
+    d_plane = np.hypot(oy, oz) + np.maximum(np.minimum(h_in - ay, h_in - az), 0.0)
+    return near & (np.hypot(d_plane, dx) < radius)
+
+
+def sequence_gate(
+    heading: np.ndarray,
+    p_prev: np.ndarray,
+    g_prev: np.ndarray,
+    p: np.ndarray,
+    g: np.ndarray,
+    gate_yaw: np.ndarray,
+    size: np.ndarray,
+    margin: float = 0.0,
+) -> tuple[np.ndarray, Crossings]:
+    """One step of N target sequencers whose gate is not passed yet: the passage headings (N,) and
+    the crossings of the gate planes since the previous step.
+
+    Args:
+        heading: (N,) passage headings so far (NaN: none yet; then set from the direction drone →
+            gate).
+        p_prev, g_prev: (N, 3) drone and gate positions at the previous step (NaN rows: none).
+        p, g: (N, 3) drone and gate positions now (a non-finite gate crosses nothing).
+        gate_yaw, size: (N,) gate normal yaw (rad) and opening side (m); ``margin`` shrinks it.
+    """
+    ref = np.where(np.isnan(heading), np.arctan2(g[:, 1] - p[:, 1], g[:, 0] - p[:, 0]), heading)
+    h = passage_headings(gate_yaw, ref)
+    finite = np.isfinite(g).all(axis=1)
+    p0 = np.where(finite[:, None], p_prev, np.nan)
+    g0 = np.where(np.isnan(g_prev), g, g_prev)
+    return h, gate_crossings(p0, p, g, h, size, margin, g0)
 
 
 def nearest_obstacle(p: np.ndarray, estimates: Iterable[ObjectEstimate]) -> ObjectEstimate | None:
-    """The cylinder whose surface is closest to ``p`` (3,), or None when there is none."""
-    best, best_d = None, np.inf
-    for e in estimates:
-        if e.cls != "cylinder":
-            continue
-        d = cylinder_distance(p, e)
-        if np.isnan(d):
-            return e  # a NaN estimate must reach the watchdog, not be skipped
-        if d < best_d:
-            best, best_d = e, d
-    return best
+    """The cylinder whose surface is closest to ``p`` (3,), or None when there is none (the first
+    NaN estimate wins: it must reach the watchdog, not be skipped)."""
+    cyl = [e for e in estimates if e.cls == "cylinder"]
+    if not cyl:
+        return None
+    d = cylinder_distances(
+        np.asarray(p, float).reshape(1, 3),
+        np.stack([e.position for e in cyl])[None],
+        np.array([[e.size for e in cyl]]),
+        np.array([[e.length for e in cyl]]),
+    )[0]
+    i = int(np.argmin(d))
+    return cyl[i] if np.isnan(d[i]) or d[i] < np.inf else None
+
+
+def build_observations(
+    position: np.ndarray,
+    rpy: np.ndarray,
+    velocity: np.ndarray,
+    angular_velocity: np.ndarray,
+    target_position: np.ndarray,
+    target_is_gate: np.ndarray,
+    target_size: np.ndarray,
+    target_heading: np.ndarray,
+    target_velocity: np.ndarray,
+    obstacle_position: np.ndarray,
+    obstacle_size: np.ndarray,
+    obstacle_length: np.ndarray,
+    obstacle_velocity: np.ndarray,
+    obstacle_present: np.ndarray,
+    scales: ObsScales = ObsScales(),
+) -> np.ndarray:
+    """Observation vectors (N, ``OBS_SIZE``) float32 of N drones, in the order of ``OBS_LAYOUT``.
+
+    Args:
+        position, rpy, velocity, angular_velocity: (N, 3) drone state in W (rad, m/s, rad/s).
+        target_position: (N, 3) gate centre or final target point; ``target_is_gate`` (N,) bool.
+        target_size, target_heading: (N,) gate opening side (m) and passage heading (rad); unused
+            (written 0) where the target is not a gate.
+        target_velocity: (N, 3) world velocity of the target (m/s).
+        obstacle_position: (N, 3) base centre of the nearest cylinder; ``obstacle_size`` (diameter),
+            ``obstacle_length`` (N,) (m); ``obstacle_velocity`` (N, 3); all unused (written 0)
+            where ``obstacle_present`` (N,) is False.
+        scales: normalisation divisors.
+    """
+    s = scales
+    gate = np.asarray(target_is_gate, bool)
+    has = np.asarray(obstacle_present, bool)
+    centre = np.array(obstacle_position, dtype=float)  # the axis midpoint
+    centre[:, 2] += obstacle_length / 2
+    obs = np.empty((len(position), OBS_SIZE))
+    obs[:, 0:3] = position / s.position
+    obs[:, 3:6] = rpy / s.angle
+    obs[:, 6:9] = velocity / s.velocity
+    obs[:, 9:12] = angular_velocity / s.angular_velocity
+    obs[:, 12:15] = (target_position - position) / s.position
+    obs[:, 15] = np.where(gate, target_size / s.size, 0.0)
+    obs[:, 16] = np.where(gate, np.cos(target_heading), 0.0)
+    obs[:, 17] = np.where(gate, np.sin(target_heading), 0.0)
+    obs[:, 18] = gate
+    obs[:, 19:22] = target_velocity / s.velocity
+    obs[:, 22:25] = np.where(has[:, None], (centre - position) / s.position, 0.0)
+    obs[:, 25] = np.where(has, obstacle_size / s.size, 0.0)
+    obs[:, 26:29] = np.where(has[:, None], obstacle_velocity / s.velocity, 0.0)
+    obs[:, 29] = has
+    return np.minimum(np.maximum(obs, -OBS_CLIP), OBS_CLIP).astype(np.float32)  # NaN stays NaN
 
 
 def build_observation(
@@ -321,7 +494,7 @@ def build_observation(
     heading: float | None = None,
     scales: ObsScales = ObsScales(),
 ) -> np.ndarray:
-    """The observation vector (``OBS_SIZE``,) float32 in the order of ``OBS_LAYOUT``.
+    """:func:`build_observations` of one drone: the vector (``OBS_SIZE``,) float32.
 
     Args:
         drone: drone state in W.
@@ -331,38 +504,30 @@ def build_observation(
             direction from the drone to the gate.
         scales: normalisation divisors.
     """
-    s = scales
     is_gate = target.cls == "gate"
-    rel_t = target.position - drone.position
-    if is_gate:
-        if heading is None:
-            heading = passage_heading(target.yaw, float(np.arctan2(rel_t[1], rel_t[0])))
-        head = (np.cos(heading), np.sin(heading))
-        tsize = target.size / s.size
-    else:
-        head = (0.0, 0.0)
-        tsize = 0.0
-    if obstacle is not None:
-        centre = obstacle.position + np.array([0.0, 0.0, obstacle.length / 2])
-        rel_o = (centre - drone.position) / s.position
-        osize, ovel, opresent = obstacle.size / s.size, obstacle.velocity / s.velocity, 1.0
-    else:
-        rel_o, osize, ovel, opresent = np.zeros(3), 0.0, np.zeros(3), 0.0
-    obs = np.empty(OBS_SIZE)
-    obs[0:3] = drone.position / s.position
-    obs[3:6] = drone.rpy / s.angle
-    obs[6:9] = drone.velocity / s.velocity
-    obs[9:12] = drone.angular_velocity / s.angular_velocity
-    obs[12:15] = rel_t / s.position
-    obs[15] = tsize
-    obs[16:18] = head
-    obs[18] = 1.0 if is_gate else 0.0
-    obs[19:22] = target.velocity / s.velocity
-    obs[22:25] = rel_o
-    obs[25] = osize
-    obs[26:29] = ovel
-    obs[29] = opresent
-    return np.clip(obs, -OBS_CLIP, OBS_CLIP).astype(np.float32)
+    if is_gate and heading is None:
+        rel_t = target.position - drone.position
+        heading = passage_heading(target.yaw, float(np.arctan2(rel_t[1], rel_t[0])))
+    o = obstacle
+    z3 = np.zeros((1, 3))
+    obs = build_observations(
+        drone.position[None],
+        drone.rpy[None],
+        drone.velocity[None],
+        drone.angular_velocity[None],
+        target.position[None],
+        np.array([is_gate]),
+        np.array([target.size]),
+        np.array([heading if is_gate else 0.0], float),
+        target.velocity[None],
+        z3 if o is None else o.position[None],
+        np.array([0.0 if o is None else o.size]),
+        np.array([0.0 if o is None else o.length]),
+        z3 if o is None else o.velocity[None],
+        np.array([o is not None]),
+        scales,
+    )
+    return obs[0]
 
 
 class TargetSequencer:
@@ -419,23 +584,26 @@ class TargetSequencer:
             if gate is None:
                 self._p_prev = p
                 return None
-            ref = self.heading
-            if ref is None:
-                rel = gate.position - p
-                ref = float(np.arctan2(rel[1], rel[0]))
-            self.heading = passage_heading(gate.yaw, ref)
-            finite = bool(np.all(np.isfinite(gate.position)))
-            if self._p_prev is not None and finite:
-                c = gate_crossing(
-                    self._p_prev, p, gate.position, self.heading, gate.size, self.margin, self._g_prev
-                )
-                if c is not None:
-                    if c.inside:
-                        self.passed = c
-                    else:
-                        self.missed.append(c)
+            nan3 = np.full((1, 3), np.nan)
+            h, x = sequence_gate(
+                np.array([np.nan if self.heading is None else self.heading]),
+                nan3 if self._p_prev is None else self._p_prev[None],
+                nan3 if self._g_prev is None else self._g_prev[None],
+                p[None],
+                gate.position[None],
+                np.array([gate.yaw]),
+                np.array([gate.size]),
+                self.margin,
+            )
+            self.heading = float(h[0])
+            if x.crossed[0]:
+                c = GateCrossing(x.point[0], float(x.lateral[0]), float(x.vertical[0]), bool(x.inside[0]))
+                if c.inside:
+                    self.passed = c
+                else:
+                    self.missed.append(c)
             self._p_prev = p
-            self._g_prev = gate.position.copy() if finite else None
+            self._g_prev = gate.position.copy() if bool(np.all(np.isfinite(gate.position))) else None
             if self.passed is None:
                 return gate
         self._p_prev = p

@@ -20,6 +20,7 @@ import numpy as np
 
 from agilesight.errors import AgilesightError, PolicyError, UsageError
 from agilesight.geometry import R_B_C_FORWARD, invert_T, make_T
+from agilesight.objects import GateSpec
 from agilesight.policy_runtime.observation import DroneKinematics, ObjectEstimate
 from agilesight.policy_runtime.sim import SimObject
 
@@ -98,8 +99,8 @@ class ScenarioWorld:
             cls = str(cls)
             if cls == "gate":
                 size = float(_get(spec, "size", default=_get(it, "size", default=1.5)))
-                bw = float(_get(spec, "bar_width", default=0.15))
-                depth = float(_get(spec, "depth", default=0.03))
+                bw = float(_get(spec, "bar_width", default=_get(it, "bar_width", default=GateSpec.bar_width)))
+                depth = float(_get(spec, "depth", default=_get(it, "depth", default=GateSpec.depth)))
                 out.append(SimObject(name, "gate", size, 1.0, bw, depth))
             elif cls == "cylinder":
                 d = float(_get(spec, "diameter", default=_get(it, "diameter", default=0.1)))

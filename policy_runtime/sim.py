@@ -10,10 +10,11 @@ estimates at the control rate:
   the pose solvers and the multi-object tracker (when those modules are installed).
 
 Outcome of an episode (all judged on the *true* geometry, independently of the planner's own
-target sequencing):
+target sequencing, by :func:`judge_step`, which judges N episodes at once: one for ``Episode``,
+many for the trainer's ``BatchFlightEnv``):
 
-- collision: the drone sphere (``drone_radius``) touches a cylinder, a gate's frame bars or the
-  floor;
+- collision: the drone sphere (``drone_radius``) touches a cylinder, a gate's frame bars (the
+  gate object's ``size``, ``bar_width`` and ``depth``) or the floor;
 - gate passed: the drone crossed the gate plane in the passage direction inside the opening
   (shrunk by the drone radius); crossing the plane outside it ends the episode as ``missed_gate``;
 - success: no collision, gate passed, then the final target reached (within ``reach_radius``)
@@ -27,18 +28,21 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
-from agilesight.geometry import invert_T, transform_points
+from agilesight.objects import GateSpec
 from agilesight.policy_runtime.loop import ControlLoop
 from agilesight.policy_runtime.observation import (
+    Crossings,
     DroneKinematics,
+    GateCrossing,
     ObjectEstimate,
-    cylinder_distance,
-    gate_crossing,
-    passage_heading,
+    cylinder_distances,
+    gate_crossings,
+    gate_frame_hits,
+    passage_headings,
 )
 
 __all__ = [
@@ -48,7 +52,11 @@ __all__ = [
     "SimObject",
     "World",
     "CaseSummary",
+    "CylinderArrays",
+    "GateArrays",
+    "Judgement",
     "gate_frame_collision",
+    "judge_step",
     "run_episode",
     "summarise",
     "truth_estimates",
@@ -64,8 +72,8 @@ class SimObject:
     cls: str
     size: float
     length: float = 1.0
-    bar_width: float = 0.15
-    depth: float = 0.03
+    bar_width: float = GateSpec.bar_width
+    depth: float = GateSpec.depth
 
 
 class World(Protocol):
@@ -127,28 +135,114 @@ class EpisodeResult:
 
 
 def gate_frame_collision(p_G: np.ndarray, obj: SimObject, radius: float) -> bool:
-    """Does a sphere at ``p_G`` (3,, gate frame) touch the gate's frame bars?
+    """Does a sphere at ``p_G`` (3,, gate frame) touch the frame bars of gate ``obj``?
+    (:func:`~agilesight.policy_runtime.observation.gate_frame_hits` of one point.)"""
+    hit = gate_frame_hits(np.asarray(p_G, float).reshape(1, 3), obj.size, obj.bar_width, obj.depth, radius)
+    return bool(hit[0])
 
-    The frame is the square ring between the opening (side ``size``) and the outer edge
-    (``size + 2·bar_width``), ``depth`` thick along the gate normal x.
+
+class GateArrays(NamedTuple):
+    """G gates of N scenes at one instant (world frame W).
+
+    Attributes:
+        centre: (N, G, 3) opening centres (m).
+        R_W_G: (N, G, 3, 3) attitudes (gate x = its normal).
+        size, bar_width, depth: (N, G) opening side, frame bar width and depth (m).
+        yaw: (N, G) yaw of the normal (rad), as the passage heading reads it.
     """
-    x, y, z = (float(v) for v in p_G)
-    h_in = obj.size / 2
-    h_out = h_in + obj.bar_width
-    if abs(x) > obj.depth / 2 + radius:
-        return False
-    # distance from the point to the ring in the (y, z) plane, then combine with x
-    ay, az = abs(y), abs(z)
-    dx = max(abs(x) - obj.depth / 2, 0.0)
-    # outside the outer square: distance to it
-    oy, oz = max(ay - h_out, 0.0), max(az - h_out, 0.0)
-    if oy > 0 or oz > 0:
-        d_plane = float(np.hypot(oy, oz))
-    elif ay <= h_in and az <= h_in:
-        d_plane = float(min(h_in - ay, h_in - az))  # inside the opening: distance to the inner edge
+
+    centre: np.ndarray
+    R_W_G: np.ndarray
+    size: np.ndarray
+    bar_width: np.ndarray
+    depth: np.ndarray
+    yaw: np.ndarray
+
+
+class CylinderArrays(NamedTuple):
+    """K vertical cylinder slots of N scenes at one instant: ``base`` (N, K, 3) base centres,
+    ``diameter``, ``length`` (N, K) (m), ``present`` (N, K) which slots hold one."""
+
+    base: np.ndarray
+    diameter: np.ndarray
+    length: np.ndarray
+    present: np.ndarray
+
+
+class Judgement(NamedTuple):
+    """The rules' verdict on N episodes after one dynamics step (see :func:`judge_step`).
+
+    Attributes:
+        code: (N,) 0 going on, −1 the gate passed now, 1 success, 2 collision, 3 gate missed
+            (0 for inactive episodes).
+        floor: (N,) below ``floor_z``.
+        clearance: (N, K) distance from the drone sphere to each cylinder (m, negative: touching).
+        cylinder_hit, gate_hit: (N, K) and (N, G) which objects the sphere touches.
+        heading: (N,) the passage heading after this step (NaN: not yet set).
+        crossing: the crossings of the passage gate's plane in this step (empty arrays when no
+            episode was still to pass its gate).
+    """
+
+    code: np.ndarray
+    floor: np.ndarray
+    clearance: np.ndarray
+    cylinder_hit: np.ndarray
+    gate_hit: np.ndarray
+    heading: np.ndarray
+    crossing: Crossings
+
+
+_NO_CROSSINGS = Crossings(*(np.zeros(0) for _ in range(5)))
+
+
+def judge_step(
+    config: SimConfig,
+    p_prev: np.ndarray,
+    p: np.ndarray,
+    gates: GateArrays,
+    cylinders: CylinderArrays,
+    passage: int,
+    target: np.ndarray,
+    passed: np.ndarray,
+    heading: np.ndarray,
+    active: np.ndarray,
+) -> Judgement:
+    """The episode rules (module docstring) for N drones that moved from ``p_prev`` to ``p`` (N, 3).
+
+    Args:
+        config: ``floor_z``, ``drone_radius``, ``reach_radius``.
+        gates, cylinders: the scene now; gate ``passage`` is the one to fly through.
+        target: (N, 3) final target.
+        passed: (N,) the gate was passed before this step.
+        heading: (N,) passage heading so far (NaN: unset; then set from the direction ``p_prev`` →
+            gate centre).
+        active: (N,) episodes still running.
+    """
+    r = config.drone_radius
+    floor = p[:, 2] < config.floor_z
+    clearance = cylinder_distances(p, cylinders.base, cylinders.diameter, cylinders.length) - r
+    cyl_hit = (clearance < 0) & cylinders.present
+    p_G = np.matmul((p[:, None] - gates.centre)[..., None, :], gates.R_W_G)[..., 0, :]  # R_W_Gᵀ (p − c)
+    gate_hit = gate_frame_hits(p_G, gates.size, gates.bar_width, gates.depth, r)
+    hit = floor | cyl_hit.any(axis=1) | gate_hit.any(axis=1)
+    going = active & ~hit
+    todo = going & ~passed
+    code = np.where(active & hit, 2, 0)
+    if todo.any():
+        c = gates.centre[:, passage]
+        rel0 = c - p_prev
+        h0 = np.where(np.isnan(heading), np.arctan2(rel0[:, 1], rel0[:, 0]), heading)
+        h = np.where(todo, passage_headings(gates.yaw[:, passage], h0), heading)
+        x = gate_crossings(p_prev, p, c, h, gates.size[:, passage], r)
+        code[todo & x.crossed] = 3
+        code[todo & x.inside] = -1
     else:
-        d_plane = 0.0  # within the bar region
-    return float(np.hypot(d_plane, dx)) < radius
+        h, x = heading, _NO_CROSSINGS
+    done = going & passed
+    if done.any():
+        d = p - target
+        code[done & (np.sqrt((d * d).sum(axis=1)) <= config.reach_radius)] = 1
+    return Judgement(code, floor, clearance, cyl_hit, gate_hit, h, x)
 
 
 def truth_estimates(
@@ -199,7 +293,24 @@ class Episode:
         self.n_sub = max(1, int(round(1.0 / (config.rate_hz * config.sim_dt))))
         self.dt = self.n_sub * config.sim_dt
         self.time_limit = config.time_limit if config.time_limit is not None else world.time_limit
-        self._gate = next(o for o in world.objects if o.name == world.gate_name)
+        self._gates = [o for o in world.objects if o.cls == "gate"]
+        self._cylinders = [o for o in world.objects if o.cls == "cylinder"]
+        self._passage = next(i for i, o in enumerate(self._gates) if o.name == world.gate_name)
+        self._gate_geometry = tuple(
+            np.array([[float(getattr(o, a)) for o in self._gates]]) for a in ("size", "bar_width", "depth")
+        )
+        k = len(self._cylinders)
+        self._cylinder_geometry = (
+            np.array([o.size for o in self._cylinders], float).reshape(1, k),
+            np.array([o.length for o in self._cylinders], float).reshape(1, k),
+            np.ones((1, k), bool),
+        )
+        seen = {"gate": 0, "cylinder": 0}
+        self._order: list[tuple[str, int, str]] = []  # (class, index among its class, name)
+        for o in world.objects:
+            if o.cls in seen:
+                self._order.append((o.cls, seen[o.cls], o.name))
+                seen[o.cls] += 1
         self.reset()
 
     def reset(self) -> None:
@@ -258,38 +369,48 @@ class Episode:
         return None
 
     def _judge(self, p_prev: np.ndarray, p: np.ndarray) -> str:
-        cfg = self.config
         t = self.t
         poses = self.world.poses(t)
-        if p[2] < cfg.floor_z:
+        T_g = np.array([[poses[o.name] for o in self._gates]])
+        gates = GateArrays(
+            T_g[..., :3, 3],
+            T_g[..., :3, :3],
+            *self._gate_geometry,
+            np.arctan2(T_g[..., 1, 0], T_g[..., 0, 0]),
+        )
+        base = np.array([poses[o.name][:3, 3] for o in self._cylinders]).reshape(1, -1, 3)
+        passed = self.passed is not None
+        target = np.asarray(self.world.final_target(t), float).reshape(1, 3) if passed else p[None]
+        j = judge_step(
+            self.config,
+            p_prev[None],
+            p[None],
+            gates,
+            CylinderArrays(base, *self._cylinder_geometry),
+            self._passage,
+            target,
+            np.array([passed]),
+            np.array([np.nan if self.heading is None else self.heading]),
+            np.ones(1, bool),
+        )
+        if j.floor[0]:
             return "collision:floor"
-        for o in self.world.objects:
-            T = poses[o.name]
-            if o.cls == "cylinder":
-                est_o = ObjectEstimate(o.name, o.cls, T[:3, 3], 0.0, o.size, np.zeros(3), o.length)
-                d = cylinder_distance(p, est_o) - cfg.drone_radius
-                self.min_obstacle_distance = min(self.min_obstacle_distance, d)
-                if d < 0:
-                    return f"collision:{o.name}"
-            elif o.cls == "gate":
-                p_G = transform_points(invert_T(T), p[None])[0]
-                if gate_frame_collision(p_G, o, cfg.drone_radius):
-                    return f"collision:{o.name}"
-        if self.passed is None:
-            Tg = poses[self._gate.name]
-            c = Tg[:3, 3]
-            if self.heading is None:
-                rel = c - p_prev
-                self.heading = float(np.arctan2(rel[1], rel[0]))
-            self.heading = passage_heading(float(np.arctan2(Tg[1, 0], Tg[0, 0])), self.heading)
-            x = gate_crossing(p_prev, p, c, self.heading, self._gate.size, cfg.drone_radius)
-            if x is not None:
-                if not x.inside:
-                    return "missed_gate"
-                self.passed = x
-        elif np.linalg.norm(p - self.world.final_target(t)) <= cfg.reach_radius:
-            return "success"
-        return ""
+        for kind, k, name in self._order:  # the first object touched, in the world's order
+            if kind == "cylinder":
+                self.min_obstacle_distance = min(self.min_obstacle_distance, float(j.clearance[0, k]))
+                if j.cylinder_hit[0, k]:
+                    return f"collision:{name}"
+            elif j.gate_hit[0, k]:
+                return f"collision:{name}"
+        h = float(j.heading[0])
+        self.heading = None if np.isnan(h) else h
+        code = int(j.code[0])
+        if code == 3:
+            return "missed_gate"
+        if code == -1:
+            x = j.crossing
+            self.passed = GateCrossing(x.point[0], float(x.lateral[0]), float(x.vertical[0]), True)
+        return "success" if code == 1 else ""
 
     def _finish(self, outcome: str) -> EpisodeResult:
         tr = self._track if self.record else []

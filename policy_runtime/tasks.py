@@ -30,6 +30,7 @@ import numpy as np
 
 from agilesight.errors import PolicyError
 from agilesight.geometry import make_T, rot_z
+from agilesight.objects import GateSpec
 
 __all__ = [
     "DEFAULT_MIX",
@@ -74,6 +75,7 @@ class Task:
         walk: (M,) random-walk amplitude vmax (m/s): Δp ~ U(−walk, walk)·dt in x, y each control step.
         walk_seed: seed of the random-walk draws.
         time_limit: episode length (s).
+        gate_bar_width, gate_depth: the gate frame's bar width and depth (m).
     """
 
     kind: str
@@ -92,6 +94,8 @@ class Task:
     walk_seed: int = 0
     time_limit: float = 12.0
     names: tuple[str, ...] = field(default=("gate_1", "cylinder_1", "cylinder_2"))
+    gate_bar_width: float = GateSpec.bar_width
+    gate_depth: float = GateSpec.depth
 
     def walk_table(self, steps: int) -> np.ndarray:
         """(steps, M, 3) random-walk velocities (m/s) of every control step (z stays 0)."""
@@ -209,6 +213,8 @@ def task_from_scenario(scn: object, kind: str, time_limit: float) -> Task:
         walk=np.zeros(N_OBJECTS),
         time_limit=time_limit,
         names=tuple(names),
+        gate_bar_width=float(gates[0].bar_width),
+        gate_depth=float(gates[0].depth),
     )
 
 
@@ -278,7 +284,10 @@ class TaskWorld:
         self.gate_name = task.names[0]
         self.time_limit = float(task.time_limit)
         self.sim_dt = float(sim_dt)
-        self.objects: Sequence[SimObject] = [SimObject(task.names[0], "gate", float(task.size[0]))] + [
+        gate = SimObject(
+            task.names[0], "gate", float(task.size[0]), bar_width=task.gate_bar_width, depth=task.gate_depth
+        )
+        self.objects: Sequence[SimObject] = [gate] + [
             SimObject(task.names[j], "cylinder", float(task.size[j]), float(task.length[j]))
             for j in range(1, N_OBJECTS)
             if task.present[j]

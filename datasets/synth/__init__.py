@@ -8,8 +8,9 @@ Public API (imported lazily, so ``import agilesight.datasets.synth.cli`` stays c
   :func:`render_pinhole`; labels: :func:`label_objects`, :func:`truth_keypoints`;
 - datasets: :class:`SampleRenderer` / :class:`SamplerConfig` (image i from (seed, i)),
   :class:`RenderJob`, :func:`render_dataset`;
-- flights: :func:`make_scenario`, :data:`SCENARIOS`, :class:`Scenario`, :class:`DroneModel`,
-  :class:`DroneState`, :class:`DroneParams`, :func:`default_T_B_C`, :class:`ScriptedPlanner`,
+- flights: :func:`make_scenario`, :data:`SCENARIOS`, :class:`Scenario`, :class:`DroneModel` (one
+  drone) and :class:`BatchDrone` (N drones) over one model, :class:`DroneState`,
+  :class:`DroneParams`, :func:`default_T_B_C`, :class:`ScriptedPlanner`,
   :func:`simulate_flight`, :class:`ScenarioRenderer`, :class:`FlightConfig`, :func:`render_flight`.
 """
 
@@ -41,6 +42,7 @@ _WHERE = {
     "Scenario": "scenarios",
     "ScenarioObject": "scenarios",
     "make_scenario": "scenarios",
+    "BatchDrone": "dynamics",
     "DroneModel": "dynamics",
     "DroneParams": "dynamics",
     "DroneState": "dynamics",

@@ -119,7 +119,8 @@ def flight_scene(scenario: Scenario, t: float, rng: np.random.Generator):
     for o in scenario.objects:
         app = _appearance(rng, 0.3)
         if o.cls == "gate":
-            gates.append(GateObject(o.name, o.T_W_O(t), GateSpec(size=o.size), app, stand=False))
+            spec = GateSpec(size=o.size, bar_width=o.bar_width, depth=o.depth)
+            gates.append(GateObject(o.name, o.T_W_O(t), spec, app, stand=False))
         else:
             cyls.append(CylinderObject(o.name, o.T_W_O(t), CylinderSpec(o.length, o.diameter), app))
     env = Environment(

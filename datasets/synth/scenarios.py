@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from agilesight.geometry import make_T, rot_z
+from agilesight.objects import GateSpec
 
 __all__ = [
     "Bounce",
@@ -115,7 +116,11 @@ class RandomWalk(MotionLaw):
 
 @dataclass(frozen=True, eq=False)
 class ScenarioObject:
-    """A gate or cylinder of a scenario and how it moves (yaw fixed)."""
+    """A gate or cylinder of a scenario and how it moves (yaw fixed).
+
+    A gate: ``size`` (opening side), ``bar_width`` and ``depth`` of its frame; a cylinder:
+    ``length`` and ``diameter`` (metres).
+    """
 
     name: str
     cls: str
@@ -124,6 +129,8 @@ class ScenarioObject:
     size: float = 1.5
     length: float = 1.0
     diameter: float = 0.1
+    bar_width: float = GateSpec.bar_width
+    depth: float = GateSpec.depth
 
     def T_W_O(self, t: float) -> np.ndarray:
         """Pose (4×4) of the object at time ``t``."""

@@ -82,3 +82,52 @@ def test_flight_env_passes_the_gymnasium_checker() -> None:
     obs, _ = env.reset(seed=3)
     obs2, _ = env.reset(seed=3)
     np.testing.assert_array_equal(obs, obs2)
+
+
+def _beside_the_gate(bar_width: float):
+    """A task whose drone flies straight past the gate 1.2 m beside its centre."""
+    from agilesight.policy_runtime.tasks import Task
+
+    p0 = np.array([[4.0, 1.2, 1.5], [1e3, 1e3, 0.0], [2e3, 1e3, 0.0]])
+    return Task(
+        kind="test",
+        start=np.array([0.0, 0.0, 1.5]),
+        yaw0=0.0,
+        target=np.array([8.0, 0.0, 1.5]),
+        present=np.array([True, False, False]),
+        size=np.array([1.5, 0.1, 0.1]),
+        length=np.ones(3),
+        yaw=np.zeros(3),
+        p0=p0,
+        v=np.zeros((3, 3)),
+        lo=p0,
+        hi=p0,
+        walk=np.zeros(3),
+        time_limit=6.0,
+        gate_bar_width=bar_width,
+    )
+
+
+def test_both_envs_take_the_gate_frame_from_the_task() -> None:
+    """One batch holding a default gate and one with a 0.5 m bar: the first is passed beside (gate
+    missed), the second hit, in the batched env and in the exact one alike."""
+    tasks = iter([_beside_the_gate(0.15), _beside_the_gate(0.5)])
+    cfg = EnvConfig(time_limit=6.0)
+    benv = BatchFlightEnv(num_envs=2, config=cfg, task_fn=lambda rng: next(tasks, _beside_the_gate(0.15)))
+    benv.reset()
+    got = [None, None]
+    for _ in range(200):
+        _, _, done, infos = benv.step(np.array([[1.0, 0.0, 0.0, 0.5]] * 2))
+        for i in np.flatnonzero(done):
+            got[i] = got[i] or infos[i]["outcome"]
+        if all(got):
+            break
+    assert got == ["missed_gate", "collision"]
+    for bar, want in ((0.15, "missed_gate"), (0.5, "collision:gate_1")):
+        env = FlightEnv(cfg, task_fn=lambda rng, b=bar: _beside_the_gate(b))
+        env.reset()
+        for _ in range(200):
+            _, _, term, trunc, info = env.step(np.array([1.0, 0.0, 0.0, 0.5]))
+            if term or trunc:
+                break
+        assert info["outcome"] == want

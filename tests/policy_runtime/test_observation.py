@@ -203,3 +203,38 @@ def test_sequencer_counts_a_gate_estimate_that_jumps_past_the_drone() -> None:
     assert seq.passed is not None and abs(seq.passed.lateral - 0.1) < 1e-9
     # against the newest plane only, the drone (3.5 → 3.6) never crossed x = 3.4
     assert gate_crossing(np.array([3.5, 0, 1.5]), np.array([3.6, 0, 1.5]), jumped.position, 0.0, 1.5) is None
+
+
+def test_batched_observations_equal_one_drone_at_a_time(rng) -> None:
+    """``build_observations`` over N drones is ``build_observation`` row by row (the trainer's and
+    the runtime's observation are one function)."""
+    from agilesight.policy_runtime.observation import build_observations
+
+    n = 8
+    p, v = rng.uniform(-4, 4, (n, 3)), rng.uniform(-3, 3, (n, 3))
+    q = Rotation.from_euler("xyz", rng.uniform(-0.5, 0.5, (n, 3))).as_quat()
+    w = rng.uniform(-2, 2, (n, 3))
+    tgt, tv = rng.uniform(-6, 6, (n, 3)), rng.uniform(-1, 1, (n, 3))
+    size, yaw, head = rng.uniform(0.5, 2, n), rng.uniform(-3, 3, n), rng.uniform(-3, 3, n)
+    ob, od, ol, ov = (
+        rng.uniform(-5, 5, (n, 3)),
+        rng.uniform(0.1, 0.3, n),
+        rng.uniform(0.5, 2, n),
+        rng.normal(0, 1, (n, 3)),
+    )
+    gate, has = np.arange(n) % 2 == 0, np.arange(n) % 3 != 0
+    drones = [DroneKinematics(p[i], q[i], v[i], w[i]) for i in range(n)]
+    rpy = np.array([d.rpy for d in drones])
+    got = build_observations(
+        p, rpy, v, w, tgt, gate, size, head, np.where(gate[:, None], tv, 0.0), ob, od, ol, ov, has
+    )
+    for i in range(n):
+        t = ObjectEstimate(
+            "t", "gate" if gate[i] else "target", tgt[i], yaw[i], size[i], tv[i] if gate[i] else np.zeros(3)
+        )
+        o = ObjectEstimate("c", "cylinder", ob[i], 0.0, od[i], ov[i], ol[i]) if has[i] else None
+        np.testing.assert_array_equal(
+            got[i], build_observation(drones[i], t, o, head[i] if gate[i] else None)
+        )
+    assert got.dtype == np.float32 and got.shape == (n, OBS_SIZE)
+    assert set(np.unique(got[:, 18])) == {0.0, 1.0} and set(np.unique(got[:, 29])) == {0.0, 1.0}

@@ -42,8 +42,10 @@ class ToyWorld:
     gate_name = "gate_1"
     time_limit = 20.0
 
-    def __init__(self, cylinders=(), gate_xy=(4.0, 0.0), gate_yaw=0.0, target=(8.0, 0.0, 1.5)):
-        self.objects = [SimObject("gate_1", "gate", 1.5)] + [
+    def __init__(
+        self, cylinders=(), gate_xy=(4.0, 0.0), gate_yaw=0.0, target=(8.0, 0.0, 1.5), bar_width=0.15
+    ):
+        self.objects = [SimObject("gate_1", "gate", 1.5, bar_width=bar_width)] + [
             SimObject(f"cylinder_{i}", "cylinder", 0.1, 1.0) for i in range(len(cylinders))
         ]
         self._T = {"gate_1": make_T(rot_z(gate_yaw), [*gate_xy, 1.5])}
@@ -170,3 +172,49 @@ def test_episode_steps_like_a_gym_env() -> None:
             break
     assert r.success and builder.sequencer.phase == "final"
     assert (n - 1) * ep.dt < ep.t <= n * ep.dt + 1e-9 and np.isclose(r.time, ep.t)  # ends mid-period
+
+
+def test_the_gate_frame_is_the_gate_objects_own() -> None:
+    """The frame's bar width comes from the gate object: 1.2 m beside the centre the default 0.15 m
+    bar leaves the drone clear (a crossing outside the opening), a 0.5 m bar is hit."""
+    w = ToyWorld(gate_xy=(4.0, 1.2))
+    assert run_episode(w, _loop(w, Straight([1.5, 0, 0])), first_order).outcome == "missed_gate"
+    wide = ToyWorld(gate_xy=(4.0, 1.2), bar_width=0.5)
+    assert run_episode(wide, _loop(wide, Straight([1.5, 0, 0])), first_order).outcome == "collision:gate_1"
+
+
+def test_judge_step_judges_each_episode_on_its_own_scene() -> None:
+    """N episodes in one call: each against its own gate geometry and cylinders."""
+    from agilesight.policy_runtime.sim import CylinderArrays, GateArrays, judge_step
+
+    n = 4
+    p_prev = np.array([[3.9, 1.2 - 1.2, 1.5], [3.9, 0.0, 1.5], [3.9, 0.0, 1.5], [1.0, 0.0, 0.02]])
+    p = p_prev + [0.2, 0.0, 0.0]
+    centre = np.array([[[4.0, 1.2, 1.5]], [[4.0, 1.2, 1.5]], [[4.0, 0.0, 1.5]], [[4.0, 0.0, 1.5]]])
+    bar = np.array([[0.15], [0.5], [0.15], [0.15]])
+    gates = GateArrays(
+        centre,
+        np.tile(np.eye(3), (n, 1, 1, 1)),
+        np.full((n, 1), 1.5),
+        bar,
+        np.full((n, 1), 0.03),
+        np.zeros((n, 1)),
+    )
+    cyl = CylinderArrays(np.zeros((n, 0, 3)), np.zeros((n, 0)), np.zeros((n, 0)), np.zeros((n, 0), bool))
+    j = judge_step(
+        SimConfig(),
+        p_prev,
+        p,
+        gates,
+        cyl,
+        0,
+        np.zeros((n, 3)),
+        np.zeros(n, bool),
+        np.full(n, np.nan),
+        np.ones(n, bool),
+    )
+    assert j.code.tolist() == [3, 2, -1, 2]  # missed, hit the wide bar, passed, the floor
+    assert j.gate_hit[:, 0].tolist() == [False, True, False, False] and j.floor.tolist() == [False] * 3 + [
+        True
+    ]
+    assert np.isnan(j.heading[[1, 3]]).all() and np.allclose(j.heading[[0, 2]], 0.0)

@@ -1,15 +1,14 @@
-"""The batched drone model against ``DroneModel`` (the dynamics of ``data flight`` and ``fly``)."""
+"""``BatchDrone`` (N drones) against ``DroneModel`` (one drone, as ``data flight`` and ``fly`` fly)."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from agilesight.datasets.synth.dynamics import DroneModel
+from agilesight.datasets.synth.dynamics import BatchDrone, DroneModel
 from agilesight.datasets.synth.flight import simulate_flight
 from agilesight.datasets.synth.planner import ScriptedPlanner
 from agilesight.datasets.synth.scenarios import make_scenario
-from agilesight.policy_runtime.batch_dynamics import BatchDrone
 from agilesight.policy_runtime.observation import DroneKinematics
 
 
