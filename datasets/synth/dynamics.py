@@ -99,11 +99,12 @@ def attitude_from_acceleration(a: np.ndarray, yaw: np.ndarray | float) -> np.nda
     yaw2 = np.asarray(yaw, dtype=float).reshape(len(a2))
     z = a2 + np.array([0.0, 0.0, _G])
     z /= np.sqrt((z * z).sum(axis=1, keepdims=True))
-    xc = np.stack([np.cos(yaw2), np.sin(yaw2), np.zeros_like(yaw2)], 1)
+    xc = np.zeros_like(z)  # the heading direction, horizontal
+    xc[:, 0], xc[:, 1] = np.cos(yaw2), np.sin(yaw2)
+    R = np.empty((len(z), 3, 3))  # columns x, y, z
     y = _cross(z, xc)
     y /= np.sqrt((y * y).sum(axis=1, keepdims=True))
-    x = _cross(y, z)
-    R = np.stack([x, y, z], 2)
+    R[:, :, 0], R[:, :, 1], R[:, :, 2] = _cross(y, z), y, z
     return R[0] if one else R
 
 
@@ -111,7 +112,9 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross products of (N, 3) arrays (``np.cross``'s arithmetic, without its overhead)."""
     a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
     b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], 1)
+    out = np.empty_like(a)
+    out[:, 0], out[:, 1], out[:, 2] = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return out
 
 
 def attitude_rpy(a: np.ndarray, yaw: np.ndarray) -> np.ndarray:
