@@ -193,6 +193,7 @@ class Judgement(NamedTuple):
 
 
 _NO_CROSSINGS = Crossings(*(np.zeros(0) for _ in range(5)))
+_ONE_ACTIVE = np.ones(1, bool)
 
 
 def judge_step(
@@ -391,7 +392,7 @@ class Episode:
             target,
             np.array([passed]),
             np.array([np.nan if self.heading is None else self.heading]),
-            np.ones(1, bool),
+            _ONE_ACTIVE,
         )
         if j.floor[0]:
             return "collision:floor"

@@ -260,7 +260,7 @@ class DroneModel:
             np.asarray(cmd_v_xyz, dtype=float).reshape(1, 3),
             dt,
             cmd_yaw=None if yaw is None else np.array([float(yaw)]),
-            cmd_yaw_rate=np.array([float(cmd_yaw_rate)]),
+            cmd_yaw_rate=None if yaw is not None else np.array([float(cmd_yaw_rate)]),
         )
         return replace(
             state,
