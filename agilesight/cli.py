@@ -19,8 +19,7 @@ from agilesight.errors import AgilesightError
 
 __all__ = ["COMMAND_MODULES", "build_parser", "main"]
 
-#: Command groups in DESIGN.md order: (module with ``register(subparsers)``). A module that does
-#: not exist yet is skipped, so groups appear as they are built.
+#: Command groups in DESIGN.md order: (module with ``register(subparsers)``).
 COMMAND_MODULES: tuple[str, ...] = (
     "agilesight.demo_cli",
     "agilesight.calib.cli",

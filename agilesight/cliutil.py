@@ -27,18 +27,12 @@ T = TypeVar("T")
 
 
 def register_modules(sub: argparse._SubParsersAction, names: Iterable[str]) -> None:
-    """Call ``register(sub)`` of each module in ``names``; a module that does not exist (a
-    command group not built yet) is skipped, any other import error is raised."""
+    """Call ``register(sub)`` of each module in ``names`` (imported here: the parser imports only
+    the command modules, which import their libraries when a command runs)."""
     import importlib
 
     for name in names:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name == name:
-                continue
-            raise
-        mod.register(sub)
+        importlib.import_module(name).register(sub)
 
 
 def add_group(sub: argparse._SubParsersAction, name: str, help: str) -> argparse._SubParsersAction:

@@ -45,11 +45,9 @@ SHIPPED_POLICY: Path = Path(__file__).resolve().parent / "models" / "policy.zip"
 
 
 def known_scenarios() -> tuple[str, ...]:
-    """``datasets.synth.scenarios.SCENARIOS`` (case1..case5, real1..real3, random), or the five cases."""
-    try:
-        from agilesight.datasets.synth.scenarios import SCENARIOS
-    except ModuleNotFoundError:
-        return CASES
+    """``datasets.synth.scenarios.SCENARIOS``: case1..case5, real1..real3, random."""
+    from agilesight.datasets.synth.scenarios import SCENARIOS
+
     return tuple(SCENARIOS)
 
 
