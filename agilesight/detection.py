@@ -28,6 +28,10 @@ class KeypointObject:
         score: detector confidence (1.0 for labels and truth).
         name: the object's name when known (mocap body / scene object), else "".
         meta: free-form extras (e.g. ``{"T_C_O": 4×4 list, "distance": m}``).
+        kpt_conf: (K,) a detection's predicted probability that each keypoint is visible (its ``v``
+            is 2 where this is ≥ 0.5, else 1); None for labels and truth.
+        kpt_spread: (K,) a detection's standard deviation of each keypoint's position in pixels
+            (the spread of the second stage's heatmaps); None where the detector gives none.
     """
 
     class_id: int
@@ -36,6 +40,8 @@ class KeypointObject:
     score: float = 1.0
     name: str = ""
     meta: dict = field(default_factory=dict)
+    kpt_conf: np.ndarray | None = None
+    kpt_spread: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         cls = int(self.class_id)
@@ -49,6 +55,14 @@ class KeypointObject:
         object.__setattr__(self, "keypoints", kp[:nk])
         object.__setattr__(self, "box_xyxy", np.asarray(self.box_xyxy, dtype=float).reshape(4))
         object.__setattr__(self, "score", float(self.score))
+        for name in ("kpt_conf", "kpt_spread"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            a = np.array(v, dtype=float).reshape(-1)
+            if len(a) < nk:
+                raise ValueError(f"{name} needs {nk} values for a {CLASS_NAMES[cls]}, got {len(a)}")
+            object.__setattr__(self, name, a[:nk])
 
     @property
     def class_name(self) -> str:

@@ -373,10 +373,22 @@ class FlightLogWriter:
                     "x2": float(box[2]),
                     "y2": float(box[3]),
                     "keypoints": [float(v) for v in np.asarray(o.keypoints, dtype=float).reshape(-1)],
-                    "meta_json": json.dumps(o.meta, default=json_default) if o.meta else "",
+                    "meta_json": _meta_json(o),
                 }
             )
         self._write(topic, KEYPOINT_ARRAY, {"header": header(stamp_ns, frame_id), "objects": out}, stamp_ns)
+
+
+def _meta_json(o: Any) -> str:
+    """An object's ``meta`` as the message's JSON text, its keypoint confidences and spreads (when it
+    has them) first under ``kpt_conf`` and ``kpt_spread``; "" when there is nothing."""
+    d: dict[str, Any] = {}
+    for k in ("kpt_conf", "kpt_spread"):
+        v = getattr(o, k, None)
+        if v is not None:
+            d[k] = [float(x) for x in np.asarray(v, dtype=float).reshape(-1)]
+    d.update(o.meta or {})
+    return json.dumps(d, default=json_default) if d else ""
 
 
 def _twist(stamp_ns: int, v: Any, w: Any, frame_id: str) -> dict[str, Any]:

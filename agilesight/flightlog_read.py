@@ -648,6 +648,8 @@ class FlightLog:
             objs = []
             for o in msg.objects:
                 kp = np.asarray(o.keypoints, dtype=float).reshape(-1, 3)
+                meta = json.loads(o.meta_json) if o.meta_json else {}
+                kpt_conf, kpt_spread = meta.pop("kpt_conf", None), meta.pop("kpt_spread", None)
                 objs.append(
                     KeypointObject(
                         class_id=o.class_id,
@@ -655,7 +657,9 @@ class FlightLog:
                         keypoints=kp,
                         score=o.score,
                         name=o.name,
-                        meta=json.loads(o.meta_json) if o.meta_json else {},
+                        meta=meta,
+                        kpt_conf=kpt_conf,
+                        kpt_spread=kpt_spread,
                     )
                 )
             out.setdefault(stamp, []).extend(objs)

@@ -19,6 +19,7 @@ import argparse
 import os
 import statistics
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -131,10 +132,10 @@ def main() -> None:
     if ref_path is not None and args.refiner != "none":
         det2 = Detector.load(path, backend="onnx", threads=args.threads, refiner=ref_path, corners=corners)
         two = _pipeline_latency(det2, frames, args.iters)
-        flip = det2.refiner.flip_min_height
-        det2.refiner.flip_min_height = None  # the same without the mirrored crops of large boxes
+        point = det2.operating_point
+        det2.operating_point = replace(point, flip_min_height=None)  # without mirrored crops of large boxes
         two_noflip = _pipeline_latency(det2, frames, args.iters)
-        det2.refiner.flip_min_height = flip
+        det2.operating_point = point
         # the candidates the refiner is given (a private method, read on purpose)
         n_cand = statistics.mean(len(det2._candidates(f)) for f in frames)
 
@@ -158,7 +159,7 @@ def main() -> None:
     if two is not None:
         print(f"two-stage detect() (+ refiner {ref_path}, corners {corners}; {n_cand:.1f} candidates/frame):")
         print(f"  detect()                    {two * 1e3:8.2f} ms")
-        print(f"  without mirrored crops      {two_noflip * 1e3:8.2f} ms  (Refiner.flip_min_height None)")
+        print(f"  without mirrored crops      {two_noflip * 1e3:8.2f} ms  (flip_min_height None)")
         print(f"speed-up, two-stage detect() vs network {anchor_net / two:6.2f}x  (goal >= 3x)")
     ips = _train_images_per_s(ModelConfig.from_dict(cfg.to_dict()), batch=8, steps=args.train_steps)
     print(f"training (torch CPU, 1 thread, batch 8, {w}x{h}): {ips:.2f} images/s")

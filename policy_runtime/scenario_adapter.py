@@ -5,13 +5,10 @@ closed-loop simulator of :mod:`agilesight.policy_runtime.sim`.
   :class:`~agilesight.policy_runtime.sim.World`;
 - :func:`load_dynamics` gives ``DroneModel().step`` of ``datasets.synth.dynamics``;
 - :func:`make_perception` builds the ``truth`` / ``oracle`` / ``detector`` estimate source.
-
-A missing upstream module is a one-line :class:`~agilesight.errors.PolicyError` naming it.
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any
@@ -31,15 +28,6 @@ __all__ = [
     "load_world",
     "make_perception",
 ]
-
-
-def _import(name: str, what: str) -> Any:
-    try:
-        return importlib.import_module(name)
-    except ModuleNotFoundError as e:
-        if e.name is not None and name.startswith(e.name):
-            raise PolicyError(f"{what} needs {name}, which is not in this install yet") from None
-        raise
 
 
 def _get(obj: Any, *names: str, default: Any = None) -> Any:
@@ -138,18 +126,17 @@ class ScenarioWorld:
 
 
 def _model() -> Any:
-    dyn = _import("agilesight.datasets.synth.dynamics", "agilesight fly")
-    model_cls = getattr(dyn, "DroneModel", None)
-    if model_cls is None:
-        raise PolicyError("agilesight fly needs agilesight.datasets.synth.dynamics.DroneModel")
-    return model_cls()
+    from agilesight.datasets.synth.dynamics import DroneModel
+
+    return DroneModel()
 
 
 def load_world(name: str, rng: np.random.Generator) -> ScenarioWorld:
     """``make_scenario(name, rng)`` of ``datasets.synth.scenarios`` as a World (with its drone model)."""
-    scen = _import("agilesight.datasets.synth.scenarios", "agilesight fly")
+    from agilesight.datasets.synth.scenarios import make_scenario
+
     try:
-        scn = scen.make_scenario(name, rng)
+        scn = make_scenario(name, rng)
     except AgilesightError as e:
         raise UsageError(f"--scenario {name}: {e}") from None
     return ScenarioWorld(scn, name, _model())
@@ -183,20 +170,15 @@ class _TrackedPerception:
     """
 
     def __init__(self, world: ScenarioWorld, rng: np.random.Generator, rate_hz: float, what: str) -> None:
-        pose = _import("agilesight.vision.pose", what)
-        for fn in ("solve_gate", "solve_cylinder", "to_world"):
-            if not hasattr(pose, fn):
-                raise PolicyError(f"{what} needs agilesight.vision.pose.{fn}, not in this install yet")
-        trk = _import("agilesight.tracking", what)
-        tracker_cls = getattr(trk, "MultiObjectTracker", None)
-        if tracker_cls is None:
-            from agilesight.tracking.tracker import MultiObjectTracker as tracker_cls  # noqa: N813
+        import agilesight.vision.pose as pose
+        from agilesight.tracking import MultiObjectTracker
+
         self.pose = pose
         self.world = world
         self.rng = rng
         self.period = 1.0 / rate_hz
         self.T_B_C = world.T_B_C
-        self.tracker = tracker_cls()
+        self.tracker = MultiObjectTracker()
         self._next = 0.0
         self._stamp: float | None = None
         self._est: list[ObjectEstimate] = []
@@ -376,11 +358,10 @@ class DetectorPerception(_TrackedPerception):
         from agilesight.calib.camera import FisheyeCamera
 
         super().__init__(world, rng, rate_hz, "--perception detector")
-        det = _import("agilesight.vision.detect", "--perception detector")
-        flight = _import("agilesight.datasets.synth.flight", "--perception detector")
-        render = _import("agilesight.datasets.synth.render", "--perception detector")
-        scene = _import("agilesight.datasets.synth.scene", "--perception detector")
-        self.detector = det.Detector.load(model, refiner=refiner, corners=corners)
+        from agilesight.datasets.synth import flight, render, scene
+        from agilesight.vision.detect import Detector
+
+        self.detector = Detector.load(model, refiner=refiner, corners=corners)
         self.camera = FisheyeCamera.t265()
         self._flight_scene = flight.flight_scene
         self.renderer = render.FisheyeRenderer(self.camera)
@@ -391,7 +372,7 @@ class DetectorPerception(_TrackedPerception):
         self.min_gate_range = float(min_gate_range)
         self.close_gate_inflation = float(close_gate_inflation)
         self.min_score = (float(min_score[0]), float(min_score[1]))
-        self.detector.conf = min(self.min_score)
+        self.detector.set_operating_point(conf=min(self.min_score))
         self.track_hints = bool(track_hints)
         self._app_seed = int(rng.integers(0, 2**31 - 1))
 

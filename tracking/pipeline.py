@@ -26,7 +26,7 @@ Convention: estimates are stamped with the image exposure time they refer to (no
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -155,29 +155,19 @@ def noisy_keypoints(
         kp = o.keypoints.copy()
         lab = kp[:, 2] > 0
         kp[lab, :2] += rng.normal(0.0, sigma_px, (int(lab.sum()), 2))
-        out.append(KeypointObject(o.class_id, o.box_xyxy, kp, o.score, o.name, dict(o.meta)))
+        out.append(replace(o, keypoints=kp, meta=dict(o.meta)))
     return out
 
 
 # -- the run --------------------------------------------------------------------------------------
-def _pose_api() -> Any:
-    try:
-        import agilesight.vision.pose as pose
-    except ImportError as e:  # pragma: no cover - depends on the vision package being installed
-        raise TrackingError(f"agilesight.vision.pose is not available ({e})") from None
-    return pose
-
-
 def _detector(
     model: str | None,
     refiner: str | None = "auto",
     corners: str | None = "auto",
     operating_point: dict | None = None,
 ) -> Callable[[np.ndarray], list[KeypointObject]]:
-    try:
-        from agilesight.vision.detect import Detector
-    except ImportError as e:  # pragma: no cover - depends on the vision package being installed
-        raise TrackingError(f"the detector is not available ({e}); use --oracle-noise PX") from None
+    from agilesight.vision.detect import Detector
+
     for f, what in ((model, "detector model"), (refiner, "refiner"), (corners, "corner model")):
         if f not in (None, "auto") and not (Path(f).is_file() or (f is model and Path(f).is_dir())):
             raise TrackingError(f"{f}: {what} not found")
@@ -332,10 +322,11 @@ def replay(log: Any, config: TrackRunConfig | None = None, tracker: MultiObjectT
         config: run settings.
         tracker: the tracker to drive (a new one from ``config.tracker`` when None).
     """
+    import agilesight.vision.pose as pose
+
     c = config or TrackRunConfig()
     _check_log(log, log.path)
     drone = log.poses[log.drone]
-    pose = _pose_api()
     sigma = (
         c.sigma_px
         if c.sigma_px is not None
@@ -583,17 +574,16 @@ def score_against_truth(
 
 def object_sigma_px(o: KeypointObject, floor: float) -> float:
     """Keypoint noise (px) the pose covariance of one detection assumes: the RMS of the
-    detector's own per-keypoint spreads (``meta["kpt_spread"]``, the second stage's heatmap
+    detector's own per-keypoint spreads (``KeypointObject.kpt_spread``, the second stage's heatmap
     standard deviations, which grow with the object's size in the image) over its labelled
     keypoints, at least ``floor``; ``floor`` when the detection has none (one stage, oracle).
 
     A gate filling half the frame is located to ~5 px, a far one to a fraction of a pixel: with
     one noise figure for both, the EKF takes the near gate's biased corners as seriously as the
     far gate's good ones."""
-    sp = o.meta.get("kpt_spread") if o.meta else None
-    if not sp or len(sp) != len(o.keypoints):
+    if o.kpt_spread is None:
         return floor
-    v = np.asarray(sp, float)[o.keypoints[:, 2] > 0]
+    v = o.kpt_spread[o.keypoints[:, 2] > 0]
     v = v[np.isfinite(v)]
     return max(floor, float(np.sqrt(np.mean(v**2)))) if v.size else floor
 

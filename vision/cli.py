@@ -256,7 +256,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iou", type=float, default=0.6)
     p.add_argument("--backend", choices=("onnx", "torch"), default=None)
     p.add_argument("--out", default=None, help="folder for annotated images and detections.json")
-    p.add_argument("--refine", action="store_true", help="sub-pixel refinement of gate corners on the image")
+    p.add_argument(
+        "--subpixel-corners",
+        action="store_true",
+        help="move gate corners onto the image's intensity corners (cv2.cornerSubPix) after the networks",
+    )
     p.add_argument("--profile", default=None, help="log profile YAML for other people's MCAP logs")
     p.add_argument(
         "--coco-gt",
@@ -351,6 +355,7 @@ def candidate_settings(args: argparse.Namespace, nc: int | None = None) -> dict:
     option), as keyword arguments of :meth:`Detector.set_operating_point`; ``nc``: the detector's
     class count when known (``--candidates`` takes one number or one per class)."""
     from agilesight.errors import UsageError
+    from agilesight.vision.operating_point import OperatingPoint
 
     out: dict = {}
     caps = getattr(args, "candidates", None)
@@ -359,16 +364,16 @@ def candidate_settings(args: argparse.Namespace, nc: int | None = None) -> dict:
             n = tuple(int(x) for x in str(caps).split(","))
         except ValueError:
             n = ()
-        if not n or min(n) < 1 or (nc is not None and len(n) not in (1, nc)):
-            many = f"{nc} of them" if nc is not None else "one per class"
-            raise UsageError(f"--candidates {caps}: one whole number >= 1, or {many} comma-separated")
         out["max_candidates"] = n[0] if len(n) == 1 else n
-    for opt, key in (("--candidate-conf", "candidate_conf"), ("--second-pass-min", "second_pass_min")):
-        v = getattr(args, key, None)
-        if v is not None:
-            if not 0.0 <= v <= 1.0:
-                raise UsageError(f"{opt} {v}: must be in [0, 1]")
-            out[key] = v
+    for key in ("candidate_conf", "second_pass_min"):
+        if getattr(args, key, None) is not None:
+            out[key] = getattr(args, key)
+    for opt, key in CANDIDATE_OPTIONS:
+        name = "max_candidates" if key == "candidates" else key
+        if name in out:
+            p = OperatingPoint.problem(name, out[name], nc)
+            if p is not None:
+                raise UsageError(f"{opt} {getattr(args, key)}: {p}")
     return out
 
 

@@ -9,20 +9,24 @@ Example::
 Convention: returned boxes and keypoints are in the pixels of the image passed in (pixel-centre
 convention; the letterbox is undone); keypoints are (K, 3) ``x, y, v`` with K = 4 for gates and
 3 for cylinders and ``v`` = 2 when the predicted visibility probability is ≥ 0.5, else 1.
-The predicted visibility probability is in ``meta["kpt_conf"]``.
+The predicted visibility probability is ``KeypointObject.kpt_conf``; with a refiner, the spread of
+each keypoint (px) is ``KeypointObject.kpt_spread``. Every threshold is in
+:attr:`Detector.operating_point` (:class:`~agilesight.vision.operating_point.OperatingPoint`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from agilesight.detection import KeypointObject
 from agilesight.errors import VisionError
+from agilesight.vision.operating_point import OperatingPoint
 
-__all__ = ["Detector", "shipped_model_dir", "shipped_model_path", "shipped_refiner_path"]
+__all__ = ["Detector", "OperatingPoint", "shipped_model_dir", "shipped_model_path", "shipped_refiner_path"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -47,27 +51,33 @@ class Detector:
         config,
         run,
         backend: str,
-        conf: float = 0.25,
-        iou: float = 0.6,
-        refine: bool = False,
+        point: OperatingPoint | None = None,
+        subpixel_corners: bool = False,
         refiner=None,
-        candidate_conf: float = 0.01,
-        max_candidates: int | tuple[int, ...] = 4,
     ) -> None:
         self.config = config
         self._run = run
         self.backend = backend
-        self.conf = conf
-        self.iou = iou
-        self.refine = refine
+        #: move gate corners onto the image's intensity corners (``cv2.cornerSubPix``,
+        #: :mod:`agilesight.vision.refine`) after the networks
+        self.subpixel_corners = subpixel_corners
         self.refiner = refiner
-        self.candidate_conf = candidate_conf
-        self.max_candidates = max_candidates
-        #: NMS IoU among refined detections: duplicates of one object (from candidates on its
-        #: parts) overlap less than stage-1 duplicates; 0.3 chosen on the training set's val split
-        self.refined_iou = 0.3
+        self.operating_point = point if point is not None else OperatingPoint()
         #: the model folder it was loaded from (None for a single file)
         self.folder = None
+
+    @property
+    def operating_point(self) -> OperatingPoint:
+        """Every threshold of this detector (frozen: assign a new one, or
+        :meth:`set_operating_point`)."""
+        return self._point
+
+    @operating_point.setter
+    def operating_point(self, point: OperatingPoint) -> None:
+        p = OperatingPoint.problem("max_candidates", point.max_candidates, self.config.nc)
+        if p is not None:
+            raise VisionError(f"max_candidates {point.max_candidates!r}: {p}")
+        self._point = point
 
     @staticmethod
     def load(
@@ -75,7 +85,7 @@ class Detector:
         backend: str | None = None,
         conf: float = 0.25,
         iou: float = 0.6,
-        refine: bool = False,
+        subpixel_corners: bool = False,
         threads: int = 2,
         refiner: str | Path | None = "auto",
         corners: str | Path | None = "auto",
@@ -89,6 +99,8 @@ class Detector:
         refiner (none behind a single detector file), ``None`` = one stage only.
         ``corners``: the refiner's keypoint-crop model, ``"auto"`` = the corner model of the folder
         whose refiner is used (however the refiner was named), else none.
+        ``conf``, ``iou``: of the :class:`OperatingPoint` (the rest at its defaults);
+        ``subpixel_corners``: see :attr:`subpixel_corners`.
         """
         from agilesight.vision.model_folder import read_model_folder
 
@@ -123,56 +135,43 @@ class Detector:
 
             st = folder.stages["detector"]
             p = st.path_for(backend)
-            det = Detector._load_stage1(p, backend, conf, iou, refine, threads)
+            det = Detector._load_stage1(p, backend, threads)
             check_input("detector", p, st.input, (det.config.in_channels, *det.config.imgsz))
         else:
-            det = Detector._load_stage1(path, backend, conf, iou, refine, threads)
+            det = Detector._load_stage1(path, backend, threads)
         det.refiner = ref
+        det.subpixel_corners = subpixel_corners
+        det.operating_point = replace(det.operating_point, conf=conf, iou=iou)
         det.folder = folder
         return det
 
     def set_operating_point(
         self,
-        max_candidates: int | tuple[int, ...] | None = None,
+        max_candidates: int | Sequence[int] | None = None,
         candidate_conf: float | None = None,
         second_pass_min: float | None = None,
+        conf: float | None = None,
     ) -> None:
-        """Set what the refiner is handed (None leaves a setting as it is): one-stage candidates per
-        class (one number or one per class, each >= 1), their lowest score, and the refiner score a
-        candidate needs after its first pass to be cropped again (both in [0, 1]). All are checked
-        before any is set (VisionError); a one-stage detector takes none of them."""
+        """Replace the operating point with one whose given settings differ (None leaves a setting
+        as it is): the refiner's one-stage candidates per class (one number or one per class, each
+        >= 1), their lowest score, the refiner score a candidate needs after its first pass to be
+        cropped again, and ``conf`` (all in [0, 1]). All are checked before any is set
+        (VisionError); a one-stage detector takes none but ``conf``."""
         named = (
             ("max_candidates", max_candidates),
             ("candidate_conf", candidate_conf),
             ("second_pass_min", second_pass_min),
         )
-        given = [k for k, v in named if v is not None]
-        if not given:
-            return
-        if self.refiner is None:
-            raise VisionError(f"{given[0]}: only with a refiner (this detector runs one stage)")
-        caps = None
-        if max_candidates is not None:
-            n = np.atleast_1d(np.asarray(max_candidates))
-            nc = self.config.nc
-            if n.ndim != 1 or len(n) not in (1, nc) or not all(float(x).is_integer() and x >= 1 for x in n):
-                raise VisionError(
-                    f"max_candidates {max_candidates!r}: one whole number >= 1, or {nc} of them "
-                    "(one per class)"
-                )
-            caps = int(n[0]) if len(n) == 1 else tuple(int(x) for x in n)
-        for k, v in named[1:]:
-            if v is not None and not 0.0 <= float(v) <= 1.0:
-                raise VisionError(f"{k} {v}: must be in [0, 1]")
-        if caps is not None:
-            self.max_candidates = caps
-        if candidate_conf is not None:
-            self.candidate_conf = float(candidate_conf)
-        if second_pass_min is not None:
-            self.refiner.min_score = float(second_pass_min)
+        given = {k: v for k, v in named if v is not None}
+        if given and self.refiner is None:
+            raise VisionError(f"{next(iter(given))}: only with a refiner (this detector runs one stage)")
+        if conf is not None:
+            given["conf"] = conf
+        if given:
+            self.operating_point = replace(self.operating_point, **given)
 
     @staticmethod
-    def _load_stage1(path, backend, conf, iou, refine, threads) -> Detector:
+    def _load_stage1(path, backend, threads) -> Detector:
         p = Path(path)
         if p.suffix.lower() not in (".onnx", ".pt") and p.is_file():
             raise VisionError(f"{p}: not a model file (a model folder, .onnx or .pt)")
@@ -203,7 +202,7 @@ class Detector:
             cfg = model.cfg
             run = _torch_runner(model)
 
-        return Detector(cfg, run, backend, conf, iou, refine)
+        return Detector(cfg, run, backend)
 
     def preprocess(self, image: np.ndarray):
         """uint8 image → ((1, C, H, W) float32 input, Letterbox)."""
@@ -238,36 +237,28 @@ class Detector:
         """
         objs = self._candidates(image)
         if self.refiner is not None:
-            objs = self.refiner.apply(image, objs + _new_hints(objs, hints), self.conf, self.refined_iou)
-        if self.refine:
+            objs = self.refiner.apply(image, objs + _new_hints(objs, hints), self.operating_point)
+        if self.subpixel_corners:
             from agilesight.vision.refine import refine_gate_corners
 
             objs = [refine_gate_corners(image, o) if o.class_id == 0 else o for o in objs]
         return objs
 
     def _candidates(self, image: np.ndarray) -> list[KeypointObject]:
-        """The one-stage network's detections; with a refiner, its candidates (conf ≥
-        ``candidate_conf``, at most ``max_candidates`` per class, one number or one per class: a
-        frame full of gate fragments must not crowd out the poles, which the first stage scores
-        low)."""
+        """The one-stage network's detections (score ≥ ``conf``); with a refiner, its candidates
+        (score ≥ ``candidate_conf``, at most ``max_candidates`` per class)."""
         from agilesight.vision.nms import postprocess
 
+        point = self.operating_point
         x, lb = self.preprocess(image)
         out = self._run(x)[0]
         nk = self.config.kpt_shape[0]
-        # with a refiner, candidate_conf alone (not min(conf, …)): validation lowers conf to 0.001
-        # and must measure what detect() does
-        first_conf = self.candidate_conf if self.refiner is not None else self.conf
-        rows = postprocess(out, self.config.nc, nk, first_conf, self.iou)
+        first_conf = point.candidate_conf if self.refiner is not None else point.conf
+        rows = postprocess(out, self.config.nc, nk, first_conf, point.iou)
         if self.refiner is not None:
             cls = rows[:, 5].astype(int)
             rank = np.array([(cls[:i] == c).sum() for i, c in enumerate(cls)], dtype=int)
-            cap = np.atleast_1d(np.asarray(self.max_candidates, dtype=int))
-            if cap.size not in (1, self.config.nc):
-                got, n = self.max_candidates, self.config.nc
-                raise VisionError(f"max_candidates: one number or one per class ({n}), got {got!r}")
-            cap = np.broadcast_to(cap, (self.config.nc,))
-            rows = rows[rank < cap[cls]]
+            rows = rows[rank < np.array(point.caps(self.config.nc))[cls]]
         objs = []
         for r in rows:
             cls = int(r[5])
@@ -277,9 +268,7 @@ class Detector:
             kp[:, :2] = lb.to_image(kp[:, :2])
             kp[:, 2] = np.where(kconf >= 0.5, 2.0, 1.0)
             n = self.config.class_kpts[cls] if cls < len(self.config.class_kpts) else nk
-            objs.append(
-                KeypointObject(cls, box, kp[:n], score=float(r[4]), meta={"kpt_conf": kconf[:n].tolist()})
-            )
+            objs.append(KeypointObject(cls, box, kp[:n], score=float(r[4]), kpt_conf=kconf[:n]))
         return objs
 
 

@@ -182,7 +182,7 @@ def run_detect(args: argparse.Namespace) -> int:
         backend=args.backend,
         conf=args.conf,
         iou=args.iou,
-        refine=args.refine,
+        subpixel_corners=args.subpixel_corners,
         refiner=refiner_option(getattr(args, "refiner", "auto")),
         corners=refiner_option(getattr(args, "corners", "auto"), "corners"),
     )

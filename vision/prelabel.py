@@ -64,8 +64,8 @@ def prelabel(
                 objs = []
                 for o in det.detect(img):
                     m = {"score": round(float(o.score), 5)}
-                    if "kpt_conf" in o.meta:
-                        m["kpt_conf"] = [round(float(c), 5) for c in np.ravel(o.meta["kpt_conf"])]
+                    if o.kpt_conf is not None:
+                        m["kpt_conf"] = [round(float(c), 5) for c in o.kpt_conf]
                     obj = make_object(o.class_id, o.keypoints, o.box_xyxy, meta=m, score=o.score)
                     objs.append(box_holding_keypoints(obj))
                 n_obj += len(objs)

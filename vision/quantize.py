@@ -65,7 +65,7 @@ def calibration_inputs(
         if ref is None:
             raise VisionError("a corner model is calibrated behind the shipped refiner; the package has none")
         det = Detector.load(detector, refiner=ref, corners=None, backend="onnx", threads=1)
-        det.refiner.corners = _load_one(model_path, 1, "onnx", 1)
+        det.refiner.corners = _load_one(model_path, 1, "onnx")
         stage = det.refiner.corners
     rows: list[np.ndarray] = []
     run = stage._run
@@ -75,7 +75,7 @@ def calibration_inputs(
         return run(x)
 
     stage._run = tap
-    det.conf = 0.01
+    det.set_operating_point(conf=0.01)
     for im in images:
         det.detect(im)
     if not rows:

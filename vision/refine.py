@@ -10,6 +10,8 @@ Convention: pixel-centre coordinates (as ``cv2.cornerSubPix``).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from agilesight.detection import KeypointObject
@@ -55,4 +57,4 @@ def refine_gate_corners(image: np.ndarray, obj: KeypointObject, max_shift: float
     vis = kp[:, 2] > 0
     if vis.any():
         kp[vis, :2] = refine_corners(gray, kp[vis, :2], win=win, max_shift=max_shift)
-    return KeypointObject(obj.class_id, obj.box_xyxy, kp, obj.score, obj.name, {**obj.meta, "refined": True})
+    return replace(obj, keypoints=kp, meta={**obj.meta, "refined": True})

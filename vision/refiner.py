@@ -20,11 +20,14 @@ shrunk, so large gates are not aliased). From that crop it predicts
 It runs twice: the second pass crops around the box of the first, so a candidate that covered only
 part of its object (one bar of a near gate) still ends with the whole object in view. Large boxes are
 also refined in the mirrored crop and the two predictions averaged (test-time flip, as trained). Each refined
-box is grown to hold the object's visible keypoints (``box_holds_keypoints``), and the detections
-are de-duplicated by class-aware NMS. Then keypoints are re-located in zoom crops
-centred on each (:meth:`Refiner.zoom`): every object by a corner model (``role`` "corners": the
-same network on 32 px native-resolution crops) where there is one, else large objects by the
-refiner itself; each zoom fused with the estimate it started from by the inverse variance of their heatmaps.
+box is grown to hold the object's visible keypoints, and the detections are de-duplicated by
+class-aware NMS. Then keypoints are re-located in zoom crops centred on each
+(:meth:`Refiner.zoom`): every object by a corner model (``role`` "corners": the same network on
+32 px native-resolution crops) where there is one, else large objects by the refiner itself; each
+zoom fused with the estimate it started from by the inverse variance of their heatmaps.
+
+The network's output is one flat row per crop (the layout the shipped ONNX files have); its
+columns are named once, by :attr:`RefinerConfig.layout`, and read through :func:`split_rows`.
 
 Convention: image pixel-centre coordinates (as everywhere in agilesight); a crop window
 ``(x0, y0, s)`` maps image ``x`` to crop ``u = (x - x0) * CROP / s - 0.5``.
@@ -34,16 +37,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from agilesight.errors import VisionError
+from agilesight.vision.operating_point import OperatingPoint
 
 __all__ = [
     "CROP",
     "KPT_OFFSET",
+    "OutputLayout",
+    "Refined",
     "Refiner",
     "RefinerConfig",
+    "RefinerRows",
+    "split_rows",
     "crop_window",
     "crop_image",
     "build_refiner",
@@ -58,11 +67,16 @@ HM_STRIDE = 4
 #: first heatmap channel of each class (gate 4 channels, cylinder 3)
 KPT_OFFSET = (0, 4)
 N_KPT_CHANNELS = 7
-#: objects at least this tall (px) are also refined in zoom crops around each keypoint
+#: without a corner model: objects at least this tall (px) are also refined in zoom crops around
+#: each keypoint, of ZOOM_SIDE × crop image pixels
 ZOOM_MIN_HEIGHT = 48.0
-#: with a corner model: objects at least this tall, window side in units of its crop
+ZOOM_SIDE = 0.75
+#: with a corner model: objects at least this tall, window side in units of its crop, passes
 CORNER_MIN_HEIGHT = 12.0
 CORNER_ZOOM_SIDE = 1.0
+CORNER_ITERS = 2
+#: refiner passes (each crops around the previous pass's box)
+PASSES = 2
 #: heatmap channel of each channel in the horizontally mirrored crop (gate TL↔TR, BR↔BL)
 CHANNEL_FLIP = np.array([1, 0, 3, 2, 4, 5, 6])
 
@@ -73,9 +87,37 @@ def zoom_keypoints(class_id: int) -> tuple[int, ...]:
     return (0, 1, 2, 3) if class_id == 0 else (0, 2)
 
 
-@dataclass
+class OutputLayout(NamedTuple):
+    """The columns of a refiner's output row, by head (``quality`` and ``final_box`` None when the
+    network has no such head)."""
+
+    probs: slice  # 1 + nc class probabilities, background first
+    quality: slice | None  # predicted IoU of the crop's box with its object's
+    box: slice  # 4 box offsets from the candidate box, in crop sides
+    kpts: slice  # N_KPT_CHANNELS × (u, v, visibility probability), crop pixels
+    spread: slice  # N_KPT_CHANNELS heatmap spreads, crop pixels
+    final_box: slice | None  # 4 offsets from the window's central square, in crop sides
+    width: int  # columns in all
+
+
+@dataclass(frozen=True)
 class RefinerConfig:
-    """What a refiner checkpoint records: crop size, expansion of the box, widths."""
+    """What a refiner network is, as its checkpoint and ONNX export record it.
+
+    Attributes:
+        crop: crop side (px, the network input).
+        expand: crop window side / the candidate box's longer side.
+        min_side: smallest crop window side (image px).
+        width: channel width of the first stage.
+        nc: object classes.
+        class_kpts: keypoints per class (gate 4, cylinder 3).
+        hm_stride: heatmap stride (2 or 4).
+        quality: has a predicted-IoU head (the score is class probability × IoU).
+        role: "object" (refines detections) or "corners" (keypoint crops only).
+        final_box: has a second box head, relative to the window's central square (which the crop
+            shows; the candidate box's shorter side it does not), that gives the refined box; the
+            first head then only frames the next pass's crop.
+    """
 
     crop: int = CROP
     expand: float = 1.5
@@ -86,9 +128,6 @@ class RefinerConfig:
     hm_stride: int = HM_STRIDE
     quality: bool = True
     role: str = "object"
-    #: a second box head (offsets from the window's central square, which the crop shows; the first
-    #: head's are from the candidate box, whose shorter side it does not) that gives the refined box;
-    #: the first head then only frames the next pass's crop
     final_box: bool = False
 
     def to_dict(self) -> dict:
@@ -107,8 +146,6 @@ class RefinerConfig:
 
     @staticmethod
     def from_dict(d: dict) -> RefinerConfig:
-        if d.get("box_ref", "candidate") != "candidate":  # session 6's experiment, superseded by final_box
-            raise ValueError(f"box_ref {d['box_ref']!r} is not supported (a final_box head replaces it)")
         return RefinerConfig(
             int(d["crop"]),
             float(d["expand"]),
@@ -123,14 +160,72 @@ class RefinerConfig:
         )
 
     @property
-    def n_head(self) -> int:
-        """Leading outputs before the keypoints: class probabilities, quality, box offsets."""
-        return 1 + self.nc + int(self.quality) + 4
+    def layout(self) -> OutputLayout:
+        """The columns of this network's output rows."""
+        K = N_KPT_CHANNELS
+        i = 0
 
-    @property
-    def n_out(self) -> int:
-        """Outputs per crop: the head, keypoints (u v visibility) and spreads per channel, the final box."""
-        return self.n_head + 4 * N_KPT_CHANNELS + 4 * int(self.final_box)
+        def take(n: int) -> slice:
+            nonlocal i
+            i += n
+            return slice(i - n, i)
+
+        probs = take(1 + self.nc)
+        quality = take(1) if self.quality else None
+        box, kpts, spread = take(4), take(3 * K), take(K)
+        final_box = take(4) if self.final_box else None
+        return OutputLayout(probs, quality, box, kpts, spread, final_box, i)
+
+
+class RefinerRows(NamedTuple):
+    """Output rows (N, layout.width) split by head (views of the rows; ``quality`` and
+    ``final_box`` None when the network lacks the head)."""
+
+    probs: np.ndarray  # (N, 1 + nc)
+    quality: np.ndarray | None  # (N,)
+    box: np.ndarray  # (N, 4)
+    kpts: np.ndarray  # (N, 7, 3) u, v (crop px), visibility probability
+    spread: np.ndarray  # (N, 7) crop px
+    final_box: np.ndarray | None  # (N, 4)
+
+
+def split_rows(cfg: RefinerConfig, raw: np.ndarray) -> RefinerRows:
+    """(N, width) output rows of the network of ``cfg`` → :class:`RefinerRows` (views)."""
+    L = cfg.layout
+    raw = np.asarray(raw)
+    if raw.ndim != 2 or raw.shape[1] != L.width:
+        raise VisionError(f"refiner output of shape {raw.shape}: expected (N, {L.width}) for its config")
+    return RefinerRows(
+        raw[:, L.probs],
+        raw[:, L.quality][:, 0] if L.quality is not None else None,
+        raw[:, L.box],
+        raw[:, L.kpts].reshape(len(raw), N_KPT_CHANNELS, 3),
+        raw[:, L.spread],
+        raw[:, L.final_box] if L.final_box is not None else None,
+    )
+
+
+class Decoded(NamedTuple):
+    """One output row in image terms (:meth:`Refiner.decode`)."""
+
+    class_id: int
+    score: float  # class probability, × the predicted IoU when the network has a quality head
+    background: float  # background probability
+    box_offsets: np.ndarray  # (4,) first head, crop sides
+    keypoints: np.ndarray  # (7, 3) x, y (image px), visibility probability
+    spread: np.ndarray  # (7,) image px
+    final_box_offsets: np.ndarray | None  # (4,) crop sides
+
+
+class Refined(NamedTuple):
+    """One candidate after the refiner's passes (:meth:`Refiner.refine_boxes`)."""
+
+    class_id: int
+    score: float
+    background: float
+    box_xyxy: np.ndarray  # (4,) image px
+    keypoints: np.ndarray  # (7, 3) x, y (image px), visibility probability
+    spread: np.ndarray  # (7,) image px
 
 
 def crop_window(box: np.ndarray, expand: float = 1.5, min_side: float = 24.0) -> tuple[float, float, float]:
@@ -202,9 +297,10 @@ def build_refiner(cfg: RefinerConfig):
     hm_size = cfg.crop // cfg.hm_stride
 
     class RefinerNet(nn.Module):
-        """Crop (B, 1, S, S) in [0, 1] → (B, 1 + nc [+ 1] + 4 + 3·7): class probabilities
-        (background first), [the predicted IoU of the crop's box with its object's,] box offsets,
-        keypoint u v (crop pixels) and visibility probability per channel."""
+        """Crop (B, 1, S, S) in [0, 1] → (B, ``cfg.layout.width``) rows, columns as
+        :class:`OutputLayout` names them: class probabilities (background first), [the predicted
+        IoU of the crop's box with its object's,] box offsets, keypoint u v (crop pixels) and
+        visibility probability per channel, heatmap spreads, [final box offsets]."""
 
         def __init__(self) -> None:
             super().__init__()
@@ -263,44 +359,31 @@ def build_refiner(cfg: RefinerConfig):
 
 
 class Refiner:
-    """A loaded refiner (ONNX Runtime or torch) applied to a frame's candidate detections."""
+    """A loaded refiner (ONNX Runtime or torch) applied to a frame's candidate detections.
 
-    def __init__(
-        self,
-        cfg: RefinerConfig,
-        run,
-        passes: int = 2,
-        zoom_side: float = 0.75,
-        corners: Refiner | None = None,
-    ) -> None:
+    ``run``: (N, 1, S, S) float32 crops in [0, 1] → (N, ``cfg.layout.width``) output rows;
+    ``corners``: the corner model its zoom pass uses (None: it zooms large objects itself)."""
+
+    def __init__(self, cfg: RefinerConfig, run, passes: int = PASSES, corners: Refiner | None = None) -> None:
         self.cfg = cfg
         self._run = run
         self.passes = passes
-        self.zoom_side = zoom_side
         self.corners = corners
-        self.corner_iters = 2  # dev set, stage-3 corner model: 2.15 → 2.11 px (objects ≥ 24 px), ~1 ms
-        #: also zoom large objects with this refiner when a corner model follows (measured on the
-        #: dev set: no better, 2–3 ms slower; so off, and on only without a corner model)
-        self.self_zoom = False
-        #: grow each refined box to hold the object's visible keypoints
-        self.box_holds_keypoints = True
-        #: candidates scoring less after a pass are not refined again (at every ``conf``)
-        self.min_score = 0.05
-        #: boxes at least this tall (px; None = none) are also refined in the mirrored crop and the
-        #: two predictions averaged (dev set: objects ≥ 24 px 2.21 → 1.85 px; 1–3 ms a frame)
-        self.flip_min_height: float | None = 64.0
 
-    def predict(self, pyr: list[np.ndarray], boxes: np.ndarray):
-        """Raw outputs for candidate boxes (N, 4) → (windows, (N, no) array).
+    def predict(
+        self, pyr: list[np.ndarray], boxes: np.ndarray, flip_min_height: float | None = None
+    ) -> tuple[list[tuple[float, float, float]], np.ndarray]:
+        """Raw outputs for candidate boxes (N, 4) → (windows, (N, width) rows).
 
-        Boxes at least ``flip_min_height`` tall: the mean of the crop's and its mirror image's."""
+        Boxes at least ``flip_min_height`` tall (None: none): the mean of the crop's and its mirror
+        image's (:func:`mirrored_mean`)."""
         S = self.cfg.crop
         boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
         wins = [crop_window(b, self.cfg.expand, self.cfg.min_side) for b in boxes]
         x = np.stack([crop_image(pyr, w, S) for w in wins])[:, None].astype(np.float32) / 255.0
         big = np.zeros(0, dtype=int)
-        if self.flip_min_height is not None:
-            big = np.flatnonzero(boxes[:, 3] - boxes[:, 1] >= self.flip_min_height)
+        if flip_min_height is not None:
+            big = np.flatnonzero(boxes[:, 3] - boxes[:, 1] >= flip_min_height)
         if not big.size:
             return wins, self._run(x)
         out = np.asarray(self._run(np.concatenate([x, x[big, ..., ::-1]])))
@@ -308,49 +391,57 @@ class Refiner:
         raw[big] = mirrored_mean(self.cfg, raw[big], out[len(x) :])
         return wins, raw
 
-    def decode(self, win, row: np.ndarray):
-        """One output row → (class_id, score, background prob, box offsets (4,), keypoints (7, 3),
-        heatmap spreads (7,) in image pixels, final box offsets (4,) or None).
-
-        The score is the class probability, times the predicted IoU when the refiner has one."""
-        nc = self.cfg.nc
-        probs = row[: 1 + nc]
+    def decode(self, win: tuple[float, float, float], row: np.ndarray) -> Decoded:
+        """One output row of crop window ``win`` → :class:`Decoded` (keypoints and spreads in
+        image pixels)."""
+        h = split_rows(self.cfg, np.asarray(row)[None])
+        probs = h.probs[0]
         cls = int(np.argmax(probs[1:]))
         score = float(probs[1 + cls])
-        if self.cfg.quality:
-            score *= float(row[1 + nc])
-        n = self.cfg.n_head
-        box_c = row[n - 4 : n]
-        kp = row[n : n + 3 * N_KPT_CHANNELS].reshape(N_KPT_CHANNELS, 3).astype(float)
+        if h.quality is not None:
+            score *= float(h.quality[0])
+        kp = h.kpts[0].astype(float)
         kp[:, :2] = from_crop(kp[:, :2], win, self.cfg.crop)
-        f = n + 4 * N_KPT_CHANNELS
-        spread = row[n + 3 * N_KPT_CHANNELS : f].astype(float) * (win[2] / self.cfg.crop)  # image px
-        box_f = row[f : f + 4] if self.cfg.final_box else None
-        return cls, score, float(probs[0]), box_c, kp, spread, box_f
+        spread = h.spread[0].astype(float) * (win[2] / self.cfg.crop)
+        box_f = h.final_box[0] if h.final_box is not None else None
+        return Decoded(cls, score, float(probs[0]), h.box[0], kp, spread, box_f)
 
-    def refine_boxes(self, pyr, boxes: np.ndarray, min_score: float = 0.0):
-        """Candidate boxes → per box (class, score, bg, refined box, keypoints 7×3, spreads 7).
+    def refine_boxes(
+        self,
+        pyr: list[np.ndarray],
+        boxes: np.ndarray,
+        min_score: float = 0.0,
+        flip_min_height: float | None = None,
+    ) -> list[Refined]:
+        """Candidate boxes (N, 4) → one :class:`Refined` per box.
 
         ``passes`` passes, each cropping around the previous pass's box; a box whose score falls
         below ``min_score`` keeps its last result and is not cropped again. With a final box head
-        (``cfg.final_box``) the refined box is that head's; the first head's frames the next crop."""
+        (``cfg.final_box``) the refined box is that head's; the first head's frames the next crop.
+        ``flip_min_height``: as :meth:`predict`."""
         cur = np.array(boxes, dtype=float).reshape(-1, 4)  # a copy: the caller's boxes stay
         out: list = [None] * len(cur)
         todo = np.arange(len(cur))
         for _ in range(self.passes):
             if not todo.size:
                 break
-            wins, raw = self.predict(pyr, cur[todo])
+            wins, raw = self.predict(pyr, cur[todo], flip_min_height)
             for i, w, r in zip(todo, wins, raw, strict=True):
-                cls, p, bg, d, kp, spread, d_f = self.decode(w, r)
-                cur[i] = _ordered(cur[i] + d.astype(float) * w[2])
-                nb = cur[i] if d_f is None else _ordered(window_square(self.cfg, w) + d_f * w[2])
-                out[i] = (cls, p, bg, nb, kp, spread)
-            todo = np.array([i for i in todo if out[i][1] >= min_score], dtype=int)
+                d = self.decode(w, r)
+                cur[i] = _ordered(cur[i] + d.box_offsets.astype(float) * w[2])
+                if d.final_box_offsets is None:
+                    nb = cur[i]
+                else:
+                    nb = _ordered(window_square(self.cfg, w) + d.final_box_offsets * w[2])
+                out[i] = Refined(d.class_id, d.score, d.background, nb, d.keypoints, d.spread)
+            todo = np.array([i for i in todo if out[i].score >= min_score], dtype=int)
         return out
 
-    def apply(self, image: np.ndarray, candidates: list, conf: float, iou: float, max_det: int = 100) -> list:
-        """Refined :class:`KeypointObject` list (score ≥ ``conf``, class-aware NMS at ``iou``, best first)."""
+    def apply(self, image: np.ndarray, candidates: list, point: OperatingPoint, max_det: int = 100) -> list:
+        """Refined :class:`KeypointObject` list, best first: score ≥ ``point.conf``, class-aware NMS
+        at ``point.refined_iou``; candidates scoring below ``point.second_pass_min`` after a pass are
+        not cropped again (at every ``conf``: validation lowers it, and must measure what
+        ``detect()`` does); boxes ≥ ``point.flip_min_height`` are refined in mirrored crops too."""
         from agilesight.detection import KeypointObject
         from agilesight.vision.nms import nms
 
@@ -358,60 +449,62 @@ class Refiner:
             return []
         gray = image if image.ndim == 2 else _to_gray(image)
         pyr = pyramid(gray)
-        # not min(conf, …): validation lowers conf to 0.001, and must measure what detect() does
-        res = self.refine_boxes(pyr, np.array([c.box_xyxy for c in candidates]), self.min_score)
+        res = self.refine_boxes(
+            pyr, np.array([c.box_xyxy for c in candidates]), point.second_pass_min, point.flip_min_height
+        )
         objs = []
-        for c, (cls, p, _bg, box, kp, spread) in zip(candidates, res, strict=True):
-            if p < conf:
+        for c, r in zip(candidates, res, strict=True):
+            if r.score < point.conf:
                 continue
-            k0 = KPT_OFFSET[cls]
-            k = self.cfg.class_kpts[cls]
-            kpc = kp[k0 : k0 + k].copy()
+            k0 = KPT_OFFSET[r.class_id]
+            k = self.cfg.class_kpts[r.class_id]
+            kpc = r.keypoints[k0 : k0 + k].copy()
             kconf = kpc[:, 2].copy()
             kpc[:, 2] = np.where(kconf >= 0.5, 2.0, 1.0)
-            meta = {
-                **c.meta,
-                "kpt_conf": kconf.tolist(),
-                "kpt_spread": spread[k0 : k0 + k].tolist(),
-                "stage1_score": c.score,
-                "stage1_class": c.class_id,
-            }
-            if self.box_holds_keypoints:
-                box = _box_holding(box, kpc)
-            objs.append(KeypointObject(cls, box, kpc, score=p, name=c.name, meta=meta))
+            meta = {**c.meta, "stage1_score": c.score, "stage1_class": c.class_id}
+            objs.append(
+                KeypointObject(
+                    r.class_id,
+                    _box_holding(r.box_xyxy, kpc),
+                    kpc,
+                    score=r.score,
+                    name=c.name,
+                    meta=meta,
+                    kpt_conf=kconf,
+                    kpt_spread=r.spread[k0 : k0 + k],
+                )
+            )
         if not objs:
             return []
         boxes = np.array([o.box_xyxy for o in objs]) + np.array([o.class_id for o in objs])[:, None] * 10000.0
-        keep = nms(boxes, np.array([o.score for o in objs]), iou)[:max_det]
+        keep = nms(boxes, np.array([o.score for o in objs]), point.refined_iou)[:max_det]
         objs = self.zoom(pyr, [objs[i] for i in keep])
-        if self.box_holds_keypoints:  # once more: the zoom crops moved the keypoints
-            objs = [replace(o, box_xyxy=_box_holding(o.box_xyxy, o.keypoints)) for o in objs]
-        return objs
+        # once more: the zoom crops moved the keypoints
+        return [replace(o, box_xyxy=_box_holding(o.box_xyxy, o.keypoints)) for o in objs]
 
     def zoom(self, pyr: list[np.ndarray], objs: list) -> list:
         """Re-locate keypoints in crops centred on each (gate corners, cylinder ends).
 
-        Without a corner model (or with ``self_zoom``), objects ≥ ZOOM_MIN_HEIGHT px that their
-        object crop shrinks, by this refiner, in crops of ``zoom_side`` × crop image pixels; with
-        a corner model (``self.corners``), every object ≥ CORNER_MIN_HEIGHT px in crops of
-        ``CORNER_ZOOM_SIDE`` × its input size, ``corner_iters`` times."""
-        S = self.cfg.crop
+        With a corner model (``self.corners``): every object ≥ CORNER_MIN_HEIGHT px, in crops of
+        ``CORNER_ZOOM_SIDE`` × its input size, ``CORNER_ITERS`` times. Without: objects ≥
+        ZOOM_MIN_HEIGHT px that their object crop shrinks, by this refiner, in crops of
+        ``ZOOM_SIDE`` × crop image pixels."""
+        if self.corners is None:
+            S = self.cfg.crop
 
-        def large(o) -> bool:
-            return (
-                _height(o) >= ZOOM_MIN_HEIGHT
-                and crop_window(o.box_xyxy, self.cfg.expand, self.cfg.min_side)[2] > S
-            )
+            def large(o) -> bool:
+                return (
+                    _height(o) >= ZOOM_MIN_HEIGHT
+                    and crop_window(o.box_xyxy, self.cfg.expand, self.cfg.min_side)[2] > S
+                )
 
-        if self.self_zoom or self.corners is None:
-            sides = {n: self.zoom_side * S for n, o in enumerate(objs) if large(o)}
-            objs = _zoom(self.cfg, self._run, pyr, objs, sides)
-        if self.corners is not None:
-            c = self.corners
-            side = CORNER_ZOOM_SIDE * c.cfg.crop
-            for _ in range(self.corner_iters):
-                sides = {n: side for n, o in enumerate(objs) if _height(o) >= CORNER_MIN_HEIGHT}
-                objs = _zoom(c.cfg, c._run, pyr, objs, sides)
+            sides = {n: ZOOM_SIDE * S for n, o in enumerate(objs) if large(o)}
+            return _zoom(self.cfg, self._run, pyr, objs, sides)
+        c = self.corners
+        side = CORNER_ZOOM_SIDE * c.cfg.crop
+        for _ in range(CORNER_ITERS):
+            sides = {n: side for n, o in enumerate(objs) if _height(o) >= CORNER_MIN_HEIGHT}
+            objs = _zoom(c.cfg, c._run, pyr, objs, sides)
         return objs
 
 
@@ -422,24 +515,25 @@ def mirrored_mean(cfg: RefinerConfig, raw: np.ndarray, raw_mirrored: np.ndarray)
     ``u → S − 1 − u``, gate channels TL↔TR, BR↔BL); then probabilities, box offsets, visibilities
     and spreads are averaged and each keypoint is the inverse-variance mean (by its heatmap's
     spread) of the two."""
-    n, K, S = cfg.n_head, N_KPT_CHANNELS, cfg.crop
-    f = n + 4 * K  # the final box head's offsets, if any
     a = np.asarray(raw, dtype=np.float64)
     b = np.array(raw_mirrored, dtype=np.float64)
-    for c in (n - 4, f) if cfg.final_box else (n - 4,):
-        d = b[:, c : c + 4].copy()
-        b[:, c], b[:, c + 2] = -d[:, 2], -d[:, 0]
-    kb = b[:, n : n + 3 * K].reshape(len(b), K, 3)[:, CHANNEL_FLIP]
-    kb[:, :, 0] = S - 1 - kb[:, :, 0]
-    sb = b[:, n + 3 * K : f][:, CHANNEL_FLIP]
-    ka = a[:, n : n + 3 * K].reshape(len(a), K, 3)
-    sa = a[:, n + 3 * K : f]
+    hb = split_rows(cfg, b)
+    for box in (hb.box, hb.final_box):
+        if box is not None:
+            d = box.copy()
+            box[:, 0], box[:, 2] = -d[:, 2], -d[:, 0]
+    kb = hb.kpts[:, CHANNEL_FLIP]
+    kb[:, :, 0] = cfg.crop - 1 - kb[:, :, 0]
+    sb = hb.spread[:, CHANNEL_FLIP]
+    ha = split_rows(cfg, a)
+    ka, sa = ha.kpts, ha.spread
     out = 0.5 * (a + b)
+    ho = split_rows(cfg, out)
     wa, wb = 1.0 / np.maximum(sa, 1e-6) ** 2, 1.0 / np.maximum(sb, 1e-6) ** 2
     kp = 0.5 * (ka + kb)
     kp[..., :2] = (ka[..., :2] * wa[..., None] + kb[..., :2] * wb[..., None]) / (wa + wb)[..., None]
-    out[:, n : n + 3 * K] = kp.reshape(len(a), -1)
-    out[:, n + 3 * K : f] = 0.5 * (sa + sb)
+    ho.kpts[:] = kp
+    ho.spread[:] = 0.5 * (sa + sb)
     return out.astype(np.float32)
 
 
@@ -465,8 +559,6 @@ def _height(o) -> float:
 def _zoom(cfg: RefinerConfig, run, pyr: list[np.ndarray], objs: list, sides: dict[int, float]) -> list:
     """One zoom pass of model ``run``: object ``n`` in ``sides`` gets its placeable keypoints
     re-located in windows of ``sides[n]`` image pixels centred on each."""
-    from agilesight.detection import KeypointObject
-
     S = cfg.crop
     jobs = []
     for n, side in sides.items():
@@ -477,33 +569,31 @@ def _zoom(cfg: RefinerConfig, run, pyr: list[np.ndarray], objs: list, sides: dic
     if not jobs:
         return objs
     crops = np.stack([crop_image(pyr, w, S) for _, _, w in jobs])[:, None].astype(np.float32) / 255.0
-    raw = run(crops)
+    rows = split_rows(cfg, run(crops))
     kps = {n: objs[n].keypoints.copy() for n, _, _ in jobs}
-    spreads = {n: np.asarray(objs[n].meta.get("kpt_spread", [np.inf] * len(kps[n])), float) for n in kps}
-    base = cfg.n_head
-    for (n, k, w), r in zip(jobs, raw, strict=True):
+    spreads = {n: _spread_or_inf(objs[n]) for n in kps}
+    for j, (n, k, w) in enumerate(jobs):
         ch = KPT_OFFSET[objs[n].class_id] + k
-        xy = from_crop(r[base + 3 * ch : base + 3 * ch + 2], w, S)
-        sz = max(float(r[base + 3 * N_KPT_CHANNELS + ch]) * w[2] / S, 1e-3)  # image px
+        xy = from_crop(rows.kpts[j, ch, :2], w, S)
+        sz = max(float(rows.spread[j, ch]) * w[2] / S, 1e-3)  # image px
         sc = spreads[n][k]
         # inverse-variance fusion with the previous estimate (by the spreads of their heatmaps): a
         # zoom crop that sees no clear corner does not drag a good estimate away
         wz, wc = 1.0 / sz**2, (1.0 / sc**2 if np.isfinite(sc) else 0.0)
         kps[n][k, :2] = (xy * wz + kps[n][k, :2] * wc) / (wz + wc)
         spreads[n][k] = (wz + wc) ** -0.5
+    zoomed = {n: {**objs[n].meta, "zoomed": True} for n in kps}
     return [
-        KeypointObject(
-            o.class_id,
-            o.box_xyxy,
-            kps[n],
-            o.score,
-            o.name,
-            {**o.meta, "zoomed": True, "kpt_spread": spreads[n].tolist()},
-        )
-        if n in kps
-        else o
+        replace(o, keypoints=kps[n], kpt_spread=spreads[n], meta=zoomed[n]) if n in kps else o
         for n, o in enumerate(objs)
     ]
+
+
+def _spread_or_inf(o) -> np.ndarray:
+    """A detection's keypoint spreads (image px), a copy; infinite (no weight) where it has none."""
+    if o.kpt_spread is None:
+        return np.full(len(o.keypoints), np.inf)
+    return np.array(o.kpt_spread, dtype=float)
 
 
 def _to_gray(image: np.ndarray) -> np.ndarray:
@@ -545,23 +635,21 @@ def load_refiner_checkpoint(path):
     return model.eval(), cfg
 
 
-def load_refiner(
-    path, threads: int = 2, backend: str | None = None, passes: int = 2, corners=None
-) -> Refiner:
+def load_refiner(path, threads: int = 2, backend: str | None = None, corners=None) -> Refiner:
     """A :class:`Refiner` from an ONNX export or a checkpoint (.pt); ``corners``: the file of a
     keypoint-crop model (role "corners") to use for its zoom pass."""
-    ref = _load_one(path, threads, backend, passes)
+    ref = _load_one(path, threads, backend)
     if ref.cfg.role != "object":
         raise VisionError(f"{path}: a {ref.cfg.role!r} model, not an object refiner")
     if corners is not None:
-        c = _load_one(corners, threads, backend, passes)
+        c = _load_one(corners, threads, backend)
         if c.cfg.role != "corners":
             raise VisionError(f"{corners}: an {c.cfg.role!r} refiner, not a corner model")
         ref.corners = c
     return ref
 
 
-def _load_one(path, threads: int, backend: str | None, passes: int) -> Refiner:
+def _load_one(path, threads: int, backend: str | None) -> Refiner:
     from pathlib import Path
 
     from agilesight.vision.detect import _load_onnx, _onnx_session, _torch_runner
@@ -573,9 +661,9 @@ def _load_one(path, threads: int, backend: str | None, passes: int) -> Refiner:
         cfg, run = _load_onnx(
             p, threads, "agilesight_refiner", RefinerConfig.from_dict, "not a refiner export"
         )
-        return Refiner(cfg, run, passes)
+        return Refiner(cfg, run)
     model, cfg = load_refiner_checkpoint(p)
     if backend == "onnx":
         run, _ = _onnx_session(export_refiner_onnx_bytes(model, cfg), threads, str(p))
-        return Refiner(cfg, run, passes)
-    return Refiner(cfg, _torch_runner(model), passes)
+        return Refiner(cfg, run)
+    return Refiner(cfg, _torch_runner(model))

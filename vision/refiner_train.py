@@ -322,8 +322,8 @@ def candidates_for(
     from agilesight.cliutil import progress
     from agilesight.vision.data import read_image
 
-    old = detector.conf
-    detector.conf = 0.01
+    old = detector.operating_point
+    detector.set_operating_point(conf=0.01)
     out = []
     try:
         for im in progress(
@@ -332,7 +332,7 @@ def candidates_for(
             objs = detector.detect(read_image(im.image_path, detector.config.in_channels))
             out.append(np.array([o.box_xyxy for o in objs[:max_candidates]]).reshape(-1, 4))
     finally:
-        detector.conf = old
+        detector.operating_point = old
     return out
 
 

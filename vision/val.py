@@ -255,8 +255,8 @@ def validate(detector, images: list, conf: float = 0.25, progress_desc: str | No
     from agilesight.cliutil import progress
     from agilesight.vision.data import read_image
 
-    old = detector.conf
-    detector.conf = 0.001
+    old = detector.operating_point
+    detector.set_operating_point(conf=0.001)
     preds, gts, heights = [], [], []
     try:
         it = progress(
@@ -268,5 +268,5 @@ def validate(detector, images: list, conf: float = 0.25, progress_desc: str | No
             gts.append(list(im.objects))
             heights.append(im.height)
     finally:
-        detector.conf = old
+        detector.operating_point = old
     return evaluate_detections(preds, gts, detector.config.names, conf, detector.config.kpt_shape[0], heights)

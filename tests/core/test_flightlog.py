@@ -46,7 +46,17 @@ def _write_flight(path: Path, n: int = 10, fmt: str = "png", color: bool = False
             w.twist(t, "drone", [1.0, 0.0, 0.1], [0.0, 0.0, 0.2])
             kp = np.array([[10.0, 20, 2], [30, 20, 2], [30, 40, 1], [10, 40, 0]])
             w.keypoints(t, [KeypointObject(0, [10, 20, 30, 40], kp, name="gate_1", meta={"distance": 3.5})])
-            w.keypoints(t, [KeypointObject(1, [1, 2, 3, 4], np.ones((3, 3)), score=0.8)], topic="/detections")
+            det = KeypointObject(
+                1,
+                [1, 2, 3, 4],
+                np.ones((3, 3)),
+                0.8,
+                "",
+                {"stage1_score": 0.5},
+                [0.9, 0.4, 0.7],
+                [1.0, 2.5, 0.5],
+            )
+            w.keypoints(t, [det], topic="/detections")
             cov = np.diag([0.01, 0.02, 0.03, 0.1, 0.2, 0.3 + i])
             w.estimate(t, "gate_0", _T(i), cov)
             w.cmd_vel(t, [1.0, 2.0, 3.0 + i], yaw_rate=0.1 * i)
@@ -87,6 +97,10 @@ def test_round_trip_of_every_record(flight: tuple[Path, dict]) -> None:
     np.testing.assert_array_equal(o.box_xyxy, [10, 20, 30, 40])
     det = log.keypoints("/detections")[int(stamps[3])][0]
     assert det.class_name == "cylinder" and det.keypoints.shape == (3, 3) and det.score == pytest.approx(0.8)
+    # a detection's keypoint confidences and spreads come back typed, not in meta
+    assert det.meta == {"stage1_score": 0.5} and o.kpt_conf is None and o.kpt_spread is None
+    np.testing.assert_array_equal(det.kpt_conf, [0.9, 0.4, 0.7])
+    np.testing.assert_array_equal(det.kpt_spread, [1.0, 2.5, 0.5])
     np.testing.assert_allclose(log.estimates["gate_0"].T[4], _T(4), atol=1e-12)
     np.testing.assert_allclose(
         log.estimate_covariances["gate_0"][4], np.diag([0.01, 0.02, 0.03, 0.1, 0.2, 4.3])

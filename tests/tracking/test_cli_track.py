@@ -323,7 +323,8 @@ def test_candidate_options_reach_the_detector_or_are_one_line_errors(
         pytest.skip("no shipped second stage")
     point = {"max_candidates": (8, 4), "candidate_conf": 0.001, "second_pass_min": 0.2}
     det = _detector(None, operating_point=point).__self__
-    assert (det.max_candidates, det.candidate_conf, det.refiner.min_score) == ((8, 4), 0.001, 0.2)
+    p = det.operating_point
+    assert (p.max_candidates, p.candidate_conf, p.second_pass_min) == ((8, 4), 0.001, 0.2)
     extra = ["--candidates", "8,4", "--candidate-conf", "0.001", "--second-pass-min", "0.2"]
     assert main([*base, *extra]) == 0
     assert FlightLog.read(out).metadata["operating_point"] == {

@@ -147,13 +147,14 @@ def test_object_sigma_follows_the_detectors_keypoint_spreads() -> None:
     box = np.array([10.0, 10, 20, 20])
 
     def obj(spread):
-        return KeypointObject(0, box, kp, 0.9, "gate", {} if spread is None else {"kpt_spread": spread})
+        return KeypointObject(0, box, kp, 0.9, "gate", kpt_spread=spread)
 
     assert object_sigma_px(obj(None), 1.5) == 1.5  # one stage, oracle: the floor
     # RMS over the labelled keypoints (v > 0); the unlabelled one's spread is ignored
     assert object_sigma_px(obj([3.0, 4.0, 5.0, 100.0]), 1.5) == pytest.approx(np.sqrt((9 + 16 + 25) / 3))
     assert object_sigma_px(obj([0.2, 0.3, 0.4, 0.5]), 1.5) == 1.5  # never below the floor
-    assert object_sigma_px(obj([3.0, 4.0]), 1.5) == 1.5  # spreads that do not fit the keypoints
+    with pytest.raises(ValueError, match="kpt_spread needs 4 values"):  # spreads that do not fit
+        obj([3.0, 4.0])
     assert object_sigma_px(obj([np.inf, 4.0, np.inf, 1.0]), 1.5) == 4.0
 
 

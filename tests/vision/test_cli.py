@@ -326,6 +326,7 @@ def test_candidate_options_set_the_two_stage_operating_point(rendered_frames, tm
     import argparse
 
     from agilesight.vision.cli import apply_candidate_args
+    from agilesight.vision.operating_point import OperatingPoint
 
     def counts(*extra: str) -> list[int]:
         rc = main(["vision", "detect", str(rendered_frames), "--json", "--conf", "0.1", *extra])
@@ -341,18 +342,19 @@ def test_candidate_options_set_the_two_stage_operating_point(rendered_frames, tm
         apply_candidate_args(
             det, argparse.Namespace(candidates="8,4", candidate_conf=2.0, second_pass_min=None)
         )
-    assert (det.max_candidates, det.candidate_conf) == (4, 0.01)
+    assert det.operating_point == OperatingPoint()
     from agilesight.errors import VisionError
 
     for bad in ({"max_candidates": (8, 4, 2)}, {"max_candidates": 0.5}, {"second_pass_min": -1.0}):
         with pytest.raises(VisionError):
             det.set_operating_point(candidate_conf=0.5, **bad)
-    assert (det.max_candidates, det.candidate_conf) == (4, 0.01)
+    assert det.operating_point == OperatingPoint()
     with pytest.raises(VisionError, match="only with a refiner"):
         Detector.load(refiner=None).set_operating_point(max_candidates=8)
     ns = argparse.Namespace(candidates="8,4", candidate_conf=0.001, second_pass_min=0.2)
     apply_candidate_args(det, ns)
-    assert (det.max_candidates, det.candidate_conf, det.refiner.min_score) == ((8, 4), 0.001, 0.2)
+    p = det.operating_point
+    assert (p.max_candidates, p.candidate_conf, p.second_pass_min) == ((8, 4), 0.001, 0.2)
 
 
 @pytest.mark.parametrize(
@@ -360,7 +362,7 @@ def test_candidate_options_set_the_two_stage_operating_point(rendered_frames, tm
     [
         (["--candidates", "0"], "--candidates 0: one whole number >= 1"),
         (["--candidates", "2,x"], "--candidates 2,x: one whole number >= 1"),
-        (["--candidates", "1,2,3"], "or 2 of them comma-separated"),
+        (["--candidates", "1,2,3"], "--candidates 1,2,3: one whole number >= 1, or 2 of them"),
         (["--candidate-conf", "1.5"], "--candidate-conf 1.5: must be in [0, 1]"),
         (["--second-pass-min", "-0.1"], "--second-pass-min -0.1: must be in [0, 1]"),
         (["--refiner", "none", "--candidates", "8"], "--candidates: only with a refiner"),

@@ -45,7 +45,8 @@ def test_shipped_folder_is_bit_identical_to_its_stages_loaded_one_by_one():
         frames.append(cv2.imread(str(CYBERZOO)))
     a = Detector.load(conf=0.05)
     b = Detector.load(SHIPPED, conf=0.05)
-    c = Detector._load_stage1(SHIPPED / "detector.onnx", None, 0.05, 0.6, False, 2)
+    c = Detector._load_stage1(SHIPPED / "detector.onnx", None, 2)
+    c.set_operating_point(conf=0.05)
     c.refiner = load_refiner(SHIPPED / "refiner.onnx", 2, None, corners=SHIPPED / "corners.onnx")
     assert a.backend == b.backend == "onnx" and a.refiner.corners is not None
     for f in frames:

@@ -13,7 +13,7 @@ import pytest
 from agilesight.cli import main
 from agilesight.vision.data import load_split, read_image
 from agilesight.vision.detect import WEIGHTS_DIR, Detector
-from agilesight.vision.refiner import CORNER_ZOOM_SIDE, _load_one, crop_image, pyramid
+from agilesight.vision.refiner import CORNER_ZOOM_SIDE, _load_one, crop_image, pyramid, split_rows
 
 
 @pytest.fixture(scope="module")
@@ -57,8 +57,7 @@ def _corner_crops(data: Path, side: float) -> tuple[np.ndarray, np.ndarray]:
 def _corner_shift(q, f, crops) -> np.ndarray:
     """Distances (crop px) between two models' estimates of each crop's own corner."""
     x, ks = crops
-    n = q.cfg.n_head
-    uv = [r._run(x)[:, n : n + 12].reshape(-1, 4, 3)[np.arange(len(ks)), ks, :2] for r in (q, f)]
+    uv = [split_rows(r.cfg, r._run(x)).kpts[np.arange(len(ks)), ks, :2] for r in (q, f)]
     return np.linalg.norm(uv[0] - uv[1], axis=-1)
 
 
@@ -77,7 +76,7 @@ def test_int8_corner_model_keeps_its_keypoints_and_metadata(rendered, tmp_path, 
     assert json.loads(meta["agilesight_refiner"])["role"] == "corners"
     note = json.loads(meta["agilesight_int8"])
     assert note["images"] == 12 and note["rows"] > 0 and note["quantized_nodes"] > 20
-    q, f = _load_one(out, 1, None, 1), _load_one(pt, 1, None, 1)
+    q, f = _load_one(out, 1, None), _load_one(pt, 1, None)
     d = _corner_shift(q, f, _corner_crops(rendered, CORNER_ZOOM_SIDE * 32))
     assert np.median(d) < 0.15 and np.percentile(d, 90) < 0.4, (np.median(d), np.percentile(d, 90))
 
@@ -103,7 +102,7 @@ def test_shipped_corner_model_is_int8_and_matches_its_checkpoint(rendered):
     onnx_path = WEIGHTS_DIR / "corners.onnx"
     meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
     assert "agilesight_int8" in meta and _int8_nodes(onnx_path) > 20
-    q, f = _load_one(onnx_path, 1, None, 1), _load_one(onnx_path.with_suffix(".pt"), 1, None, 1)
+    q, f = _load_one(onnx_path, 1, None), _load_one(onnx_path.with_suffix(".pt"), 1, None)
     assert q.cfg == f.cfg
     d = _corner_shift(q, f, _corner_crops(rendered, CORNER_ZOOM_SIDE * 32))
     assert np.median(d) < 0.15 and np.percentile(d, 90) < 0.4

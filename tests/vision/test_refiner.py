@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -13,6 +14,7 @@ from agilesight.errors import VisionError
 from agilesight.vision.detect import Detector
 from agilesight.vision.refiner import (
     CROP,
+    ZOOM_SIDE,
     crop_image,
     crop_window,
     from_crop,
@@ -128,13 +130,16 @@ def test_onnx_export_matches_torch_and_detector_uses_it(refiner_run, tmp_path, c
     np.testing.assert_allclose(ro._run(x), rt._run(x), atol=2e-4)
     img = cv2.imread(str(next((data.parent / "images" / "val").glob("*.png"))), cv2.IMREAD_GRAYSCALE)
     det = Detector.load(refiner=out, threads=1)
-    det.conf = 0.0
+    det.set_operating_point(conf=0.0)
     objs = det.detect(img)
-    assert len(objs) <= det.max_candidates * 2
+    (cap,) = det.operating_point.max_candidates
+    assert len(objs) <= cap * 2
     cand = det._candidates(img)  # noqa: SLF001 - the candidates the refiner is given: capped per class
-    assert all(sum(c.class_id == k for c in cand) <= det.max_candidates for k in (0, 1))
+    assert all(sum(c.class_id == k for c in cand) <= cap for k in (0, 1))
     for o in objs:
         assert "stage1_score" in o.meta and o.keypoints.shape == ((4, 3) if o.class_id == 0 else (3, 3))
+        assert o.kpt_conf.shape == o.kpt_spread.shape == (len(o.keypoints),)
+        np.testing.assert_array_equal(o.keypoints[:, 2], np.where(o.kpt_conf >= 0.5, 2, 1))
         assert np.all(o.box_xyxy[2:] >= o.box_xyxy[:2])
     assert main(["vision", "val", "--data", str(data), "--refiner", str(out), "--json"]) == 0
     assert '"refiner"' in capsys.readouterr().out
@@ -155,11 +160,11 @@ def test_zoom_refines_only_large_objects_within_their_zoom_crop(refiner_run):
     assert zb.meta.get("zoomed") and "zoomed" not in zs.meta
     np.testing.assert_array_equal(zs.keypoints, small.keypoints)
     d = np.abs(zb.keypoints[:, :2] - big.keypoints[:, :2])
-    assert np.isfinite(d).all() and d.max() <= ref.zoom_side * CROP / 2 + 1
-    assert len(zb.meta["kpt_spread"]) == 4 and all(0 < v < np.inf for v in zb.meta["kpt_spread"])
+    assert np.isfinite(d).all() and d.max() <= ZOOM_SIDE * CROP / 2 + 1
+    assert zb.kpt_spread.shape == (4,) and ((zb.kpt_spread > 0) & (zb.kpt_spread < np.inf)).all()
     # a zoom is fused with the estimate it starts from by their heatmap spreads: an estimate
     # far sharper than any zoom crop stays where it is
-    sure = KeypointObject(0, big.box_xyxy, corners, meta={"kpt_spread": [1e-4] * 4})
+    sure = KeypointObject(0, big.box_xyxy, corners, kpt_spread=[1e-4] * 4)
     (zk,) = ref.zoom(pyramid(img), [sure])
     np.testing.assert_allclose(zk.keypoints[:, :2], corners[:, :2], atol=1e-3)
 
@@ -262,8 +267,8 @@ def test_shipped_refiner_onnx_matches_its_checkpoint():
     from agilesight.vision.refiner import _load_one
 
     onnx_path = shipped_refiner_path("refiner")
-    ro = _load_one(onnx_path, 1, None, 2)
-    rt = _load_one(onnx_path.with_suffix(".pt"), 1, None, 2)
+    ro = _load_one(onnx_path, 1, None)
+    rt = _load_one(onnx_path.with_suffix(".pt"), 1, None)
     assert ro.cfg == rt.cfg and ro.cfg.role == "object"
     x = np.random.default_rng(1).random((4, 1, ro.cfg.crop, ro.cfg.crop)).astype(np.float32)
     np.testing.assert_allclose(ro._run(x), rt._run(x), atol=5e-4)
@@ -338,19 +343,22 @@ def test_candidate_caps_are_per_class():
     assert counts() == [4, 4]  # the default: 4 of each class
     # uncapped, the candidates do not depend on the final conf (val lowers it, and must measure
     # what detect() does), only on candidate_conf
-    det.max_candidates = 64
+    det.set_operating_point(max_candidates=64)
     boxes = [o.box_xyxy for o in det._candidates(frame)]
-    det.conf = 0.25
+    det.set_operating_point(conf=0.25)
     np.testing.assert_array_equal(boxes, [o.box_xyxy for o in det._candidates(frame)])
-    det.candidate_conf = 0.001  # more candidates than the caps below
+    det.set_operating_point(candidate_conf=0.001)  # more candidates than the caps below
     assert len(det._candidates(frame)) > len(boxes)
-    det.max_candidates = (2, 6)
+    det.set_operating_point(max_candidates=(2, 6))
     assert counts() == [2, 6]
-    det.max_candidates = 1
+    det.set_operating_point(max_candidates=1)
     assert counts() == [1, 1]
-    det.max_candidates = (2, 6, 1)
-    with pytest.raises(VisionError, match="max_candidates: one number or one per class"):
-        counts()
+    # caps that do not fit the classes are refused when set, and the point stays as it was
+    with pytest.raises(VisionError, match=r"max_candidates \(2, 6, 1\): one whole number >= 1, or 2 of them"):
+        det.set_operating_point(max_candidates=(2, 6, 1))
+    with pytest.raises(VisionError, match="max_candidates"):
+        det.operating_point = replace(det.operating_point, max_candidates=(2, 6, 1))
+    assert det.operating_point.max_candidates == (1,) and counts() == [1, 1]
 
 
 def test_mirrored_crops_map_back_onto_the_same_corners(monkeypatch):
@@ -361,8 +369,10 @@ def test_mirrored_crops_map_back_onto_the_same_corners(monkeypatch):
 
     with SampleRenderer(SamplerConfig(seed=3, mono=True)) as sr:
         samples = [sr.render(i) for i in range(24)]
-    ref = Detector.load().refiner
-    assert ref.flip_min_height == 64.0
+    det = Detector.load()
+    ref = det.refiner
+    assert det.operating_point.flip_min_height == 64.0
+    flip: list[float | None] = [None]
     pyrs, boxes, truth = [], [], []
     for s in samples:
         for o in s.objects:
@@ -376,19 +386,18 @@ def test_mirrored_crops_map_back_onto_the_same_corners(monkeypatch):
         """Keypoint errors (px) and box-edge errors (fraction of the box side)."""
         e, eb = [], []
         for pyr, b, t in zip(pyrs, boxes, truth, strict=True):
-            (w,), raw = ref.predict(pyr, np.array([b]))
-            _, _, _, d, kp, _, _ = ref.decode(w, raw[0])
+            (w,), raw = ref.predict(pyr, np.array([b]), flip[0])
+            kp = ref.decode(w, raw[0]).keypoints
             e.append(np.linalg.norm(kp[:4, :2] - t, axis=1))
             # a candidate 15 % of its width to the right of the true box: the box comes back left
             c = b + np.array([1, 0, 1, 0]) * 0.15 * (b[2] - b[0])
-            (w,), raw = ref.predict(pyr, np.array([c]))
-            d = ref.decode(w, raw[0])[3]
+            (w,), raw = ref.predict(pyr, np.array([c]), flip[0])
+            d = ref.decode(w, raw[0]).box_offsets
             eb.append(np.abs(c + d * w[2] - b) / (b[2] - b[0]))
         return np.concatenate(e), np.concatenate(eb)
 
-    ref.flip_min_height = None
     single, single_box = errors()
-    ref.flip_min_height = 64.0
+    flip[0] = 64.0
     both, both_box = errors()
     assert np.median(both) < 4.0 and np.median(both) < np.median(single) + 0.5  # 2.9 and 3.1 px
     # box edges 0.044 and 0.042 of the width (0.12 with x0, x1 not swapped back)
@@ -399,24 +408,51 @@ def test_mirrored_crops_map_back_onto_the_same_corners(monkeypatch):
 
 def test_first_box_head_is_relative_to_the_candidate_and_window_square_is_the_crops_centre():
     """The first head's offsets are from the candidate box; the final head's reference is the window's
-    central square (side ``window / expand``: it shows a 20 × 80 candidate's height, not its width).
-    Configs of session 6's ``box_ref`` "window" experiment are refused, not misread."""
+    central square (side ``window / expand``: it shows a 20 × 80 candidate's height, not its width)."""
     from agilesight.vision.refiner import Refiner, RefinerConfig, window_square
 
     cfg = RefinerConfig()
-    with pytest.raises(ValueError, match="box_ref 'window' is not supported"):
-        RefinerConfig.from_dict({**cfg.to_dict(), "box_ref": "window"})
-    assert RefinerConfig.from_dict({**cfg.to_dict(), "box_ref": "candidate"}) == cfg
     cand = np.array([100.0, 50.0, 120.0, 130.0])
     win = crop_window(cand, cfg.expand, cfg.min_side)
     np.testing.assert_allclose(window_square(cfg, win), [70.0, 50.0, 150.0, 130.0])
     d = np.array([0.01, -0.02, 0.03, 0.04], np.float32)
-    row = np.zeros(cfg.n_out, np.float32)
-    row[cfg.n_head - 4 : cfg.n_head] = d
+    row = np.zeros(cfg.layout.width, np.float32)
+    row[cfg.layout.box] = d
     ref = Refiner(cfg, lambda x: np.tile(row, (len(x), 1)), passes=1)
-    ref.flip_min_height = None
-    ((*_, box, _kp, _sp),) = ref.refine_boxes(pyramid(np.zeros((200, 200), np.uint8)), cand[None])
-    np.testing.assert_allclose(box, cand + d * win[2], atol=1e-4)
+    (r,) = ref.refine_boxes(pyramid(np.zeros((200, 200), np.uint8)), cand[None])
+    np.testing.assert_allclose(r.box_xyxy, cand + d * win[2], atol=1e-4)
+
+
+@pytest.mark.parametrize("quality, final_box", [(True, False), (False, False), (True, True)])
+def test_output_layout_names_the_networks_heads(quality, final_box):
+    """The columns :attr:`RefinerConfig.layout` names hold what each head of the network computes."""
+    import torch
+
+    from agilesight.vision.refiner import N_KPT_CHANNELS, RefinerConfig, build_refiner, split_rows
+
+    cfg = RefinerConfig(width=4, quality=quality, final_box=final_box)
+    torch.manual_seed(0)
+    net = build_refiner(cfg).eval()
+    x = torch.rand(3, 1, cfg.crop, cfg.crop)
+    with torch.no_grad():
+        raw = net(x).numpy()
+        hm, cls, box, vis, q, fb = net.heads(x)
+        uv, _ = net.soft_argmax(hm)
+    width = 1 + cfg.nc + quality + 4 + 4 * N_KPT_CHANNELS + 4 * final_box
+    assert raw.shape == (3, cfg.layout.width) == (3, width)
+    h = split_rows(cfg, raw)
+    np.testing.assert_allclose(h.probs, torch.softmax(cls, -1).numpy(), atol=1e-6)
+    np.testing.assert_allclose(h.box, box.numpy(), atol=1e-6)
+    np.testing.assert_allclose(h.kpts[..., :2], uv.numpy(), atol=1e-5)
+    np.testing.assert_allclose(h.kpts[..., 2], torch.sigmoid(vis).numpy(), atol=1e-6)
+    assert (h.spread > 0).all() and h.spread.shape == (3, N_KPT_CHANNELS)
+    assert (h.quality is None) == (not quality) and (h.final_box is None) == (not final_box)
+    if quality:
+        np.testing.assert_allclose(h.quality, torch.sigmoid(q[:, 0]).numpy(), atol=1e-6)
+    if final_box:
+        np.testing.assert_allclose(h.final_box, fb.numpy(), atol=1e-6)
+    with pytest.raises(VisionError, match="expected"):
+        split_rows(cfg, raw[:, :-1])
 
 
 def test_a_final_box_head_gives_the_box_and_the_first_head_frames_the_crops():
@@ -433,31 +469,30 @@ def test_a_final_box_head_gives_the_box_and_the_first_head_frames_the_crops():
     d = cfg.to_dict()
     del d["final_box"]
     assert RefinerConfig.from_dict(d).final_box is False  # checkpoints before the field
-    n, f = cfg.n_head, cfg.n_head + 4 * 7
-    assert cfg.n_out == f + 4
+    L = cfg.layout
+    assert L.final_box == slice(L.spread.stop, L.width) and L.width == L.spread.stop + 4
     d_f = np.array([0.05, -0.1, -0.02, 0.15], np.float32)
-    row = np.zeros(cfg.n_out, np.float32)
-    row[f:] = d_f  # the first head's offsets are 0: the framing box stays the candidate
+    row = np.zeros(L.width, np.float32)
+    row[L.final_box] = d_f  # the first head's offsets are 0: the framing box stays the candidate
 
     cand = np.array([100.0, 50.0, 120.0, 130.0])
     pyr = pyramid(np.zeros((200, 200), np.uint8))
     ref = Refiner(cfg, lambda x: np.tile(row, (len(x), 1)), passes=2)
-    ref.flip_min_height = None
-    ((*_, box, _kp, _sp),) = ref.refine_boxes(pyr, cand[None])
+    (r,) = ref.refine_boxes(pyr, cand[None])
     x0, y0, s = crop_window(cand, cfg.expand, cfg.min_side)
-    np.testing.assert_allclose(box, np.array([70.0, 50.0, 150.0, 130.0]) + d_f * s, atol=1e-4)
+    np.testing.assert_allclose(r.box_xyxy, np.array([70.0, 50.0, 150.0, 130.0]) + d_f * s, atol=1e-4)
 
-    raw = np.zeros((1, cfg.n_out), np.float32)
-    raw[0, n - 4 : n] = [0.1, 0.2, 0.3, 0.4]
-    raw[0, f:] = d_f
+    raw = np.zeros((1, L.width), np.float32)
+    raw[0, L.box] = [0.1, 0.2, 0.3, 0.4]
+    raw[0, L.final_box] = d_f
     mir = raw.copy()
-    mir[0, n - 4 : n] = [-0.3, 0.2, -0.1, 0.4]
-    mir[0, f:] = [-d_f[2], d_f[1], -d_f[0], d_f[3]]
-    mir[0, n + 3 * 7 : f] = 1.0
-    raw[0, n + 3 * 7 : f] = 1.0
+    mir[0, L.box] = [-0.3, 0.2, -0.1, 0.4]
+    mir[0, L.final_box] = [-d_f[2], d_f[1], -d_f[0], d_f[3]]
+    mir[0, L.spread] = 1.0
+    raw[0, L.spread] = 1.0
     out = mirrored_mean(cfg, raw, mir)
-    np.testing.assert_allclose(out[0, n - 4 : n], [0.1, 0.2, 0.3, 0.4], atol=1e-6)
-    np.testing.assert_allclose(out[0, f:], d_f, atol=1e-6)
+    np.testing.assert_allclose(out[0, L.box], [0.1, 0.2, 0.3, 0.4], atol=1e-6)
+    np.testing.assert_allclose(out[0, L.final_box], d_f, atol=1e-6)
 
 
 def test_head_only_training_changes_only_the_final_box_head(refiner_run, tmp_path):
@@ -482,30 +517,31 @@ def test_head_only_training_changes_only_the_final_box_head(refiner_run, tmp_pat
 
 
 def test_second_passes_do_not_depend_on_conf():
-    """A candidate scoring below ``min_score`` after the first pass is not refined again at any conf:
+    """A candidate scoring below ``second_pass_min`` after the first pass is not refined again at any conf:
     ``vision val`` lowers conf to 0.001 and must measure what ``detect()`` (conf 0.25) returns."""
     from agilesight.detection import KeypointObject
+    from agilesight.vision.operating_point import OperatingPoint
     from agilesight.vision.refiner import Refiner, RefinerConfig
 
     cfg = RefinerConfig()
+    L = cfg.layout
     calls = []
 
     def run(x):  # the first pass scores the gate 0.03, a second one would score it 0.9
-        row = np.zeros((len(x), cfg.n_out), np.float32)
+        row = np.zeros((len(x), L.width), np.float32)
         row[:, 1] = 0.03 if not calls else 0.9
         row[:, 0] = 1 - row[:, 1]
-        row[:, 1 + cfg.nc] = 1.0  # predicted IoU
-        row[:, cfg.n_head + 3 * 7 :] = 1.0  # spreads
+        row[:, L.quality] = 1.0  # predicted IoU
+        row[:, L.spread] = 1.0
         calls.append(len(x))
         return row
 
     ref = Refiner(cfg, run, passes=2)
-    ref.flip_min_height = None
     cand = [KeypointObject(0, np.array([50.0, 50.0, 90.0, 90.0]), np.zeros((4, 3)), score=0.5)]
     img = np.zeros((200, 200), np.uint8)
     for conf in (0.001, 0.25):
         calls.clear()
-        got = ref.apply(img, cand, conf=conf, iou=0.5)
+        got = ref.apply(img, cand, OperatingPoint(conf=conf, refined_iou=0.5, flip_min_height=None))
         assert calls == [1]  # one pass only
         assert [round(o.score, 3) for o in got] == ([0.03] if conf < 0.03 else [])
 
