@@ -169,7 +169,7 @@ class _TrackedPerception:
     them (then the watchdog reports a lost target).
     """
 
-    def __init__(self, world: ScenarioWorld, rng: np.random.Generator, rate_hz: float, what: str) -> None:
+    def __init__(self, world: ScenarioWorld, rng: np.random.Generator, rate_hz: float) -> None:
         import agilesight.vision.pose as pose
         from agilesight.tracking import MultiObjectTracker
 
@@ -286,7 +286,7 @@ class OraclePerception(_TrackedPerception):
     ) -> None:
         from agilesight.calib.camera import FisheyeCamera
 
-        super().__init__(world, rng, rate_hz, "--perception oracle")
+        super().__init__(world, rng, rate_hz)
         self.noise_px = float(noise_px)
         self.camera = camera or FisheyeCamera.t265()
 
@@ -357,7 +357,7 @@ class DetectorPerception(_TrackedPerception):
     ) -> None:
         from agilesight.calib.camera import FisheyeCamera
 
-        super().__init__(world, rng, rate_hz, "--perception detector")
+        super().__init__(world, rng, rate_hz)
         from agilesight.datasets.synth import flight, render, scene
         from agilesight.vision.detect import Detector
 
