@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -159,7 +160,7 @@ class RefinerConfig:
             bool(d.get("final_box", False)),
         )
 
-    @property
+    @cached_property
     def layout(self) -> OutputLayout:
         """The columns of this network's output rows."""
         K = N_KPT_CHANNELS
@@ -394,17 +395,17 @@ class Refiner:
     def decode(self, win: tuple[float, float, float], row: np.ndarray) -> Decoded:
         """One output row of crop window ``win`` → :class:`Decoded` (keypoints and spreads in
         image pixels)."""
-        h = split_rows(self.cfg, np.asarray(row)[None])
-        probs = h.probs[0]
+        L = self.cfg.layout
+        probs = row[L.probs]
         cls = int(np.argmax(probs[1:]))
         score = float(probs[1 + cls])
-        if h.quality is not None:
-            score *= float(h.quality[0])
-        kp = h.kpts[0].astype(float)
+        if L.quality is not None:
+            score *= float(row[L.quality][0])
+        kp = row[L.kpts].reshape(N_KPT_CHANNELS, 3).astype(float)
         kp[:, :2] = from_crop(kp[:, :2], win, self.cfg.crop)
-        spread = h.spread[0].astype(float) * (win[2] / self.cfg.crop)
-        box_f = h.final_box[0] if h.final_box is not None else None
-        return Decoded(cls, score, float(probs[0]), h.box[0], kp, spread, box_f)
+        spread = row[L.spread].astype(float) * (win[2] / self.cfg.crop)
+        box_f = row[L.final_box] if L.final_box is not None else None
+        return Decoded(cls, score, float(probs[0]), row[L.box], kp, spread, box_f)
 
     def refine_boxes(
         self,
