@@ -560,6 +560,8 @@ def _height(o) -> float:
 def _zoom(cfg: RefinerConfig, run, pyr: list[np.ndarray], objs: list, sides: dict[int, float]) -> list:
     """One zoom pass of model ``run``: object ``n`` in ``sides`` gets its placeable keypoints
     re-located in windows of ``sides[n]`` image pixels centred on each."""
+    from agilesight.detection import KeypointObject
+
     S = cfg.crop
     jobs = []
     for n, side in sides.items():
@@ -583,9 +585,19 @@ def _zoom(cfg: RefinerConfig, run, pyr: list[np.ndarray], objs: list, sides: dic
         wz, wc = 1.0 / sz**2, (1.0 / sc**2 if np.isfinite(sc) else 0.0)
         kps[n][k, :2] = (xy * wz + kps[n][k, :2] * wc) / (wz + wc)
         spreads[n][k] = (wz + wc) ** -0.5
-    zoomed = {n: {**objs[n].meta, "zoomed": True} for n in kps}
     return [
-        replace(o, keypoints=kps[n], kpt_spread=spreads[n], meta=zoomed[n]) if n in kps else o
+        KeypointObject(
+            o.class_id,
+            o.box_xyxy,
+            kps[n],
+            o.score,
+            o.name,
+            {**o.meta, "zoomed": True},
+            o.kpt_conf,
+            spreads[n],
+        )
+        if n in kps
+        else o
         for n, o in enumerate(objs)
     ]
 
