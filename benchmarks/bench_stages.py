@@ -24,6 +24,7 @@ import argparse
 import json
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,7 @@ def stages(model: str | None, data: Path, conf: float) -> dict:
     for im in progress(ims, "stages", total=len(ims)):
         img = read_image(im.image_path, det.config.in_channels)
         cands = det._candidates(img)
-        outs = det.refiner.apply(img, cands, 0.001, det.refined_iou)
+        outs = det.refiner.apply(img, cands, replace(det.operating_point, conf=0.001))
         for g in im.objects:
             if not (g.keypoints[:, 2] > 0).any():
                 continue
