@@ -88,16 +88,30 @@ def letterbox(
 
 
 def read_image(path: str | Path, channels: int) -> np.ndarray:
-    """An image file as uint8 H×W (channels 1) or H×W×3 BGR; DatasetError when unreadable."""
-    flag = cv2.IMREAD_GRAYSCALE if channels == 1 else cv2.IMREAD_COLOR
-    img = cv2.imread(str(path), flag)
+    """An image file as uint8 H×W (channels 1, :func:`grey_of` of a colour file) or H×W×3 BGR;
+    DatasetError when unreadable."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if channels == 1 else None
+    if img is None or img.dtype != np.uint8 or img.ndim not in (2, 3):
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise DatasetError(f"{path}: unreadable image")
-    return img
+    if channels != 1:
+        return img
+    return img if img.ndim == 2 else grey_of(img)
+
+
+def grey_of(image: np.ndarray) -> np.ndarray:
+    """The 1-channel view of a BGR(A) uint8 frame that the detector sees: the brightest channel at
+    each pixel (HSV value). A saturated gate (orange, red, blue bars) stays as bright against a grey
+    room as a white one would; luminance darkens it towards the background (on the real Cyberzoo
+    photos: gate recall at precision ≥ 0.8 0.37 with luminance, 0.65 with this; see the model card)."""
+    a = np.asarray(image)
+    return a if a.ndim == 2 else np.ascontiguousarray(a[..., :3].max(axis=2))
 
 
 def to_channels(image: np.ndarray, channels: int, where: str = "image") -> np.ndarray:
-    """Convert an uint8 image to H×W (1 channel) or H×W×3; VisionError on a bad shape/dtype."""
+    """Convert an uint8 image to H×W (1 channel, :func:`grey_of`) or H×W×3; VisionError on a bad
+    shape/dtype."""
     from agilesight.errors import VisionError
 
     a = np.asarray(image)
@@ -110,7 +124,7 @@ def to_channels(image: np.ndarray, channels: int, where: str = "image") -> np.nd
     if a.ndim == 3 and a.shape[2] in (3, 4):
         if a.shape[2] == 4:
             a = cv2.cvtColor(a, cv2.COLOR_BGRA2BGR)
-        return cv2.cvtColor(a, cv2.COLOR_BGR2GRAY) if channels == 1 else a
+        return grey_of(a) if channels == 1 else a
     raise VisionError(f"{where}: expected an H×W or H×W×3 image, got shape {a.shape}")
 
 

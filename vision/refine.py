@@ -48,9 +48,10 @@ def refine_corners(
 
 def refine_gate_corners(image: np.ndarray, obj: KeypointObject, max_shift: float = 1.5) -> KeypointObject:
     """A copy of a gate detection with its labelled corners refined on ``image`` (mono or BGR)."""
-    import cv2
 
-    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    from agilesight.vision.data import grey_of
+
+    gray = grey_of(image)
     kp = obj.keypoints.copy()
     h = obj.box_xyxy[3] - obj.box_xyxy[1]
     win = int(np.clip(h / 20, 2, 5))

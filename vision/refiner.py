@@ -610,9 +610,9 @@ def _spread_or_inf(o) -> np.ndarray:
 
 
 def _to_gray(image: np.ndarray) -> np.ndarray:
-    import cv2
+    from agilesight.vision.data import grey_of
 
-    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return grey_of(image)
 
 
 def export_refiner_onnx_bytes(model, cfg: RefinerConfig, opset: int = 17) -> bytes:

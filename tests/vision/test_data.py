@@ -104,3 +104,22 @@ def test_postprocess_is_class_aware():
     pred[4:6] = np.array([[0.9, 0.1], [0.1, 0.8], [0.7, 0.2]]).T
     rows = postprocess(pred, nc, nk, conf=0.25, iou=0.5)
     assert len(rows) == 2 and sorted(rows[:, 5].tolist()) == [0.0, 1.0]
+
+
+def test_colour_frames_become_their_brightest_channel_whatever_the_file(tmp_path):
+    from agilesight.vision.data import grey_of, read_image, to_channels
+
+    img = np.full((20, 30, 3), 90, np.uint8)  # a grey room
+    img[5:15, 10:20] = (0, 120, 255)  # an orange bar (BGR)
+    g = grey_of(img)
+    assert g.shape == (20, 30) and g[10, 15] == 255 and g[0, 0] == 90
+    # luminance would put the orange (0.299·255 + 0.587·120 ≈ 147) near the grey room
+    assert cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)[10, 15] < 160
+    assert np.array_equal(to_channels(img, 1), g)
+    for name, data in (("c.png", img), ("c.jpg", img), ("a.png", cv2.cvtColor(img, cv2.COLOR_BGR2BGRA))):
+        cv2.imwrite(str(tmp_path / name), data, [cv2.IMWRITE_JPEG_QUALITY, 100])
+        want = grey_of(cv2.imread(str(tmp_path / name), cv2.IMREAD_COLOR))
+        assert np.array_equal(read_image(tmp_path / name, 1), want), name
+        assert read_image(tmp_path / name, 3).shape == (20, 30, 3)
+    cv2.imwrite(str(tmp_path / "m.png"), g)
+    assert np.array_equal(read_image(tmp_path / "m.png", 1), g)
