@@ -7,8 +7,11 @@ STAMP := $(VENV)/.installed
 # never move the project's; the labelling-tool tests run them.
 LS_VENV := .venv-labelstudio
 DM_VENV := .venv-datumaro
+# Ultralytics (the peer in benchmarks/bench_peer_yolo26.py and the anchor of bench_detector.py) in a benchmark-only
+# venv: it needs torchvision, which does not import beside the project's torch pin.
+BENCH_VENV := .venv-bench
 
-.PHONY: setup demo test test-fast lint bench clean labelstudio datumaro
+.PHONY: setup demo test test-fast lint bench clean labelstudio datumaro bench-venv bench-anchor
 
 setup: $(STAMP)
 
@@ -33,6 +36,21 @@ $(DM_VENV)/.installed:
 	$(DM_VENV)/bin/pip install -q 'datumaro==1.13.*'
 	touch $@
 
+bench-venv: $(BENCH_VENV)/.installed
+
+$(BENCH_VENV)/.installed:
+	test -x $(BENCH_VENV)/bin/python || $(PY) -m venv $(BENCH_VENV)
+	$(BENCH_VENV)/bin/pip install -q --upgrade pip
+	$(BENCH_VENV)/bin/pip install -q torch==2.14.1 torchvision==0.29.1
+	$(BENCH_VENV)/bin/pip install -q 'ultralytics==8.4.190' onnx==1.23.2 onnxruntime==1.32.0 'onnxslim>=0.1.71'
+	touch $@
+
+# Ultralytics' own YOLO26n-pose ONNX export (untrained, 448x416), the anchor of benchmarks/bench_detector.py
+bench-anchor: runs/bench/yolo26n-pose.onnx
+
+runs/bench/yolo26n-pose.onnx: $(BENCH_VENV)/.installed
+	OMP_NUM_THREADS=1 $(BENCH_VENV)/bin/python benchmarks/bench_peer_yolo26.py _anchor --out $@
+
 demo: setup
 	$(BIN)/agilesight demo --out runs/demo --overwrite
 
@@ -50,4 +68,4 @@ bench: setup
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
 
 clean:
-	rm -rf $(VENV) $(LS_VENV) $(DM_VENV) build *.egg-info runs
+	rm -rf $(VENV) $(LS_VENV) $(DM_VENV) $(BENCH_VENV) build *.egg-info runs

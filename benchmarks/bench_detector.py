@@ -1,16 +1,26 @@
 """Detector speed: batch-1 latency at a 424×400 frame through ONNX Runtime (2 threads) of the
-shipped model and of a YOLOv8n-pose-equivalent anchor, in one run; plus training images/s.
+shipped model and of an anchor, in one run; plus training images/s.
 
-The anchor: Ultralytics is not installed here (it needs torchvision, which does not import beside
-this torch build), so YOLOv8n-pose is rebuilt from its model yaml with agilesight's own blocks
-(:class:`agilesight.vision.model.PoseModel` at scale ``n`` = depth 0.33 / width 0.25, reg_max 16,
-Ultralytics' head widths, 3-channel input, 2 classes, 4 keypoints) at 448×416 (the rectangular
-letterbox of a 424×400 frame). Random weights: only timing matters.
+The anchor is Ultralytics' own YOLO26n-pose (its current recommended pose model), built from
+``yolo26n-pose.yaml`` with our dataset's head (2 classes, 4 keypoints) and exported to ONNX by
+Ultralytics itself at 448×416 (the rectangular letterbox of a 424×400 frame; random weights: only
+timing matters). Ultralytics lives in the benchmark-only venv (it needs torchvision, which does not
+import beside the project's torch), which writes the file once:
+
+    make bench-venv
+    .venv-bench/bin/python benchmarks/bench_peer_yolo26.py _anchor --out runs/bench/yolo26n-pose.onnx
+
+When that file is absent (``--anchor`` names another), the anchor is the YOLOv8n-pose equivalent
+rebuilt from its model yaml with agilesight's own blocks (:class:`agilesight.vision.model.PoseModel`
+at scale ``n`` = depth 0.33 / width 0.25, reg_max 16, Ultralytics' head widths, 3-channel input,
+2 classes, 4 keypoints) at 448×416; it is timed in either case and the output says which anchor the
+speed-ups are against.
 
 Timed on rendered frames (seed 2): one stage, and with the second-stage refiner (its cost grows
 with the number of candidates per frame).
 
     .venv/bin/python benchmarks/bench_detector.py [--model M] [--refiner R|none] [--iters 30] [--threads 2]
+        [--anchor runs/bench/yolo26n-pose.onnx]
 """
 
 from __future__ import annotations
@@ -19,8 +29,13 @@ import argparse
 import os
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Ultralytics' own YOLO26n-pose export, written by the benchmark venv (module docstring)
+YOLO26_ANCHOR = ROOT / "runs" / "bench" / "yolo26n-pose.onnx"
 
 
 def _ort_latency(onnx_bytes_or_path, x: np.ndarray, threads: int, iters: int) -> float:
@@ -108,6 +123,11 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=10, help="rendered frames to cycle through")
     ap.add_argument("--refiner", default="auto", help="refiner file, 'none', or auto (the shipped one)")
     ap.add_argument("--corners", default="auto", help="corner model file, 'none', or auto (the shipped one)")
+    ap.add_argument(
+        "--anchor",
+        default=str(YOLO26_ANCHOR),
+        help="Ultralytics' YOLO26n-pose ONNX export (default %(default)s; absent: the rebuilt YOLOv8n-pose)",
+    )
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     torch.set_num_threads(1)
@@ -138,28 +158,44 @@ def main() -> None:
         # the candidates the refiner is given (a private method, read on purpose)
         n_cand = statistics.mean(len(det2._candidates(f)) for f in frames)
 
-    anchor_cfg = yolov8n_pose_anchor_config(in_channels=3)
-    anchor = build_model(anchor_cfg).eval()
-    xa = np.random.default_rng(1).random((1, 3, *anchor_cfg.imgsz), dtype=np.float32)
-    anchor_net = _ort_latency(export_onnx_bytes(anchor), xa, args.threads, args.iters)
+    v8_cfg = yolov8n_pose_anchor_config(in_channels=3)
+    v8 = build_model(v8_cfg).eval()
+    xa = np.random.default_rng(1).random((1, 3, *v8_cfg.imgsz), dtype=np.float32)
+    v8_net = _ort_latency(export_onnx_bytes(v8), xa, args.threads, args.iters)
+    n_v8 = sum(p.numel() for p in v8.parameters())
+    vh, vw = v8_cfg.imgsz
+    v8_name = (
+        f"YOLOv8n-pose equivalent rebuilt from our blocks ({n_v8 / 1e6:.2f} M params, input {vw}x{vh}, 3 ch)"
+    )
+    if Path(args.anchor).is_file():
+        import onnxruntime as ort
+
+        shape = ort.InferenceSession(args.anchor, providers=["CPUExecutionProvider"]).get_inputs()[0].shape
+        xy = np.random.default_rng(1).random(shape, dtype=np.float32)
+        anchor_net = _ort_latency(args.anchor, xy, args.threads, args.iters)
+        anchor_name = (
+            f"Ultralytics YOLO26n-pose, its own ONNX export {args.anchor} (input {shape[3]}x{shape[2]}, 3 ch)"
+        )
+    else:
+        anchor_net, anchor_name = v8_net, v8_name + f" ({args.anchor} absent)"
 
     n_ours = sum(p.numel() for p in build_model(cfg).parameters())
-    n_anchor = sum(p.numel() for p in anchor.parameters())
     h, w = cfg.imgsz
     print(f"threads {args.threads}, batch 1, 424x400 frame, median of {args.iters}")
     print(f"shipped model ({cfg.scale}, {n_ours / 1e6:.2f} M params, input {w}x{h}, {cfg.in_channels} ch):")
     print(f"  network (ONNX Runtime)      {ours_net * 1e3:8.2f} ms")
     print(f"  detect() incl. letterbox+NMS {ours_pipe * 1e3:7.2f} ms")
-    ah, aw = anchor_cfg.imgsz
-    print(f"YOLOv8n-pose equivalent ({n_anchor / 1e6:.2f} M params, input {aw}x{ah}, 3 ch):")
+    print(f"{v8_name}:")
+    print(f"  network (ONNX Runtime)      {v8_net * 1e3:8.2f} ms")
+    print(f"anchor: {anchor_name}")
     print(f"  network (ONNX Runtime)      {anchor_net * 1e3:8.2f} ms")
-    print(f"speed-up, network:            {anchor_net / ours_net:8.2f}x  (goal >= 3x)")
-    print(f"speed-up, detect() vs network {anchor_net / ours_pipe:8.2f}x")
+    print(f"speed-up vs anchor, network:  {anchor_net / ours_net:8.2f}x  (goal >= 3x)")
+    print(f"speed-up vs anchor, detect()  {anchor_net / ours_pipe:8.2f}x")
     if two is not None:
         print(f"two-stage detect() (+ refiner {ref_path}, corners {corners}; {n_cand:.1f} candidates/frame):")
         print(f"  detect()                    {two * 1e3:8.2f} ms")
         print(f"  without mirrored crops      {two_noflip * 1e3:8.2f} ms  (Refiner.flip_min_height None)")
-        print(f"speed-up, two-stage detect() vs network {anchor_net / two:6.2f}x  (goal >= 3x)")
+        print(f"speed-up vs anchor, two-stage detect() {anchor_net / two:6.2f}x  (goal >= 3x)")
     ips = _train_images_per_s(ModelConfig.from_dict(cfg.to_dict()), batch=8, steps=args.train_steps)
     print(f"training (torch CPU, 1 thread, batch 8, {w}x{h}): {ips:.2f} images/s")
 
