@@ -239,15 +239,24 @@ def _cyberzoo_arena(folder: Path) -> list:
 
 
 def _peer_objects(preds: list[dict]):
+    """Ultralytics' predictions of one image as KeypointObjects (pixel-centre origin).
+
+    Convention: Ultralytics' pixel coordinates have their origin at the image's top-left corner
+    (as its label files), ours at the top-left pixel's centre: ``x_px = x_ultralytics - 0.5``
+    (:data:`agilesight.datasets.labels.FILE_OFFSET`). A cylinder keeps its first 3 keypoints.
+    """
     import numpy as np
 
+    from agilesight.datasets.labels import FILE_OFFSET
     from agilesight.detection import KeypointObject
 
     out = []
     for d in preds:
         kp = np.asarray(d["keypoints"], float)
         kp = kp if d["cls"] == 0 else kp[:3]
-        out.append(KeypointObject(d["cls"], np.asarray(d["box_xyxy"]), kp, d["score"]))
+        kp[:, :2] -= FILE_OFFSET
+        box = np.asarray(d["box_xyxy"], float) - FILE_OFFSET
+        out.append(KeypointObject(d["cls"], box, kp, d["score"]))
     return out
 
 
