@@ -11,7 +11,7 @@ DM_VENV := .venv-datumaro
 # venv: it needs torchvision, which does not import beside the project's torch pin.
 BENCH_VENV := .venv-bench
 
-.PHONY: setup demo test test-fast lint bench clean labelstudio datumaro bench-venv bench-anchor
+.PHONY: setup demo test test-fast lint bench clean labelstudio datumaro bench-venv bench-anchor bench-peer
 
 setup: $(STAMP)
 
@@ -64,8 +64,13 @@ test: setup lint labelstudio datumaro
 test-fast: setup
 	$(BIN)/python -m pytest -q -m "not slow"
 
+# bench_peer_yolo26.py trains for an hour in the benchmark venv: `make bench-peer`, not part of `make bench`
 bench: setup
-	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
+	for f in benchmarks/bench_*.py; do \
+	  case $$f in *bench_peer_yolo26.py) continue;; esac; $(BIN)/python $$f || exit 1; done
+
+bench-peer: setup $(BENCH_VENV)/.installed
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_peer_yolo26.py
 
 clean:
 	rm -rf $(VENV) $(LS_VENV) $(DM_VENV) $(BENCH_VENV) build *.egg-info runs

@@ -388,7 +388,9 @@ def main() -> None:
     ap.add_argument("--heldout", default="runs/synth_heldout/data.yaml", help="synthetic held-out data.yaml")
     ap.add_argument("--cyberzoo", default=str(CYBERZOO), help="the Cyberzoo folder (labels.json, images/)")
     ap.add_argument("--work", default="runs/peer_yolo26", help="working folder")
-    ap.add_argument("--minutes", type=float, default=65.0, help="training budget, CPU minutes of one core")
+    ap.add_argument(
+        "--minutes", type=float, default=65.0, help="training budget, minutes of one core (see --clock)"
+    )
     ap.add_argument(
         "--clock",
         choices=("cpu", "wall"),
@@ -404,6 +406,17 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads for latency")
     ap.add_argument("--json", dest="json_out", default=None, help="result JSON (default WORK/result.json)")
     a = ap.parse_args()
+    renders = {
+        a.train_data: "agilesight data render --out runs/synth_train --images 3000 --seed 1 --mono "
+        "--val-fraction 0.05",
+        a.heldout: "agilesight data render --out runs/synth_heldout --images 320 --seed 2 --mono "
+        "--val-fraction 1",
+    }
+    for path, cmd in renders.items():
+        if not Path(path).is_file() and (a.weights is None or path == a.heldout):
+            sys.exit(f"{path}: missing; render it first: {cmd}")
+    if not (Path(a.cyberzoo) / "labels.json").is_file():
+        sys.exit(f"{a.cyberzoo}/labels.json: missing (the Cyberzoo set, ../shared/real-data/cyberzoo)")
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
     log = work / "ultralytics.log"
