@@ -399,7 +399,11 @@ def main() -> None:
     )
     ap.add_argument("--imgsz", type=int, default=256, help="peer's square input (ours: 256)")
     ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--weights", default=None, help="a trained peer (.pt): skip training")
+    ap.add_argument(
+        "--weights",
+        default=None,
+        help="a trained peer (.pt), not trained again",
+    )
     ap.add_argument("--resume", action="store_true", help="resume the peer's training in --work")
     ap.add_argument("--max-images", type=int, default=None, help="first N images of each set (a quick check)")
     ap.add_argument("--iters", type=int, default=30, help="latency repetitions")
@@ -462,7 +466,7 @@ def main() -> None:
 
     peer_name = f"YOLO26n-pose ({weights})"
     info = work / "train_info.json"
-    if a.weights is None and info.exists():
+    if weights.resolve() == (work / "train" / "weights" / "best.pt").resolve() and info.exists():
         tr = json.loads(info.read_text())
         csv = work / "train" / "results.csv"
         tr.setdefault("epochs", len(csv.read_text().splitlines()) - 1 if csv.exists() else 0)
