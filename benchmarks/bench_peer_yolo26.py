@@ -377,7 +377,7 @@ def table(result: dict) -> str:
         f"{lat['ours_detect_ms']:.2f} ms (its one-stage network {lat['ours_network_ms']:.2f} ms at "
         f"{lat['ours_input'][3]}×{lat['ours_input'][2]}, {lat['ours_input'][1]} ch); YOLO26n-pose network "
         f"{lat['peer_network_ms']:.2f} ms at {lat['peer_input'][3]}×{lat['peer_input'][2]}, "
-        f"{lat['peer_input'][1]} ch (NMS-free head, decode included).",
+        f"{lat['peer_input'][1]} ch (Ultralytics' default export, nms=None: the raw head, NMS not included).",
     ]
     return "\n".join(rows)
 
