@@ -7,7 +7,7 @@ Ultralytics itself at 448×416 (the rectangular letterbox of a 424×400 frame; r
 timing matters). Ultralytics lives in the benchmark-only venv (it needs torchvision, which does not
 import beside the project's torch), which writes the file once:
 
-    make bench-venv
+    make bench-anchor   # = make bench-venv, then
     .venv-bench/bin/python benchmarks/bench_peer_yolo26.py _anchor --out runs/bench/yolo26n-pose.onnx
 
 When that file is absent (``--anchor`` names another), the anchor is the YOLOv8n-pose equivalent
