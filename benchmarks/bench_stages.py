@@ -100,7 +100,7 @@ def stages(model: str | None, data: Path, conf: float) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", required=True, help="data.yaml (its val split), or 'cyberzoo'")
+    ap.add_argument("--data", default="cyberzoo", help="data.yaml (its val split), or cyberzoo (default)")
     ap.add_argument("--model", default=None, help="model folder (default: the shipped one)")
     ap.add_argument("--conf", type=float, default=0.25, help="operating point (default 0.25)")
     ap.add_argument("--json", help="write the figures to this JSON file")
