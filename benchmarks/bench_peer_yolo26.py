@@ -300,29 +300,13 @@ def _ours(images) -> list:
     return [det.detect(read_image(im.image_path, det.config.in_channels)) for im in images]
 
 
-def _ort_latency(path: str, x, threads: int, iters: int) -> float:
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
-    name = sess.get_inputs()[0].name
-    for _ in range(3):
-        sess.run(None, {name: x})
-    ts = []
-    for _ in range(iters):
-        t0 = time.perf_counter()
-        sess.run(None, {name: x})
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
-
-
 def _latency(peer_onnx: Path, frames: list, iters: int, threads: int) -> dict:
     import numpy as np
 
     from agilesight.vision.detect import Detector, shipped_model_path
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_detector import _ort_latency
 
     det = Detector.load(threads=threads)
     x, _ = det.preprocess(frames[0])
