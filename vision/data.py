@@ -103,8 +103,8 @@ def read_image(path: str | Path, channels: int) -> np.ndarray:
 def grey_of(image: np.ndarray) -> np.ndarray:
     """The 1-channel view of a BGR(A) uint8 frame that the detector sees: the brightest channel at
     each pixel (HSV value). A saturated gate (orange, red, blue bars) stays as bright against a grey
-    room as a white one would; luminance darkens it towards the background (on the real Cyberzoo
-    photos: gate recall at precision ≥ 0.8 0.37 with luminance, 0.65 with this; see the model card)."""
+    room as a white one would; luminance darkens it towards the background (figures on real photos:
+    the model card)."""
     a = np.asarray(image)
     return a if a.ndim == 2 else np.ascontiguousarray(a[..., :3].max(axis=2))
 

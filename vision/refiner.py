@@ -444,11 +444,12 @@ class Refiner:
         not cropped again (at every ``conf``: validation lowers it, and must measure what
         ``detect()`` does); boxes ≥ ``point.flip_min_height`` are refined in mirrored crops too."""
         from agilesight.detection import KeypointObject
+        from agilesight.vision.data import grey_of
         from agilesight.vision.nms import nms
 
         if not candidates:
             return []
-        gray = image if image.ndim == 2 else _to_gray(image)
+        gray = grey_of(image)
         pyr = pyramid(gray)
         res = self.refine_boxes(
             pyr, np.array([c.box_xyxy for c in candidates]), point.second_pass_min, point.flip_min_height
@@ -607,12 +608,6 @@ def _spread_or_inf(o) -> np.ndarray:
     if o.kpt_spread is None:
         return np.full(len(o.keypoints), np.inf)
     return np.array(o.kpt_spread, dtype=float)
-
-
-def _to_gray(image: np.ndarray) -> np.ndarray:
-    from agilesight.vision.data import grey_of
-
-    return grey_of(image)
 
 
 def export_refiner_onnx_bytes(model, cfg: RefinerConfig, opset: int = 17) -> bytes:

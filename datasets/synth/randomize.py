@@ -133,9 +133,8 @@ def texture_photos(source: str) -> tuple[str, ...]:
         files = sorted(f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in _PHOTO_SUFFIXES)
         if not files:
             raise UsageError(f"{folder}: --textures: no images ({', '.join(_PHOTO_SUFFIXES)}) in this folder")
-    for f in files:
-        img = cv2.imread(str(f), cv2.IMREAD_COLOR)
-        if img is None or min(img.shape[:2]) < 8:
+    for f in files:  # by the file's header: each photo is decoded once, when a scene first uses it
+        if not cv2.haveImageReader(str(f)):
             raise UsageError(f"{f}: --textures: not an image OpenCV can read")
     return tuple(str(f.resolve()) for f in files)
 
