@@ -17,6 +17,7 @@ MAPPING = {
     "agilesight.vision": "vision",
     "agilesight.tracking": "tracking",
     "agilesight.policy_runtime": "policy_runtime",
+    "agilesight.app": "app",
 }
 
 

@@ -1,5 +1,5 @@
 import sys
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 
 sys.exit(main())

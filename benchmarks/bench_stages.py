@@ -48,7 +48,7 @@ def _matches(det_kp: np.ndarray, gt_kp: np.ndarray) -> bool:
 
 
 def stages(model: str | None, data: Path, conf: float) -> dict:
-    from agilesight.cliutil import progress
+    from agilesight.progress import progress
     from agilesight.vision.data import load_split, read_image
     from agilesight.vision.detect import Detector
     from agilesight.vision.nms import box_iou_matrix

@@ -1,7 +1,7 @@
 """Camera models and fisheye calibration.
 
 The models are pure numpy; file formats live in :mod:`agilesight.calib.formats`. Names resolve
-lazily so that the command line parser (which imports ``agilesight.calib.cli``) stays cheap.
+lazily so that the command line parser (which imports ``agilesight.app.cli_calib``) stays cheap.
 """
 
 from __future__ import annotations

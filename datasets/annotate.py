@@ -34,6 +34,7 @@ from agilesight.objects import CLASS_IDS, cylinder_keypoints, gate_keypoints_see
 
 if TYPE_CHECKING:
     from agilesight.calib import Camera
+    from agilesight.flightlog import FlightLog
 
 __all__ = [
     "MocapScene",
@@ -43,6 +44,8 @@ __all__ = [
     "mocap_scene",
     "outline_points",
     "ray_hits",
+    "truth_keypoints_of_log",
+    "TRUTH_TOPIC",
 ]
 
 
@@ -392,3 +395,39 @@ def _frame_splits(
     if "train" not in out.values():
         out.update(dict.fromkeys(use[: len(use) - n_val], "train"))
     return out
+
+
+#: The topic of a log's true keypoints (the renderer's; `data annotate --topic`'s default).
+TRUTH_TOPIC = "/truth/keypoints"
+
+
+def truth_keypoints_of_log(flight: FlightLog) -> tuple[Callable[[int], list[KeypointObject]], str, str]:
+    """True keypoints of a flight log's images, and where they come from.
+
+    From the log's ``/truth/keypoints`` when it has that topic; else the mocap objects'
+    keypoints projected through the camera, as ``data annotate`` labels them, when the log (or
+    its profile) gives the camera model, the extrinsics and the drone's and objects' mocap
+    poses; else none.
+
+    Returns:
+        ``(keypoints_at, source, note)``: ``keypoints_at(image_stamp_ns)`` the objects of one
+        image (projected when first asked for); source ``/truth/keypoints``, ``mocap`` or
+        ``none``; note says why there are none.
+    """
+    if TRUTH_TOPIC in flight.topics:
+        kps = flight.keypoints(TRUTH_TOPIC)
+        return (lambda stamp: kps.get(int(stamp), [])), TRUTH_TOPIC, ""
+    stamps = np.asarray(flight.image_stamps_ns, dtype=np.int64)
+    if len(stamps) == 0:
+        return (lambda stamp: []), "none", "no images"
+    try:
+        scene = mocap_scene(flight, stamps)
+    except DatasetError as e:
+        return (lambda stamp: []), "none", str(e).split(": ", 1)[-1]
+    index_of = {int(s): i for i, s in enumerate(stamps)}
+
+    def at(stamp: int) -> list[KeypointObject]:
+        i = index_of.get(int(stamp))
+        return [] if i is None else scene.labels(i)
+
+    return at, "mocap", ""

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agilesight.datasets.annotate import TRUTH_TOPIC, truth_keypoints_of_log
 from agilesight.detection import KeypointObject
 from agilesight.fileio import atomic_write_bytes
 
@@ -29,7 +30,6 @@ CYLINDER_RGB = (30, 144, 255)
 OCCLUDED_RGB = (160, 160, 160)
 KP_LABELS = {0: ["TL", "TR", "BR", "BL"], 1: ["top", "mid", "bottom"]}
 RERUN_OFFSET = 0.5
-TRUTH_TOPIC = "/truth/keypoints"
 
 
 def _rgb(cls: int) -> tuple[int, int, int]:
@@ -95,7 +95,7 @@ def iter_source(
 
     A flight log's objects are those of its keypoint ``topic``; for ``/truth/keypoints`` in a
     log without that topic, the mocap objects projected through the camera (see
-    :func:`agilesight.viewer.truth_keypoints`), or none when the log cannot give them.
+    :func:`agilesight.datasets.annotate.truth_keypoints_of_log`), or none when the log cannot give them.
     """
     p = Path(src)
     if p.suffix.lower() == ".mcap":
@@ -103,9 +103,7 @@ def iter_source(
 
         log = FlightLog.read(p, profile=LogProfile.load(profile) if profile else None)
         if topic == TRUTH_TOPIC:
-            from agilesight.viewer import truth_keypoints
-
-            objects_at = truth_keypoints(log)[0]
+            objects_at = truth_keypoints_of_log(log)[0]
         else:
             kps = log.keypoints(topic)
 

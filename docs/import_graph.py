@@ -3,11 +3,11 @@
     python docs/import_graph.py            # layer-to-layer edge counts and every upward edge
     python docs/import_graph.py --json     # the same, machine-readable
 
-Layers, lowest first: ``core`` (``agilesight/`` less its app modules), ``calib``, ``datasets``,
-``vision``, ``tracking``, ``policy_runtime``, and ``app`` on top: the demo, the viewer and the command
-line (``agilesight/{cli,cliutil,demo,demo_cli,viewer,viewer_cli,__main__}.py`` and every domain's CLI
-module: ``cli.py``, ``*_cli.py``, ``cli_*.py``). An edge is *upward* when a module imports one of a
-higher layer; *deferred* when the import sits inside a function (it runs only when that code does).
+Layers, lowest first: ``core`` (``agilesight/`` less the flight log), ``calib``, ``log`` (the flight log
+modules of ``agilesight/``, which carry a camera), ``datasets``, ``vision``, ``tracking``,
+``policy_runtime``, and ``app`` on top (the ``app/`` folder: the command line, the demo, the viewer; and
+``agilesight/__main__.py``). An edge is *upward* when a module imports one of a higher layer; *deferred*
+when the import sits inside a function (it runs only when that code does).
 """
 
 from __future__ import annotations
@@ -15,15 +15,15 @@ from __future__ import annotations
 import argparse
 import ast
 import json
-import re
 from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYERS = ["core", "calib", "datasets", "vision", "tracking", "policy_runtime", "app"]
-DOMAINS = LAYERS[1:-1]
-APP_CORE = {"cli", "cliutil", "demo", "demo_cli", "viewer", "viewer_cli", "__main__"}
-CLI_NAME = re.compile(r"(cli|.*_cli|cli_.*)")
+LAYERS = ["core", "calib", "log", "datasets", "vision", "tracking", "policy_runtime", "app"]
+#: the folders at the repository root that install as ``agilesight.<folder>``
+FOLDERS = ["calib", "datasets", "vision", "tracking", "policy_runtime", "app"]
+#: the modules of ``agilesight/`` in the ``log`` layer
+LOG = {"flightlog", "flightlog_msgs", "flightlog_read", "profile"}
 
 
 def module_name(path: Path) -> str:
@@ -36,9 +36,11 @@ def module_name(path: Path) -> str:
 
 def layer(module: str) -> str:
     parts = module.split(".")
-    if len(parts) > 1 and parts[1] in DOMAINS:
-        return "app" if CLI_NAME.fullmatch(parts[-1]) else parts[1]
-    return "app" if len(parts) > 1 and parts[1] in APP_CORE else "core"
+    if len(parts) > 1 and parts[1] in FOLDERS:
+        return parts[1]
+    if len(parts) > 1 and parts[1] == "__main__":
+        return "app"
+    return "log" if len(parts) > 1 and parts[1] in LOG else "core"
 
 
 def _resolve(module: str, is_pkg: bool, node: ast.ImportFrom, known: set[str]) -> list[str]:
@@ -54,7 +56,7 @@ def _resolve(module: str, is_pkg: bool, node: ast.ImportFrom, known: set[str]) -
 
 def edges() -> list[dict]:
     """Every import of one agilesight module by another: importer, imported, line, deferred."""
-    files = [p for d in ["agilesight", *DOMAINS] for p in sorted((ROOT / d).rglob("*.py"))]
+    files = [p for d in ["agilesight", *FOLDERS] for p in sorted((ROOT / d).rglob("*.py"))]
     known = {module_name(p) for p in files}
     out = []
     for path in files:

@@ -135,10 +135,10 @@ def _episode_rng(seed: int, case: str, k: int) -> np.random.Generator:
 
 def fly(opts: FlyOptions) -> FlyResult:
     """Run every case's episodes (see :mod:`agilesight.policy_runtime.sim` for the outcome rules)."""
-    from agilesight.cliutil import progress
     from agilesight.policy_runtime.loop import ControlLoop
     from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
     from agilesight.policy_runtime.scenario_adapter import load_dynamics, load_world, make_perception
+    from agilesight.progress import progress
 
     if opts.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {opts.episodes}")

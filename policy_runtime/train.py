@@ -273,7 +273,7 @@ def behaviour_clone(model: Any, opts: TrainOptions) -> dict[str, float]:
 def _make_callback(out: Path, opts: TrainOptions, rows: list[dict[str, Any]], t_offset: float) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from agilesight.cliutil import progress_bar
+    from agilesight.progress import progress_bar
 
     class _Cb(BaseCallback):
         def __init__(self) -> None:

@@ -191,9 +191,9 @@ def _figures(det, ims: list) -> dict:
 
 
 def _render(ck: Path, n: int, seed: int, mono: bool, log) -> Path:
-    from agilesight.cliutil import progress
     from agilesight.datasets.synth.dataset_writer import RenderJob, default_camera, render_dataset
     from agilesight.datasets.synth.sampler import SamplerConfig
+    from agilesight.progress import progress
 
     out = ck / "renders"
     job = RenderJob(
@@ -331,9 +331,9 @@ distance of the found gates' corners, in the images' pixels and scaled to a 360 
 
 def finetune(a: FinetuneArgs, log=print) -> dict:
     """Run a fine-tune (see the module docstring); returns the before/after figures and paths."""
-    from agilesight.cliutil import progress_bar
     from agilesight.datasets.yolo import YoloWriter
     from agilesight.fileio import atomic_write_text
+    from agilesight.progress import progress_bar
     from agilesight.vision.detect import Detector, shipped_model_dir
 
     t_start = time.perf_counter()

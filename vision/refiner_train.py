@@ -319,7 +319,7 @@ def candidates_for(
     detector, images, max_candidates: int, progress_desc: str | None = None
 ) -> list[np.ndarray]:
     """The detector's candidate boxes (conf ≥ 0.01, NMS'd, best first) on each image."""
-    from agilesight.cliutil import progress
+    from agilesight.progress import progress
     from agilesight.vision.data import read_image
 
     old = detector.operating_point
@@ -355,7 +355,7 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     """Train; writes ``last.pt`` each epoch, ``refiner.pt`` at the end, ``results.csv``."""
     import torch
 
-    from agilesight.cliutil import progress
+    from agilesight.progress import progress
     from agilesight.vision.checkpoint import save_checkpoint
     from agilesight.vision.data import load_split
     from agilesight.vision.detect import Detector

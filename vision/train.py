@@ -151,7 +151,7 @@ def train(a: TrainArgs) -> dict:
     """Train; returns the final validation metrics (of the best weights) and the paths written."""
     import torch
 
-    from agilesight.cliutil import progress
+    from agilesight.progress import progress
     from agilesight.vision.checkpoint import load_checkpoint, save_checkpoint
     from agilesight.vision.data import PoseDataset, check_kpt_shape, collate, load_split
     from agilesight.vision.loss import PoseLoss

@@ -243,7 +243,7 @@ def _band(lo: float, hi: float | None, errs: list[float]) -> dict:
 
 def validate(detector, images: list, conf: float = 0.25, progress_desc: str | None = "val") -> dict:
     """Run ``detector`` (a :class:`Detector`, its conf lowered to 0.001) on LabelledImages."""
-    from agilesight.cliutil import progress
+    from agilesight.progress import progress
     from agilesight.vision.data import read_image
 
     old = detector.operating_point

@@ -1,6 +1,6 @@
 """agilesight.datasets.synth: the PyBullet synthetic fisheye renderer.
 
-Public API (imported lazily, so ``import agilesight.datasets.synth.cli`` stays cheap):
+Public API (imported lazily, so ``import agilesight.app.cli_render`` stays cheap):
 
 - scenes: :class:`SceneSpec`, :class:`GateObject`, :class:`CylinderObject`, :class:`Distractor`,
   :class:`Environment`, :class:`Appearance`, :class:`PyBulletScene`;

@@ -1,4 +1,4 @@
-"""``agilesight calib …`` end to end through ``agilesight.cli.main``, good and bad input."""
+"""``agilesight calib …`` end to end through ``agilesight.app.cli.main``, good and bad input."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agilesight.app.cli import main
 from agilesight.calib import FisheyeCamera, PinholeCamera
 from agilesight.calib.formats import read_camera
-from agilesight.cli import main
 
 BOARD = "checker:9x6:0.03"
 

@@ -1,5 +1,5 @@
-"""docs/ARCHITECTURE.md keeps up with the import graph: every import from a lower layer into a higher one that
-docs/import_graph.py finds is named there, and the script puts modules in the layers the page describes."""
+"""The layer order of docs/ARCHITECTURE.md holds: no module imports one of a higher layer, no import cycle
+between modules, and the page's map names every layer the import graph (docs/import_graph.py) puts modules in."""
 
 from __future__ import annotations
 
@@ -24,17 +24,20 @@ def _graph():
     ("module", "layer"),
     [
         ("agilesight.objects", "core"),
-        ("agilesight.flightlog_read", "core"),
-        ("agilesight.demo", "app"),
-        ("agilesight.viewer", "app"),
-        ("agilesight.cliutil", "app"),
+        ("agilesight.progress", "core"),
+        ("agilesight.flightlog_read", "log"),
+        ("agilesight.profile", "log"),
+        ("agilesight.__main__", "app"),
+        ("agilesight.app.demo", "app"),
+        ("agilesight.app.viewer", "app"),
+        ("agilesight.app.cliutil", "app"),
         ("agilesight.calib.camera", "calib"),
         ("agilesight.datasets.synth.render", "datasets"),
-        ("agilesight.datasets.tools_cli", "app"),
+        ("agilesight.app.cli_data_tools", "app"),
         ("agilesight.vision.pose.gate", "vision"),
-        ("agilesight.vision.detect_cli", "app"),
-        ("agilesight.tracking.cli_track", "app"),
-        ("agilesight.policy_runtime.cli", "app"),
+        ("agilesight.app.cli_detect", "app"),
+        ("agilesight.app.cli_track", "app"),
+        ("agilesight.app.cli_policy", "app"),
         ("agilesight.policy_runtime.fly", "policy_runtime"),
     ],
 )
@@ -52,12 +55,23 @@ def test_the_graph_sees_imports_inside_functions_and_submodules() -> None:
     )
 
 
-def test_every_upward_import_is_named_in_architecture_md() -> None:
-    # by file (line numbers move with every edit above them)
-    named = {Path(f).name for f in re.findall(r"([\w/]+\.py)\b", DOC)}
-    for e in _graph().summary()["upward"]:
-        path = e["file"].rsplit(":", 1)[0]
-        assert Path(path).name in named, (
-            f"{e['file']}: {e['from']} imports {e['to']} ({e['from_layer']} → {e['to_layer']}), "
-            "not named in docs/ARCHITECTURE.md"
-        )
+def test_no_module_imports_a_higher_layer() -> None:
+    upward = [
+        f"{e['file']}: {e['from']} imports {e['to']} ({e['from_layer']} → {e['to_layer']})"
+        for e in _graph().summary()["upward"]
+    ]
+    assert not upward, "imports against the layer order of docs/ARCHITECTURE.md:\n" + "\n".join(upward)
+
+
+def test_no_import_cycles() -> None:
+    # counting imports inside functions: a cycle closed by a deferred import is a cycle all the same
+    assert _graph().summary()["cycles"] == []
+
+
+def test_the_page_names_every_layer_in_order() -> None:
+    g = _graph()
+    start = DOC.index("| layer, lowest first |")
+    rows = [r for r in DOC[start:].split("\n\n")[0].splitlines()[2:]]
+    assert [r.split("|")[1].strip() for r in rows] == g.LAYERS
+    for folder in g.FOLDERS:  # every folder that installs as agilesight.<folder> has its row
+        assert any(f"`{folder}/`" in r for r in rows), folder

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from agilesight.cli import build_parser
+from agilesight.app.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[2]
 MAX_LINES = 120

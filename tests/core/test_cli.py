@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 
 
 def test_help_lists_command_groups(capsys) -> None:
@@ -33,7 +33,7 @@ def test_unknown_command_exits_2() -> None:
 
 def test_building_the_parser_imports_nothing_heavy() -> None:
     code = (
-        "import sys; from agilesight.cli import build_parser; build_parser();"
+        "import sys; from agilesight.app.cli import build_parser; build_parser();"
         "mods = ('numpy', 'scipy', 'cv2', 'torch', 'pybullet', 'rerun', 'mcap');"
         "heavy = [m for m in mods if m in sys.modules];"
         "print(','.join(heavy))"
@@ -43,7 +43,7 @@ def test_building_the_parser_imports_nothing_heavy() -> None:
 
 
 def test_help_lists_every_command_group_of_the_design(capsys) -> None:
-    from agilesight.cli import build_parser
+    from agilesight.app.cli import build_parser
 
     text = build_parser().format_help()
     for group in ("demo", "calib", "data", "vision", "track", "eval", "view", "fly"):

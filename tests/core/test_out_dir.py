@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agilesight.cli import main
-from agilesight.cliutil import prepare_out_dir
+from agilesight.app.cli import main
+from agilesight.app.cliutil import prepare_out_dir
 from agilesight.errors import UsageError
 
 
@@ -151,7 +151,7 @@ def test_every_folder_writer_refuses_a_non_empty_folder_and_writes_nothing(name,
 
 
 def test_every_folder_writer_has_the_overwrite_option():
-    from agilesight.cli import build_parser
+    from agilesight.app.cli import build_parser
 
     for name, argv in COMMANDS.items():
         args = build_parser().parse_args([a.format(o="o", t="t") for a in argv] + ["--overwrite"])

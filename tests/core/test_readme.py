@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from agilesight.cli import build_parser
+from agilesight.app.cli import build_parser
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 
@@ -103,7 +103,7 @@ def test_readme_commands_run_in_order_on_a_fresh_folder(tmp_path, monkeypatch, c
     ``_SMALL``): each exits 0, so no command uses a file that an earlier one does not make."""
     import time
 
-    from agilesight.cli import main
+    from agilesight.app.cli import main
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MPLBACKEND", "Agg")

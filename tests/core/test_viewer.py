@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agilesight.app.cli import main
+from agilesight.app.viewer import end_stamps, error_series, object_color
 from agilesight.calib import FisheyeCamera
-from agilesight.cli import main
 from agilesight.detection import KeypointObject, box_from_keypoints
 from agilesight.flightlog import FlightLog, FlightLogWriter, ObjectInfo
 from agilesight.geometry import R_B_C_FORWARD, invert_T, make_T, transform_points
 from agilesight.objects import gate_keypoints_seen_from
-from agilesight.viewer import end_stamps, error_series, object_color
 
 
 def _write_flight(path: Path, with_estimates: bool, noisy_images: bool = False) -> None:

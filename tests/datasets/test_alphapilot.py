@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.datasets.alphapilot import read_alphapilot, write_alphapilot
 from agilesight.datasets.formats import detect_format
 from agilesight.datasets.yolo import read_yolo

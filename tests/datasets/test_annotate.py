@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from agilesight.app.cli import main
 from agilesight.calib import FisheyeCamera
-from agilesight.cli import main
 from agilesight.datasets.annotate import SceneBody, annotate_frame, ray_hits
 from agilesight.datasets.labels import make_object
 from agilesight.datasets.yolo import read_yolo

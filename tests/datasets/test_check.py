@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.datasets.check import check_dataset
 from agilesight.datasets.yolo import read_yolo
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.datasets.labels import DEFAULT_KEYPOINT_NAMES, FILE_OFFSET
 from agilesight.datasets.yolo import read_yolo
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.datasets.labelstudio import KEYPOINT_LABELS, label_config
 from agilesight.datasets.yolo import read_yolo
 

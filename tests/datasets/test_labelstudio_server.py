@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
 LS_BIN = REPO / ".venv-labelstudio" / "bin" / "label-studio"

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.datasets.check import check_dataset
 from agilesight.datasets.split import assign_groups
 from agilesight.datasets.synth.sampler import SamplerConfig, check_splittable, sequence_splits

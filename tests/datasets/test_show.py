@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.datasets.labels import make_object
 from agilesight.datasets.show import GATE_RGB, draw_overlay
 from agilesight.datasets.yolo import YoloWriter

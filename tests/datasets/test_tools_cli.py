@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.datasets.check import check_dataset
 from agilesight.datasets.split import group_of
 from agilesight.datasets.yolo import read_yolo

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.policy_runtime.actor import build_torch_actor
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.policy_runtime.actor import build_torch_actor
 from agilesight.policy_runtime.apf import ApfPlanner
 from agilesight.policy_runtime.loop import ControlLoop

@@ -9,7 +9,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 
 TINY = ["--envs", "2", "--n-steps", "256", "--batch", "128", "--epochs", "1", "--time-limit", "3"]
 

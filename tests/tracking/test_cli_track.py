@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.tracking.simulate import LinearObject, write_flight_log
 
 OBJECTS = [LinearObject("gate_1", "gate", (1.0, 0.0, 1.5), (0.0, 0.2, 0.0))]

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.flightlog import FlightLog
 from agilesight.geometry import invert_T
 from agilesight.tracking.pipeline import TrackRunConfig, replay, track_hints

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.detection import KeypointObject
 from agilesight.vision.detect import Detector
 
@@ -325,7 +325,7 @@ def test_candidate_options_set_the_two_stage_operating_point(rendered_frames, tm
     cylinder per frame, fewer detections than the default 4; the values reach the detector."""
     import argparse
 
-    from agilesight.vision.cli import apply_candidate_args
+    from agilesight.app.detector_args import apply_candidate_args
     from agilesight.vision.operating_point import OperatingPoint
 
     def counts(*extra: str) -> list[int]:
@@ -380,7 +380,7 @@ def test_bad_candidate_options_are_one_line_errors_and_write_nothing(
 def test_refiner_shipped_puts_the_shipped_second_stage_behind_any_detector(tmp_path):
     """``--refiner shipped`` names the package's refiner (and then ``--corners auto`` its corner
     model) behind another one-stage file; an explicit path to the shipped refiner does the same."""
-    from agilesight.vision.cli import refiner_option
+    from agilesight.app.detector_args import refiner_option
     from agilesight.vision.detect import shipped_model_path, shipped_refiner_path
 
     if shipped_refiner_path() is None:

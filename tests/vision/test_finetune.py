@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.vision.detect import Detector, shipped_model_dir
 from agilesight.vision.finetune import normalise_objects
 

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.vision.metrics import coco_evaluate
 
 pycocotools = pytest.importorskip("pycocotools")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.errors import VisionError
 from agilesight.vision.detect import Detector, shipped_model_dir
 from agilesight.vision.model_folder import MODEL_YAML, read_model_folder

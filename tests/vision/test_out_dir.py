@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 
 from .synthetic import make_dataset
 

@@ -7,7 +7,7 @@ import json
 import pytest
 import yaml
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 
 
 def test_prelabel_keeps_scores_and_exports_them_as_prediction_scores(tmp_path, capsys):

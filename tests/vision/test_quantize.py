@@ -10,7 +10,7 @@ import numpy as np
 import onnx
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.vision.data import load_split, read_image
 from agilesight.vision.detect import WEIGHTS_DIR, Detector
 from agilesight.vision.refiner import CORNER_ZOOM_SIDE, _load_one, crop_image, pyramid, split_rows

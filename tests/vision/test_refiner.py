@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from agilesight.cli import main
+from agilesight.app.cli import main
 from agilesight.errors import VisionError
 from agilesight.vision.detect import Detector
 from agilesight.vision.refiner import (

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import yaml
 
+from agilesight.app.cli import main
 from agilesight.calib import FisheyeCamera
-from agilesight.cli import main
 from agilesight.datasets.synth.dataset_writer import label_line, shard_indices
 from agilesight.detection import KeypointObject
 from agilesight.errors import RenderError

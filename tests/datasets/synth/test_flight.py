@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agilesight.app.cli import main
 from agilesight.calib import FisheyeCamera
-from agilesight.cli import main
 from agilesight.datasets.synth.dynamics import default_T_B_C
 from agilesight.datasets.synth.scenarios import make_scenario
 from agilesight.flightlog import FlightLog

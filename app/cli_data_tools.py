@@ -1,6 +1,6 @@
 """``agilesight data check / stats / split / augment / convert / annotate / show``.
 
-Cheap at import (argparse and :mod:`agilesight.cliutil` only); each ``run`` imports its library.
+Cheap at import (argparse and :mod:`agilesight.app.cliutil` only); each ``run`` imports its library.
 """
 
 from __future__ import annotations
@@ -8,15 +8,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agilesight.cliutil import (
+from agilesight.app.cliutil import (
     add_json_arg,
     add_overwrite_arg,
     emit_json,
     prepare_out_dir,
-    progress,
     require_dir,
     require_file,
 )
+from agilesight.progress import progress
 
 __all__ = ["register"]
 

@@ -1,14 +1,14 @@
 """``agilesight fly`` (closed-loop simulated flights, success rate and timing per case) and
 ``agilesight policy train`` (the PPO planner).
 
-Only argparse and :mod:`agilesight.cliutil` are imported here; the simulator loads inside ``run``.
+Only argparse and :mod:`agilesight.app.cliutil` are imported here; the simulator loads inside ``run``.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_group, add_json_arg, add_overwrite_arg
+from agilesight.app.cliutil import add_group, add_json_arg, add_overwrite_arg
 
 __all__ = ["register"]
 
@@ -97,7 +97,7 @@ def _register_policy(sub: argparse._SubParsersAction) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from agilesight.cliutil import emit_json, prepare_out_dir
+    from agilesight.app.cliutil import emit_json, prepare_out_dir
     from agilesight.errors import UsageError
     from agilesight.policy_runtime.env import EnvConfig
     from agilesight.policy_runtime.tasks import parse_mix
@@ -179,7 +179,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="detector for --perception detector (model folder or .pt/.onnx; default: the shipped one)",
     )
-    from agilesight.vision.cli import add_refiner_args
+    from agilesight.app.detector_args import add_refiner_args
 
     add_refiner_args(p)
     p.add_argument(
@@ -210,9 +210,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
 
-    from agilesight.cliutil import emit_json
+    from agilesight.app.cliutil import emit_json
+    from agilesight.app.detector_args import refiner_option
     from agilesight.policy_runtime.fly import FlyOptions, fly, format_table, parse_scenarios, result_json
-    from agilesight.vision.cli import refiner_option
 
     log = logging.getLogger("agilesight.policy_runtime")
     log.setLevel(logging.INFO if args.verbose else logging.ERROR)

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_group, add_json_arg, add_overwrite_arg, prepare_out_dir
+from agilesight.app.cliutil import add_group, add_json_arg, add_overwrite_arg, prepare_out_dir
+from agilesight.app.detector_args import (
+    add_candidate_args,
+    add_refiner_args,
+    apply_candidate_args,
+    refiner_option,
+)
 
 __all__ = ["register"]
 
@@ -298,120 +304,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run_eval_kpts)
 
 
-def add_refiner_args(p: argparse.ArgumentParser) -> None:
-    """``--refiner`` and ``--corners`` (used by ``vision val/detect`` and ``agilesight track``)."""
-    p.add_argument(
-        "--refiner",
-        default="auto",
-        help="second-stage refiner (.onnx/.pt); 'none' = one stage; 'shipped' = the shipped one behind "
-        "any detector; default: the model folder's refiner (none behind a single file)",
-    )
-    p.add_argument(
-        "--corners",
-        default="auto",
-        help="the refiner's keypoint-crop model (.onnx/.pt); 'none' = without; 'shipped' = the shipped "
-        "one; default: the corner model of the folder whose refiner runs",
-    )
-
-
-def add_candidate_args(p: argparse.ArgumentParser) -> None:
-    """The two-stage operating point (``vision val/detect``): what the refiner is handed."""
-    p.add_argument(
-        "--candidates",
-        default=None,
-        metavar="N[,M]",
-        help="one-stage candidates per class handed to the refiner, one number or gate,cylinder "
-        "(default 4); more: higher recall, slower",
-    )
-    p.add_argument(
-        "--candidate-conf",
-        type=float,
-        default=None,
-        help="lowest one-stage score of a candidate (default 0.01)",
-    )
-    p.add_argument(
-        "--second-pass-min",
-        type=float,
-        default=None,
-        help="refiner score a candidate needs after the first pass to be cropped again (default 0.05)",
-    )
-
-
-#: the options of :func:`add_candidate_args` and their argparse names
-CANDIDATE_OPTIONS = (
-    ("--candidates", "candidates"),
-    ("--candidate-conf", "candidate_conf"),
-    ("--second-pass-min", "second_pass_min"),
-)
-
-
-def candidate_options_given(args: argparse.Namespace) -> list[str]:
-    """The options of :func:`add_candidate_args` on the command line, in their order."""
-    return [o for o, k in CANDIDATE_OPTIONS if getattr(args, k, None) is not None]
-
-
-def candidate_settings(args: argparse.Namespace, nc: int | None = None) -> dict:
-    """The options of :func:`add_candidate_args` that were given, checked (UsageError naming the
-    option), as keyword arguments of :meth:`Detector.set_operating_point`; ``nc``: the detector's
-    class count when known (``--candidates`` takes one number or one per class)."""
-    from agilesight.errors import UsageError
-    from agilesight.vision.operating_point import OperatingPoint
-
-    out: dict = {}
-    caps = getattr(args, "candidates", None)
-    if caps is not None:
-        try:
-            n = tuple(int(x) for x in str(caps).split(","))
-        except ValueError:
-            n = ()
-        out["max_candidates"] = n[0] if len(n) == 1 else n
-    for key in ("candidate_conf", "second_pass_min"):
-        if getattr(args, key, None) is not None:
-            out[key] = getattr(args, key)
-    for opt, key in CANDIDATE_OPTIONS:
-        name = "max_candidates" if key == "candidates" else key
-        if name in out:
-            p = OperatingPoint.problem(name, out[name], nc)
-            if p is not None:
-                raise UsageError(f"{opt} {getattr(args, key)}: {p}")
-    return out
-
-
-def apply_candidate_args(det, args: argparse.Namespace) -> None:
-    """Set the options of :func:`add_candidate_args` on a loaded two-stage detector (UsageError on
-    bad values, or when the detector has no refiner; all checked before any is set)."""
-    from agilesight.errors import UsageError
-
-    settings = candidate_settings(args, det.config.nc)
-    given = candidate_options_given(args)
-    if given and det.refiner is None:
-        raise UsageError(f"{given[0]}: only with a refiner (this detector runs one stage)")
-    det.set_operating_point(**settings)
-
-
-def refiner_option(value: str, role: str = "refiner"):
-    """``--refiner`` / ``--corners`` value → what :meth:`Detector.load` takes: ``none`` → None,
-    ``shipped`` → the file shipped in the package (behind any detector; ``role`` "refiner" or
-    "corners"), else the value ("auto" or a path)."""
-    if value in ("none", ""):
-        return None
-    if value == "shipped":
-        from agilesight.errors import UsageError
-        from agilesight.vision.detect import shipped_refiner_path
-
-        path = shipped_refiner_path(role)
-        if path is None:
-            raise UsageError(
-                f"--{'corners' if role == 'corners' else 'refiner'} shipped: none ships with this install"
-            )
-        return str(path)
-    return value
-
-
 def _run_train_refiner(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from agilesight.cliutil import emit_json, require_file
+    from agilesight.app.cliutil import emit_json, require_file
     from agilesight.datasets.yolo import find_data_yaml
     from agilesight.errors import UsageError
     from agilesight.vision.refiner_train import RefinerTrainArgs, train_refiner
@@ -461,7 +357,7 @@ def _run_train_refiner(args: argparse.Namespace) -> int:
 
 
 def _run_train(args: argparse.Namespace) -> int:
-    from agilesight.cliutil import emit_json, require_file
+    from agilesight.app.cliutil import emit_json, require_file
     from agilesight.datasets.yolo import find_data_yaml
     from agilesight.errors import UsageError
     from agilesight.vision.model import SCALES
@@ -559,7 +455,7 @@ def _summary(m: dict) -> str:
 
 
 def _run_val(args: argparse.Namespace) -> int:
-    from agilesight.cliutil import emit_json
+    from agilesight.app.cliutil import emit_json
     from agilesight.vision.data import PoseDataset, check_kpt_shape, load_split
     from agilesight.vision.detect import Detector
     from agilesight.vision.val import validate
@@ -606,7 +502,7 @@ def _finetune_command(args: argparse.Namespace) -> str:
 def _run_finetune(args: argparse.Namespace) -> int:
     import sys
 
-    from agilesight.cliutil import emit_json
+    from agilesight.app.cliutil import emit_json
     from agilesight.errors import UsageError
     from agilesight.vision.finetune import FinetuneArgs, finetune
 
@@ -640,7 +536,7 @@ def _run_finetune(args: argparse.Namespace) -> int:
 def _run_export(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from agilesight.cliutil import require_file
+    from agilesight.app.cliutil import require_file
     from agilesight.errors import UsageError
     from agilesight.vision.export import export_model
 
@@ -656,7 +552,7 @@ def _run_export(args: argparse.Namespace) -> int:
 
 
 def _run_detect(args: argparse.Namespace) -> int:
-    from agilesight.vision.detect_cli import run_detect
+    from agilesight.app.cli_detect import run_detect
 
     if args.out:
         prepare_out_dir(args.out, overwrite=args.overwrite, inputs=[args.source])
@@ -664,7 +560,7 @@ def _run_detect(args: argparse.Namespace) -> int:
 
 
 def _run_eval_kpts(args: argparse.Namespace) -> int:
-    from agilesight.cliutil import emit_json
+    from agilesight.app.cliutil import emit_json
     from agilesight.vision.metrics import eval_keypoints_json
 
     r = eval_keypoints_json(args.gt, args.pred, args.sigmas)

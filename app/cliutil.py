@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -16,7 +15,6 @@ __all__ = [
     "add_group",
     "add_json_arg",
     "emit_json",
-    "progress",
     "require_file",
     "require_dir",
     "add_overwrite_arg",
@@ -67,27 +65,6 @@ def emit_json(args: argparse.Namespace, result: dict[str, Any]) -> bool:
 
     atomic_write_text(dest, text + "\n")
     return False
-
-
-def progress(
-    it: Iterable[T], desc: str, total: int | None = None, disable: bool | None = None
-) -> Iterator[T]:
-    """A tqdm progress bar on stderr (hidden when stderr is not a terminal, unless forced)."""
-    from tqdm import tqdm
-
-    if disable is None:
-        disable = not sys.stderr.isatty()
-    return iter(tqdm(it, desc=desc, total=total, disable=disable, dynamic_ncols=True, leave=False))
-
-
-def progress_bar(total: int, desc: str, initial: int = 0, disable: bool | None = None) -> Any:
-    """A manually updated tqdm bar on stderr (``bar.update(n)``; hidden when stderr is not a
-    terminal, unless forced)."""
-    from tqdm import tqdm
-
-    if disable is None:
-        disable = not sys.stderr.isatty()
-    return tqdm(total=total, initial=initial, desc=desc, disable=disable, dynamic_ncols=True, leave=False)
 
 
 def require_file(path: str | Path, what: str = "file") -> Path:

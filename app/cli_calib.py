@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_group, add_json_arg, add_overwrite_arg, prepare_out_dir
+from agilesight.app.cliutil import add_group, add_json_arg, add_overwrite_arg, prepare_out_dir
 
 __all__ = ["register"]
 
@@ -114,8 +114,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _run_synth(args: argparse.Namespace) -> int:
     from agilesight.calib.board import parse_board
     from agilesight.calib.pipeline import load_camera_arg, synth_board_directory
-    from agilesight.cliutil import progress
     from agilesight.errors import UsageError
+    from agilesight.progress import progress
 
     board = parse_board(args.board)
     if args.views < 1:
@@ -144,9 +144,10 @@ def _run_synth(args: argparse.Namespace) -> int:
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:
+    from agilesight.app.cliutil import emit_json
     from agilesight.calib.board import parse_board
     from agilesight.calib.pipeline import calibrate_directory
-    from agilesight.cliutil import emit_json, progress
+    from agilesight.progress import progress
 
     board = parse_board(args.board)
     if args.report:
@@ -204,10 +205,11 @@ def _run_undistort(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from agilesight.app.cliutil import emit_json
     from agilesight.calib.pipeline import load_camera_arg
     from agilesight.calib.undistort import pinhole_view, read_points, undistort_points, write_points
-    from agilesight.cliutil import emit_json, progress
     from agilesight.errors import UsageError
+    from agilesight.progress import progress
 
     if bool(args.images) == bool(args.points):
         raise UsageError("give either images or --points FILE (not both, not neither)")

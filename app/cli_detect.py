@@ -169,13 +169,14 @@ class _CocoIds:
 def run_detect(args: argparse.Namespace) -> int:
     import cv2
 
-    from agilesight.cliutil import emit_json, progress
+    from agilesight.app.cliutil import emit_json
     from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
+    from agilesight.progress import progress
     from agilesight.vision.detect import Detector
 
     if not 0.0 <= args.conf <= 1.0:
         raise UsageError(f"--conf {args.conf}: must be in [0, 1]")
-    from agilesight.vision.cli import apply_candidate_args, refiner_option
+    from agilesight.app.detector_args import apply_candidate_args, refiner_option
 
     det = Detector.load(
         args.model,

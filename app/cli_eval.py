@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg, add_overwrite_arg, prepare_out_dir
+from agilesight.app.cliutil import add_json_arg, add_overwrite_arg, prepare_out_dir
 from agilesight.fileio import json_dumps
 
 __all__ = ["register", "run"]
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_traj(args: argparse.Namespace) -> int:
-    from agilesight.cliutil import emit_json
+    from agilesight.app.cliutil import emit_json
     from agilesight.errors import UsageError
     from agilesight.tracking.eval_report import ape_table
     from agilesight.tracking.evaluation import ape, estimate_offset
@@ -173,7 +173,7 @@ def _run_traj(args: argparse.Namespace) -> int:
 def _run_flight(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from agilesight.cliutil import emit_json, require_file
+    from agilesight.app.cliutil import emit_json, require_file
     from agilesight.errors import TrackingError, UsageError
     from agilesight.fileio import atomic_write_text
     from agilesight.flightlog import FlightLog, LogProfile

@@ -1,13 +1,13 @@
 """``agilesight data render`` and ``agilesight data flight``: the synthetic renderer's commands.
 
-Only argparse and :mod:`agilesight.cliutil` are imported here; the renderer loads inside ``run``.
+Only argparse and :mod:`agilesight.app.cliutil` are imported here; the renderer loads inside ``run``.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg, add_overwrite_arg
+from agilesight.app.cliutil import add_json_arg, add_overwrite_arg
 
 __all__ = ["register"]
 
@@ -146,8 +146,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _camera(path: str | None):
+    from agilesight.app.cliutil import require_file
     from agilesight.calib import Camera, FisheyeCamera
-    from agilesight.cliutil import require_file
 
     if path is None:
         return FisheyeCamera.t265()
@@ -159,10 +159,11 @@ def run_render(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from agilesight.cliutil import emit_json, prepare_out_dir, progress
+    from agilesight.app.cliutil import emit_json, prepare_out_dir
     from agilesight.datasets.synth.dataset_writer import RenderJob, render_dataset
     from agilesight.datasets.synth.sampler import SamplerConfig, check_splittable
     from agilesight.errors import UsageError
+    from agilesight.progress import progress
 
     if args.images < 0:
         raise UsageError(f"--images must be >= 0, got {args.images}")
@@ -239,9 +240,10 @@ def run_render(args: argparse.Namespace) -> int:
 def run_flight(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from agilesight.cliutil import emit_json, progress
+    from agilesight.app.cliutil import emit_json
     from agilesight.datasets.synth.flight import FlightConfig, render_flight
     from agilesight.errors import UsageError
+    from agilesight.progress import progress
 
     if args.seed < 0:
         raise UsageError(f"--seed must be >= 0, got {args.seed}")

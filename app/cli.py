@@ -14,21 +14,21 @@ import sys
 from collections.abc import Sequence
 
 from agilesight import __version__
-from agilesight.cliutil import register_modules
+from agilesight.app.cliutil import register_modules
 from agilesight.errors import AgilesightError
 
 __all__ = ["COMMAND_MODULES", "build_parser", "main"]
 
 #: Command groups in DESIGN.md order: (module with ``register(subparsers)``).
 COMMAND_MODULES: tuple[str, ...] = (
-    "agilesight.demo_cli",
-    "agilesight.calib.cli",
-    "agilesight.datasets.cli",
-    "agilesight.vision.cli",
-    "agilesight.tracking.cli_track",
-    "agilesight.tracking.cli_eval",
-    "agilesight.viewer_cli",
-    "agilesight.policy_runtime.cli",
+    "agilesight.app.cli_demo",
+    "agilesight.app.cli_calib",
+    "agilesight.app.cli_data",
+    "agilesight.app.cli_vision",
+    "agilesight.app.cli_track",
+    "agilesight.app.cli_eval",
+    "agilesight.app.cli_view",
+    "agilesight.app.cli_policy",
 )
 
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_group, register_modules
+from agilesight.app.cliutil import add_group, register_modules
 
 __all__ = ["register"]
 
-_PARTS = ("agilesight.datasets.synth.cli", "agilesight.datasets.tools_cli", "agilesight.datasets.label_cli")
+_PARTS = ("agilesight.app.cli_render", "agilesight.app.cli_data_tools", "agilesight.app.cli_label")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

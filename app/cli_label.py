@@ -1,13 +1,14 @@
 """``agilesight data prelabel / export / import``: model-assisted labelling with Label Studio or CVAT.
 
-Cheap at import (argparse and :mod:`agilesight.cliutil` only); each ``run`` imports its library.
+Cheap at import (argparse and :mod:`agilesight.app.cliutil` only); each ``run`` imports its library.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg, add_overwrite_arg, emit_json, prepare_out_dir, progress
+from agilesight.app.cliutil import add_json_arg, add_overwrite_arg, emit_json, prepare_out_dir
+from agilesight.progress import progress
 
 __all__ = ["register"]
 

@@ -23,17 +23,22 @@ Entity layout (timeline ``time``, seconds since the log's first image or pose):
 from __future__ import annotations
 
 import colorsys
+import os
 import re
+import tempfile
 import zlib
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from agilesight.datasets.annotate import truth_keypoints_of_log
 from agilesight.detection import KeypointObject
+from agilesight.errors import TrackingError
 from agilesight.fileio import default_file_mode
 from agilesight.objects import cylinder_keypoints, gate_corners
+from agilesight.tracking.evaluation import evaluate_flight
 
 __all__ = [
     "RecordingSummary",
@@ -41,13 +46,11 @@ __all__ = [
     "end_stamps",
     "error_series",
     "object_color",
-    "truth_keypoints",
     "write_recording",
 ]
 
 TRUTH_COLOR = (60, 200, 80)
 DETECTION_COLOR = (255, 150, 30)
-TRUTH_TOPIC = "/truth/keypoints"
 DETECTIONS_TOPIC = "/detections"
 _NEVER = np.iinfo(np.int64).max
 
@@ -110,41 +113,6 @@ def blueprint():
 RERUN_PIXEL_OFFSET = 0.5
 
 
-def truth_keypoints(flight) -> tuple[Callable[[int], list[KeypointObject]], str, str]:
-    """True keypoints of a flight log's images, and where they come from.
-
-    From the log's ``/truth/keypoints`` when it has that topic; else the mocap objects'
-    keypoints projected through the camera, as ``data annotate`` labels them, when the log (or
-    its profile) gives the camera model, the extrinsics and the drone's and objects' mocap
-    poses; else none.
-
-    Returns:
-        ``(keypoints_at, source, note)``: ``keypoints_at(image_stamp_ns)`` the objects of one
-        image (projected when first asked for); source ``/truth/keypoints``, ``mocap`` or
-        ``none``; note says why there are none.
-    """
-    if TRUTH_TOPIC in flight.topics:
-        kps = flight.keypoints(TRUTH_TOPIC)
-        return (lambda stamp: kps.get(int(stamp), [])), TRUTH_TOPIC, ""
-    from agilesight.datasets.annotate import mocap_scene
-    from agilesight.errors import DatasetError
-
-    stamps = np.asarray(flight.image_stamps_ns, dtype=np.int64)
-    if len(stamps) == 0:
-        return (lambda stamp: []), "none", "no images"
-    try:
-        scene = mocap_scene(flight, stamps)
-    except DatasetError as e:
-        return (lambda stamp: []), "none", str(e).split(": ", 1)[-1]
-    index_of = {int(s): i for i, s in enumerate(stamps)}
-
-    def at(stamp: int) -> list[KeypointObject]:
-        i = index_of.get(int(stamp))
-        return [] if i is None else scene.labels(i)
-
-    return at, "mocap", ""
-
-
 def _keypoint_entities(
     rr,
     path: str,
@@ -204,7 +172,6 @@ def _object_geometry(rr, entity: str, info) -> None:
 
 
 def _transform(rr, T: np.ndarray):
-    from scipy.spatial.transform import Rotation
 
     return rr.Transform3D(
         translation=T[:3, 3], quaternion=rr.Quaternion(xyzw=Rotation.from_matrix(T[:3, :3]).as_quat())
@@ -256,8 +223,6 @@ def write_recording(
         until_s: leave out everything later than this many seconds after the log's start (the
             viewer opens at the last logged time, so this picks the moment it shows first).
     """
-    import os
-    import tempfile
 
     import rerun as rr
 
@@ -326,7 +291,7 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
             at(series.stamps_ns[i])
             rr.log(ent, _transform(rr, series.T[i]))
     # Images with true and detected keypoints.
-    truth_at, truth_src, truth_note = truth_keypoints(flight)
+    truth_at, truth_src, truth_note = truth_keypoints_of_log(flight)
     det_kp = src.keypoints(DETECTIONS_TOPIC) if DETECTIONS_TOPIC in src.topics else None
     n = n_truth = n_det = 0
     truth_drawn = det_drawn = False
@@ -352,7 +317,6 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
                 rr, "camera/image/detections", objs, DETECTION_COLOR, True, det_drawn
             )
     # Tracks with covariance ellipsoids and pose axes, cleared when they end.
-    from scipy.spatial.transform import Rotation
 
     covs = src.estimate_covariances
     clock = np.array(sorted(det_kp), dtype=np.int64) if det_kp else None
@@ -412,8 +376,6 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
 def error_series(flight, tracks) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per-object position error ``{object: (stamps_ns, error_m)}`` as ``agilesight eval`` pairs
     tracks with the truth (empty when nothing can be paired)."""
-    from agilesight.errors import TrackingError
-    from agilesight.tracking.evaluation import evaluate_flight
 
     try:
         ev = evaluate_flight(flight, tracks, estimate_latency=False)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from agilesight.cliutil import add_json_arg
+from agilesight.app.cliutil import add_json_arg
 
 if TYPE_CHECKING:  # pragma: no cover
     from agilesight.tracking.tracker import TrackerConfig
@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--model", metavar="M", help="detector model folder or one-stage file (default: the shipped detector)"
     )
-    from agilesight.vision.cli import add_candidate_args, add_refiner_args
+    from agilesight.app.detector_args import add_candidate_args, add_refiner_args
 
     add_refiner_args(p)
     add_candidate_args(p)
@@ -85,10 +85,11 @@ def run(args: argparse.Namespace) -> int:
     import math
     from pathlib import Path
 
-    from agilesight.cliutil import emit_json, progress, require_file
+    from agilesight.app.cliutil import emit_json, require_file
+    from agilesight.app.detector_args import candidate_options_given, candidate_settings, refiner_option
     from agilesight.errors import UsageError
+    from agilesight.progress import progress
     from agilesight.tracking.pipeline import TrackRunConfig, run_tracking
-    from agilesight.vision.cli import candidate_options_given, candidate_settings, refiner_option
 
     operating_point = candidate_settings(args)
     given = candidate_options_given(args)
@@ -163,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _tracker_config(path: str | None) -> TrackerConfig:
-    from agilesight.cliutil import require_file
+    from agilesight.app.cliutil import require_file
     from agilesight.errors import UsageError
     from agilesight.tracking.tracker import TrackerConfig
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from agilesight.cliutil import add_json_arg, add_overwrite_arg
+from agilesight.app.cliutil import add_json_arg, add_overwrite_arg
 
 __all__ = ["register"]
 
@@ -56,9 +56,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agilesight.cliutil import emit_json, prepare_out_dir, progress
-    from agilesight.demo import DemoConfig, run_demo
+    from agilesight.app.cliutil import emit_json, prepare_out_dir
+    from agilesight.app.demo import DemoConfig, run_demo
     from agilesight.errors import UsageError
+    from agilesight.progress import progress
 
     if args.seconds is not None and not args.seconds > 0:
         raise UsageError(f"--seconds must be > 0, got {args.seconds}")

@@ -24,8 +24,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from agilesight.app.viewer import error_series, write_recording
+from agilesight.datasets.synth.flight import FlightConfig, render_flight
+from agilesight.errors import TrackingError
 from agilesight.fileio import atomic_write_text, json_dumps
+from agilesight.flightlog import FlightLog
+from agilesight.policy_runtime.fly import make_planner
+from agilesight.policy_runtime.loop import ControlLoop
+from agilesight.policy_runtime.observation import DroneKinematics, ObservationBuilder, TargetSequencer
+from agilesight.policy_runtime.tracks import estimates_from_tracks
+from agilesight.tracking.eval_report import flight_tables, plot_flight_errors
+from agilesight.tracking.evaluation import evaluate_flight
+from agilesight.tracking.pipeline import TrackRunConfig, run_tracking
 
 __all__ = ["DemoConfig", "DemoResult", "PolicyReplay", "run_demo"]
 
@@ -80,12 +92,9 @@ class PolicyReplay:
     """
 
     def __init__(self, flight: Any, planner: str = "policy") -> None:
-        from agilesight.policy_runtime.loop import ControlLoop
-        from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
 
         scen = flight.metadata.get("scenario_def", {}) or {}
         target = np.asarray(scen.get("target", [0.0, 0.0, 1.0]), dtype=float)
-        from agilesight.policy_runtime.fly import make_planner
 
         plan = make_planner(planner)  # apf, policy (the shipped one) or policy:PATH
         self.loop = ControlLoop(plan, ObservationBuilder(TargetSequencer(None, target)), rate_hz=30.0)
@@ -98,9 +107,6 @@ class PolicyReplay:
         self._last_perception: float | None = None
 
     def _kinematics(self, stamp_ns: int):
-        from scipy.spatial.transform import Rotation
-
-        from agilesight.policy_runtime.observation import DroneKinematics
 
         T, _ = self.drone.interpolate(np.array([stamp_ns], dtype=np.int64))
         t = stamp_ns * 1e-9
@@ -109,7 +115,6 @@ class PolicyReplay:
         return DroneKinematics(T[0, :3, 3], q, v, np.zeros(3))
 
     def __call__(self, frame: Any, writer: Any) -> None:
-        from agilesight.policy_runtime.tracks import estimates_from_tracks
 
         stamp = int(frame.stamp_ns)
         t = stamp * 1e-9
@@ -145,13 +150,6 @@ def run_demo(
     log: Callable[[str], None] = print,
 ) -> DemoResult:
     """Run the whole pipeline into ``out`` (created); see the module docstring for the stages."""
-    from agilesight.datasets.synth.flight import FlightConfig, render_flight
-    from agilesight.errors import TrackingError
-    from agilesight.flightlog import FlightLog
-    from agilesight.tracking.eval_report import flight_tables, plot_flight_errors
-    from agilesight.tracking.evaluation import evaluate_flight
-    from agilesight.tracking.pipeline import TrackRunConfig, run_tracking
-    from agilesight.viewer import error_series, write_recording
 
     c = config or DemoConfig()
     out = Path(out)

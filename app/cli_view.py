@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agilesight.cliutil import require_file
+from agilesight.app.cliutil import require_file
 
 __all__ = ["register"]
 
@@ -72,9 +72,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from agilesight.app.viewer import write_recording
     from agilesight.errors import UsageError
     from agilesight.flightlog import FlightLog, LogProfile
-    from agilesight.viewer import write_recording
 
     if not args.out.endswith(".rrd"):
         raise UsageError(f"--out {args.out}: a rerun recording must end in .rrd")
@@ -111,6 +111,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _errors(flight, tracks):
-    from agilesight.viewer import error_series
+    from agilesight.app.viewer import error_series
 
     return error_series(flight, tracks)
