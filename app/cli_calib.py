@@ -13,7 +13,12 @@ _RAW = argparse.RawDescriptionHelpFormatter
 
 def register(sub: argparse._SubParsersAction) -> None:
     group = add_group(sub, "calib", "fisheye camera calibration: synthetic boards, calibrate, undistort")
+    _add_synth_board(group)
+    _add_calibrate(group)
+    _add_undistort(group)
 
+
+def _add_synth_board(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "synth-board",
         help="render synthetic checkerboard views through a camera model",
@@ -50,6 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_overwrite_arg(p)
     p.set_defaults(func=_run_synth)
 
+
+def _add_calibrate(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "calibrate",
         help="calibrate a fisheye (or pinhole) camera from checkerboard images",
@@ -83,6 +90,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_calibrate)
 
+
+def _add_undistort(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "undistort",
         help="undistort images or point lists to a pinhole view",

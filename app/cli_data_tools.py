@@ -25,6 +25,16 @@ _RAW = argparse.RawDescriptionHelpFormatter
 
 def register(group: argparse._SubParsersAction) -> None:
     """Add the dataset tools to the ``data`` command group."""
+    _add_check(group)
+    _add_stats(group)
+    _add_split(group)
+    _add_augment(group)
+    _add_convert(group)
+    _add_annotate(group)
+    _add_show(group)
+
+
+def _add_check(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "check",
         help="QA a YOLO-pose dataset (Ultralytics' checks and more); --fix applies safe fixes",
@@ -45,6 +55,8 @@ def register(group: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_check)
 
+
+def _add_stats(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "stats",
         help="counts per class, visibility, object size and distance histograms (PNG + JSON)",
@@ -61,6 +73,8 @@ def register(group: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_stats)
 
+
+def _add_split(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "split",
         help="deterministic train/val split grouped by sequence/flight",
@@ -103,6 +117,8 @@ def register(group: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_split)
 
+
+def _add_augment(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "augment",
         help="write K augmented copies of every image (flip, rotate, HSV, scale, blur, noise, cutout, "
@@ -134,6 +150,8 @@ def register(group: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_augment)
 
+
+def _add_convert(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "convert",
         help="convert between YOLO-pose, COCO keypoints and AlphaPilot corner JSON (reads CVAT and Label "
@@ -183,6 +201,8 @@ def register(group: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_convert)
 
+
+def _add_annotate(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "annotate",
         help="auto-label a mocap flight log: project every known object into every image",
@@ -207,6 +227,8 @@ def register(group: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_annotate)
 
+
+def _add_show(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "show",
         help="draw labels over images into a rerun recording (.rrd) or PNG overlays",

@@ -17,6 +17,12 @@ _RAW = argparse.RawDescriptionHelpFormatter
 
 def register(group: argparse._SubParsersAction) -> None:
     """Add the labelling-tool exchange to the ``data`` command group."""
+    _add_prelabel(group)
+    _add_export(group)
+    _add_import(group)
+
+
+def _add_prelabel(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "prelabel",
         help="run the detector over a folder of images and write its detections as a YOLO-pose dataset",
@@ -36,6 +42,8 @@ def register(group: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_prelabel)
 
+
+def _add_export(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "export",
         help="export a dataset for labelling in Label Studio (tasks + config) or CVAT (XML + YOLO Pose)",
@@ -66,6 +74,8 @@ def register(group: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_export)
 
+
+def _add_import(group: argparse._SubParsersAction) -> None:
     p = group.add_parser(
         "import",
         help="import labels from a Label Studio or CVAT export into a new YOLO-pose dataset",

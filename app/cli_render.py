@@ -43,6 +43,11 @@ def _shard(text: str) -> tuple[int, int]:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``render`` and ``flight`` to the ``data`` group's subparsers."""
+    _add_render(sub)
+    _add_flight(sub)
+
+
+def _add_render(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "render",
         help="render a labelled synthetic fisheye keypoint dataset (Ultralytics YOLO-pose layout)",
@@ -109,6 +114,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=run_render)
 
+
+def _add_flight(sub: argparse._SubParsersAction) -> None:
     f = sub.add_parser(
         "flight",
         help="render a synthetic flight log (MCAP): fisheye images, mocap truth, true keypoints",

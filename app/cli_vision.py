@@ -55,7 +55,16 @@ def _range(s: str) -> tuple[float, float]:
 
 def register(sub: argparse._SubParsersAction) -> None:
     g = add_group(sub, "vision", "keypoint detector: train, validate, export, detect, COCO keypoint AP")
+    _add_train(g)
+    _add_finetune(g)
+    _add_train_refiner(g)
+    _add_val(g)
+    _add_export(g)
+    _add_detect(g)
+    _add_eval_keypoints(g)
 
+
+def _add_train(g: argparse._SubParsersAction) -> None:
     p = g.add_parser(
         "train",
         help="train the keypoint detector on a YOLO-pose dataset",
@@ -103,6 +112,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_train)
 
+
+def _add_finetune(g: argparse._SubParsersAction) -> None:
     p = g.add_parser(
         "finetune",
         help="adapt every stage of a model folder to your own labelled frames, with a before/after table",
@@ -142,6 +153,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_finetune)
 
+
+def _add_train_refiner(g: argparse._SubParsersAction) -> None:
     p = g.add_parser(
         "train-refiner",
         help="train the second-stage refiner (re-scores, re-boxes and re-locates keypoints per object)",
@@ -198,6 +211,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_train_refiner)
 
+
+def _add_val(g: argparse._SubParsersAction) -> None:
     p = g.add_parser(
         "val",
         help="box/keypoint mAP, pixel errors, PCK and per-class precision/recall on a split",
@@ -219,6 +234,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_val)
 
+
+def _add_export(g: argparse._SubParsersAction) -> None:
     p = g.add_parser(
         "export",
         help="export a checkpoint to ONNX or TorchScript",
@@ -243,6 +260,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=_run_export)
 
+
+def _add_detect(g: argparse._SubParsersAction) -> None:
     p = g.add_parser(
         "detect",
         help="detect gates and cylinders in an image, a folder of images or a flight log (MCAP)",
@@ -281,6 +300,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_json_arg(p)
     p.set_defaults(func=_run_detect)
 
+
+def _add_eval_keypoints(g: argparse._SubParsersAction) -> None:
     p = g.add_parser(
         "eval-keypoints",
         help="COCO keypoint AP (OKS) of a result file against COCO ground truth (= pycocotools)",
