@@ -29,6 +29,7 @@ import tempfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -248,6 +249,22 @@ def write_recording(
     return RecordingSummary(out, **counts)
 
 
+@dataclass(frozen=True)
+class _Timeline:
+    """The recording's time axis: ``t0`` (ns) is time 0; nothing after ``end`` (ns) is logged."""
+
+    rr: Any
+    t0: int
+    end: int
+
+    def at(self, stamp_ns: int) -> None:
+        self.rr.set_time("time", duration=(int(stamp_ns) - self.t0) * 1e-9)
+
+    def upto(self, stamps_ns: np.ndarray) -> int:
+        """How many of ``stamps_ns`` (sorted) fall on or before ``end``."""
+        return int(np.searchsorted(stamps_ns, self.end, side="right"))
+
+
 def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality, until_s) -> dict:
     src = tracks if tracks is not None else flight
     stamps = np.asarray(flight.image_stamps_ns, dtype=np.int64)
@@ -258,14 +275,18 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
     )
     firsts = [int(s[0]) for s in all_stamps if len(s)]
     t0 = min(firsts) if firsts else 0
-    end = _NEVER if until_s is None else t0 + int(until_s * 1e9)
-    clears = 0
-
-    def at(stamp_ns: int) -> None:
-        rr.set_time("time", duration=(int(stamp_ns) - t0) * 1e-9)
-
+    time = _Timeline(rr, t0, _NEVER if until_s is None else t0 + int(until_s * 1e9))
     rr.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    # Truth: drone and objects.
+    _log_truth_poses(rr, flight, time)
+    det_kp = src.keypoints(DETECTIONS_TOPIC) if DETECTIONS_TOPIC in src.topics else None
+    counts = _log_images(rr, flight, det_kp, time, max_images, image_stride, jpeg_quality)
+    counts["clears"] += _log_tracks(rr, src, det_kp, time)
+    _log_scalars(rr, flight, src, errors, time)
+    return {**counts, "tracks": len(src.estimates)}
+
+
+def _log_truth_poses(rr, flight, time: _Timeline) -> None:
+    """The drone's and the objects' mocap poses, the objects' shapes and the drone's path."""
     infos = {o.name: o for o in flight.objects}
     for name, series in flight.poses.items():
         stride = max(1, len(series) // 1000)
@@ -287,21 +308,23 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
                     rr.Boxes3D(half_sizes=[0.15, 0.15, 0.04], colors=(220, 220, 220)),
                     static=True,
                 )
-        for i in range(0, int(np.searchsorted(series.stamps_ns, end, side="right")), stride):
-            at(series.stamps_ns[i])
+        for i in range(0, time.upto(series.stamps_ns), stride):
+            time.at(series.stamps_ns[i])
             rr.log(ent, _transform(rr, series.T[i]))
-    # Images with true and detected keypoints.
+
+
+def _log_images(rr, flight, det_kp, time: _Timeline, max_images, image_stride, jpeg_quality) -> dict:
+    """The camera images with their true and detected keypoints; the counts of the summary."""
     truth_at, truth_src, truth_note = truth_keypoints_of_log(flight)
-    det_kp = src.keypoints(DETECTIONS_TOPIC) if DETECTIONS_TOPIC in src.topics else None
-    n = n_truth = n_det = 0
+    n = n_truth = n_det = clears = 0
     truth_drawn = det_drawn = False
     for k, (stamp, img) in enumerate(flight.iter_images()):
         if k % image_stride:
             continue
-        if (max_images is not None and n >= max_images) or stamp > end:
+        if (max_images is not None and n >= max_images) or stamp > time.end:
             break
         n += 1
-        at(stamp)
+        time.at(stamp)
         rr.log(
             "camera/image", rr.Image(img, color_model="L" if img.ndim == 2 else "BGR").compress(jpeg_quality)
         )
@@ -316,29 +339,32 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
             det_drawn = _keypoint_entities(
                 rr, "camera/image/detections", objs, DETECTION_COLOR, True, det_drawn
             )
-    # Tracks with covariance ellipsoids and pose axes, cleared when they end.
+    return {
+        "images": n,
+        "truth": truth_src,
+        "truth_note": truth_note,
+        "truth_images": n_truth,
+        "detection_images": n_det,
+        "clears": clears,
+    }
 
+
+def _log_tracks(rr, src, det_kp, time: _Timeline) -> int:
+    """Tracks with covariance ellipsoids and pose axes, cleared when they end; returns the clears."""
+    clears = 0
     covs = src.estimate_covariances
     clock = np.array(sorted(det_kp), dtype=np.int64) if det_kp else None
     for name, series in src.estimates.items():
         cov = covs.get(name)
         col = object_color(name)
         ent = f"world/tracks/{name}"
-        for i in range(int(np.searchsorted(series.stamps_ns, end, side="right"))):
-            at(series.stamps_ns[i])
-            p = series.positions_xyz[i]
-            half = np.full(3, 0.05)
-            rot = None
-            if cov is not None and np.all(np.isfinite(cov[i][:3, :3])) and np.any(cov[i][:3, :3]):
-                w, V = np.linalg.eigh(cov[i][:3, :3])
-                half = 3.0 * np.sqrt(np.clip(w, 1e-8, None))
-                if np.linalg.det(V) < 0:
-                    V[:, 0] *= -1
-                rot = [rr.Quaternion(xyzw=Rotation.from_matrix(V).as_quat())]
+        for i in range(time.upto(series.stamps_ns)):
+            time.at(series.stamps_ns[i])
+            half, rot = _ellipsoid(rr, None if cov is None else cov[i][:3, :3])
             rr.log(
                 ent,
                 rr.Ellipsoids3D(
-                    centers=[p],
+                    centers=[series.positions_xyz[i]],
                     half_sizes=[half],
                     quaternions=rot,
                     colors=col,
@@ -348,29 +374,35 @@ def _log_all(rr, flight, tracks, errors, max_images, image_stride, jpeg_quality,
             )
             rr.log(f"{ent}/pose", _transform(rr, series.T[i]), rr.TransformAxes3D(0.4))
         for s in end_stamps(series.stamps_ns, clock):
-            if s <= end:
-                at(s)
+            if s <= time.end:
+                time.at(s)
                 rr.log(ent, rr.Clear(recursive=True))
                 clears += 1
+    return clears
+
+
+def _ellipsoid(rr, cov: np.ndarray | None) -> tuple[np.ndarray, list | None]:
+    """Half sizes (3 σ) and rotation of a position covariance's ellipsoid; a 5 cm ball without one."""
+    if cov is None or not np.all(np.isfinite(cov)) or not np.any(cov):
+        return np.full(3, 0.05), None
+    w, V = np.linalg.eigh(cov)
+    if np.linalg.det(V) < 0:
+        V[:, 0] *= -1
+    return 3.0 * np.sqrt(np.clip(w, 1e-8, None)), [rr.Quaternion(xyzw=Rotation.from_matrix(V).as_quat())]
+
+
+def _log_scalars(rr, flight, src, errors, time: _Timeline) -> None:
+    """The velocity commands and the per-object position errors as time series."""
     cs, v, _ = src.cmd_vel if len(src.cmd_vel[0]) else flight.cmd_vel
-    for i in range(int(np.searchsorted(cs, end, side="right"))):
-        at(cs[i])
+    for i in range(time.upto(cs)):
+        time.at(cs[i])
         for j, axis in enumerate("xyz"):
             rr.log(f"cmd/vel/{axis}", rr.Scalars(v[i, j]))
     for name, (s, e) in (errors or {}).items():
-        for i in range(int(np.searchsorted(s, end, side="right"))):
+        for i in range(time.upto(s)):
             if np.isfinite(e[i]):
-                at(s[i])
+                time.at(s[i])
                 rr.log(f"error/{name}/position", rr.Scalars(e[i]))
-    return {
-        "images": n,
-        "truth": truth_src,
-        "truth_note": truth_note,
-        "truth_images": n_truth,
-        "detection_images": n_det,
-        "tracks": len(src.estimates),
-        "clears": clears,
-    }
 
 
 def error_series(flight, tracks) -> dict[str, tuple[np.ndarray, np.ndarray]]:
