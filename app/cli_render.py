@@ -172,28 +172,7 @@ def run_render(args: argparse.Namespace) -> int:
     from agilesight.errors import UsageError
     from agilesight.progress import progress
 
-    if args.images < 0:
-        raise UsageError(f"--images must be >= 0, got {args.images}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    if args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers}")
-    if not 0.0 <= args.val_fraction <= 1.0:
-        raise UsageError(f"--val-fraction must be in [0, 1], got {args.val_fraction}")
-    if args.seq_len < 1:
-        raise UsageError(f"--seq-len must be >= 1, got {args.seq_len}")
-    if args.quality <= 0:
-        raise UsageError(f"--quality must be > 0, got {args.quality}")
-    if any(g <= 0 for g in args.gate_size):
-        raise UsageError(f"--gate-size must be > 0, got {args.gate_size}")
-    if args.max_distance <= 0.5:
-        raise UsageError(f"--max-distance must be > 0.5, got {args.max_distance}")
-    if args.max_distractors < 0:
-        raise UsageError(f"--max-distractors must be >= 0, got {args.max_distractors}")
-    if not 0.0 <= args.frame_weight <= 100.0:
-        raise UsageError(f"--frame-weight must be in [0, 100], got {args.frame_weight}")
-    if not 0.0 <= args.photo_fraction <= 1.0:
-        raise UsageError(f"--photo-fraction must be in [0, 1], got {args.photo_fraction}")
+    _check_render_args(args)
     from agilesight.datasets.synth.randomize import RandomizationConfig, texture_photos
 
     camera = _camera(args.camera)
@@ -242,6 +221,34 @@ def run_render(args: argparse.Namespace) -> int:
             file=sys.stdout,
         )
     return 0
+
+
+def _check_render_args(args: argparse.Namespace) -> None:
+    """A UsageError naming the first option of ``data render`` out of its range."""
+    from agilesight.errors import UsageError
+
+    if args.images < 0:
+        raise UsageError(f"--images must be >= 0, got {args.images}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if not 0.0 <= args.val_fraction <= 1.0:
+        raise UsageError(f"--val-fraction must be in [0, 1], got {args.val_fraction}")
+    if args.seq_len < 1:
+        raise UsageError(f"--seq-len must be >= 1, got {args.seq_len}")
+    if args.quality <= 0:
+        raise UsageError(f"--quality must be > 0, got {args.quality}")
+    if any(g <= 0 for g in args.gate_size):
+        raise UsageError(f"--gate-size must be > 0, got {args.gate_size}")
+    if args.max_distance <= 0.5:
+        raise UsageError(f"--max-distance must be > 0.5, got {args.max_distance}")
+    if args.max_distractors < 0:
+        raise UsageError(f"--max-distractors must be >= 0, got {args.max_distractors}")
+    if not 0.0 <= args.frame_weight <= 100.0:
+        raise UsageError(f"--frame-weight must be in [0, 100], got {args.frame_weight}")
+    if not 0.0 <= args.photo_fraction <= 1.0:
+        raise UsageError(f"--photo-fraction must be in [0, 1], got {args.photo_fraction}")
 
 
 def run_flight(args: argparse.Namespace) -> int:

@@ -82,7 +82,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import math
     from pathlib import Path
 
     from agilesight.app.cliutil import emit_json, require_file
@@ -135,8 +134,15 @@ def run(args: argparse.Namespace) -> int:
         track_hints=args.track_hints,
     )
     res = run_tracking(log, out, config, profile=profile, progress=progress)
-    if emit_json(args, res.to_dict()):
-        return 0
+    if not emit_json(args, res.to_dict()):
+        _print_summary(res)
+    return 0
+
+
+def _print_summary(res) -> None:
+    """The table ``track`` prints: tracks, the figures against the truth, what failed."""
+    import math
+
     print(
         f"{res.frames} images, {res.keypoint_objects} keypoint objects, {res.measurements} poses "
         f"→ {len(res.estimates)} confirmed tracks; wrote {res.out}"
@@ -160,7 +166,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"  skipped {res.skipped} images without a drone pose")
     for why, n in sorted(res.pose_failures.items(), key=lambda kv: -kv[1])[:5]:
         print(f"  pose failed {n}×: {why}")
-    return 0
 
 
 def _tracker_config(path: str | None) -> TrackerConfig:
