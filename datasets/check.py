@@ -35,14 +35,14 @@ oldest original). Nothing is written without ``--fix``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from agilesight.datasets.augment import canonical_gate_order, gate_order_ok
-from agilesight.datasets.yolo import label_path_for, list_split_images, read_data_yaml
+from agilesight.datasets.yolo import _fmt, label_path_for, list_split_images, read_data_yaml
 from agilesight.fileio import atomic_write_bytes, atomic_write_text
 from agilesight.objects import CLASS_NAMES, FLIP_IDX, KPT_SHAPE, NUM_KEYPOINTS
 
@@ -146,34 +146,61 @@ class _Line:
         self.issues.append((sev, msg, fixable))
 
     def _run(self, text: str, w: int, h: int, nk: int, nd: int, names: dict) -> None:
+        row = self._parse(text, nk, nd, names)
+        if row is None:
+            return
+        cls = int(row[0])
+        kp = row[5:].reshape(nk, 3)  # a view: fixes to kp are fixes to row
+        box = row[1:5]
+        self._fix_ranges(box, kp)
+        self._unlabel_extra_keypoint(kp, cls)
+        corners = self._box_holding_keypoints(box, kp, w, h)
+        if corners is None:
+            self.drop = True
+            return
+        px = kp[:, :2] * (w, h)
+        self._fix_order(kp, px, cls)
+        x1, y1, x2, y2 = corners
+        box_new = np.array([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1])
+        row[1:5] = np.clip(box_new, 0, 1)
+        row[5:] = kp.reshape(-1)
+        self.row = row
+        self.cls = cls
+        self.px = px
+
+    def _parse(self, text: str, nk: int, nd: int, names: dict) -> np.ndarray | None:
+        """The line as ``class, box(4), nk × (x, y, v)``, or None (and an error) when it is corrupt."""
         cols = text.split()
         if len(cols) != 5 + nk * nd:
             self.add("error", f"{len(cols)} columns, expected {5 + nk * nd} (5 + {nk}×{nd}); truncated line?")
-            return
+            return None
         try:
             vals = np.array([float(c) for c in cols])
         except ValueError:
             bad = next(c for c in cols if not _isnum(c))
             self.add("error", f"not a number: {bad!r}")
-            return
+            return None
         if not np.isfinite(vals).all():
             self.add("error", "non-finite value (NaN or inf)")
-            return
+            return None
         if vals[0] != int(vals[0]) or int(vals[0]) not in names or int(vals[0]) not in CLASS_NAMES:
             self.add("error", f"unknown class id {cols[0]} (known: {sorted(set(names) & set(CLASS_NAMES))})")
-            return
-        cls = int(vals[0])
+            return None
         kp = vals[5:].reshape(nk, nd)
         if nd == 2:
             kp = np.column_stack([kp, np.where((kp > 0).any(1), 2.0, 0.0)])
         row = np.concatenate([vals[:5], kp.reshape(-1)])
-        kp = row[5:].reshape(nk, 3)
-        if not np.isin(kp[:, 2], (0, 1, 2)).all():
-            self.add("error", f"visibility must be 0, 1 or 2, got {kp[:, 2].tolist()}")
-            return
-        # --- range (Ultralytics: any value < -0.01, or keypoint coordinate > 1.01, is corrupt)
+        vis = row[5:].reshape(nk, 3)[:, 2]
+        if not np.isin(vis, (0, 1, 2)).all():
+            self.add("error", f"visibility must be 0, 1 or 2, got {vis.tolist()}")
+            return None
+        return row
+
+    def _fix_ranges(self, box: np.ndarray, kp: np.ndarray) -> None:
+        """Box values and keypoints outside [0, 1], and unlabelled keypoints with coordinates.
+
+        Ultralytics: any value < -0.01, or keypoint coordinate > 1.01, is corrupt."""
         lab = kp[:, 2] > 0
-        box = row[1:5]
         if box.min() < -0.01 or box[:2].max() > 1.01:
             self.add("error", f"box value outside [0, 1]: {box.round(4).tolist()}", fixable=True)
         elif box.min() < 0 or box[:2].max() > 1:
@@ -203,26 +230,32 @@ class _Line:
                 True,
             )
             kp[stale] = 0.0
+
+    def _unlabel_extra_keypoint(self, kp: np.ndarray, cls: int) -> None:
+        """A keypoint labelled past the class's count (a cylinder's 4th) is zeroed."""
         need = NUM_KEYPOINTS[CLASS_NAMES[cls]]
         if (kp[need:, 2] > 0).any():
             self.add(
                 "error", f"{CLASS_NAMES[cls]} has {need} keypoints but keypoint {need + 1} is labelled", True
             )
             kp[need:] = 0.0
+
+    def _box_holding_keypoints(
+        self, box: np.ndarray, kp: np.ndarray, w: int, h: int
+    ) -> tuple[float, float, float, float] | None:
+        """The box's corners ``x1, y1, x2, y2`` (clipped to the image, grown to hold the labelled
+        keypoints), or None for a degenerate object."""
         x1, y1 = box[0] - box[2] / 2, box[1] - box[3] / 2
         x2, y2 = box[0] + box[2] / 2, box[1] + box[3] / 2
         x1, y1, x2, y2 = max(x1, 0.0), max(y1, 0.0), min(x2, 1.0), min(y2, 1.0)
         lab = kp[:, 2] > 0
         if not lab.any():
             self.add("error", "degenerate object: no labelled keypoint (dropped)", True)
-            self.drop = True
-            return
-        px = kp[:, :2] * (w, h)
+            return None
         bw, bh = (x2 - x1) * w, (y2 - y1) * h
         if (bw <= 0 or bh <= 0) and lab.sum() < 2:
             self.add("error", "degenerate object: zero-area box and a single keypoint (dropped)", True)
-            self.drop = True
-            return
+            return None
         tol_x, tol_y = 0.5 / w + 1e-6, 0.5 / h + 1e-6
         sel = kp[lab, :2]
         if (
@@ -239,6 +272,11 @@ class _Line:
             self.add(
                 "warning", f"box {bw:.1f}×{bh:.1f} px is under 2 px (Ultralytics' augmentation drops it)"
             )
+        return x1, y1, x2, y2
+
+    def _fix_order(self, kp: np.ndarray, px: np.ndarray, cls: int) -> None:
+        """Gate corners into TL TR BR BL, a cylinder's top above its bottom (``px``: pixels)."""
+        lab = kp[:, 2] > 0
         if cls == 0 and lab.all() and not gate_order_ok(px[:4]):
             perm = canonical_gate_order(px[:4])
             self.add(
@@ -248,12 +286,6 @@ class _Line:
         if cls == 1 and lab[0] and lab[2] and px[0, 1] > px[2, 1]:
             self.add("error", "cylinder top below its bottom in the image (swapped)", True)
             kp[[0, 2]] = kp[[2, 0]]
-        box_new = np.array([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1])
-        row[1:5] = np.clip(box_new, 0, 1)
-        row[5:] = kp.reshape(-1)
-        self.row = row
-        self.cls = cls
-        self.px = px
 
 
 def _isnum(s: str) -> bool:
@@ -265,8 +297,6 @@ def _isnum(s: str) -> bool:
 
 
 def _fmt_row(row: np.ndarray, nk: int) -> str:
-    from agilesight.datasets.yolo import _fmt
-
     parts = [str(int(row[0]))] + [_fmt(v) for v in row[1:5]]
     for x, y, v in row[5:].reshape(nk, 3):
         parts += [_fmt(x), _fmt(y), str(int(v))]
@@ -281,22 +311,8 @@ def check_dataset(path: str | Path, fix: bool = False, progress: Callable | None
     """
     dy = read_data_yaml(path)
     rep = CheckReport(dy.root)
-    nk, nd = dy.kpt_shape
-    if tuple(dy.kpt_shape) != KPT_SHAPE:
-        rep.issues.append(
-            Issue(
-                dy.file, 0, "error", f"kpt_shape {list(dy.kpt_shape)} is not agilesight's {list(KPT_SHAPE)}"
-            )
-        )
-    if nk == 4 and tuple(dy.flip_idx) != FLIP_IDX:
-        rep.issues.append(
-            Issue(
-                dy.file,
-                0,
-                "error",
-                f"flip_idx {list(dy.flip_idx)} would scramble gate corners; expected {list(FLIP_IDX)}",
-            )
-        )
+    nk, _ = dy.kpt_shape
+    rep.issues += _shape_issues(dy)
     rep.issues += _path_issues(dy)
     label_dirs: set[Path] = set()
     seen_labels: set[Path] = set()
@@ -308,52 +324,14 @@ def check_dataset(path: str | Path, fix: bool = False, progress: Callable | None
             rep.issues.append(Issue(dy.file, 0, "error", f"split {split}: {e}"))
             continue
         if not images:
-            where = ", ".join(str(e) for e in entries)
-            if split == "train":
-                msg = f"split train is empty ({where}): fine for a held-out set to validate on, not to train"
-                rep.issues.append(Issue(dy.file, 0, "warning", msg))
-            else:
-                msg = (
-                    f"split {split} is empty ({where}); Ultralytics' loader fails on it "
-                    "(split it with 'agilesight data split DIR --val 0.2')"
-                )
-                rep.issues.append(Issue(dy.file, 0, "error", msg))
+            rep.issues.append(_empty_split_issue(dy.file, split, entries))
         for e in entries:
             if e.is_dir():
                 label_dirs.add(label_path_for(e / "x.png").parent)
-        stems: dict[str, Path] = {}
-        for img in images if progress is None else progress(images, f"check {split}", total=len(images)):
-            rep.images += 1
-            if img.stem in stems and stems[img.stem].suffix != img.suffix:
-                rep.issues.append(
-                    Issue(img, 0, "error", f"two images share the label of {stems[img.stem].name}")
-                )
-            stems[img.stem] = img
-            size = _image_ok(img) if img.is_file() else None
-            if size is None:
-                rep.issues.append(
-                    Issue(img, 0, "error", "unreadable image" if img.exists() else "image not found")
-                )
-            elif min(size) < 10:
-                rep.issues.append(Issue(img, 0, "error", f"image size {size[0]}×{size[1]} under 10 pixels"))
-            if size is not None and img.suffix.lower() in (".jpg", ".jpeg") and not _jpeg_complete(img):
-                rep.issues.append(
-                    Issue(img, 0, "warning", "corrupt JPEG: no end-of-image marker (truncated?)")
-                )
-            lp = label_path_for(img)
-            seen_labels.add(lp.resolve())
-            if not lp.is_file():
-                rep.issues.append(
-                    Issue(img, 0, "warning", f"image without labels (no {lp.name}: background image)")
-                )
-                continue
-            rep.labels += 1
-            has_cyl |= _check_label_file(lp, size or (1, 1), nk, nd, dy.names, rep, fix)
-    for d in sorted(label_dirs):
-        if d.is_dir():
-            for lp in sorted(d.rglob("*.txt")):
-                if lp.resolve() not in seen_labels:
-                    rep.issues.append(Issue(lp, 0, "error", "label file without an image"))
+        if progress is not None:
+            images = progress(images, f"check {split}", total=len(images))
+        has_cyl |= _check_split_images(images, dy, rep, fix, seen_labels)
+    rep.issues += _orphan_label_issues(label_dirs, seen_labels)
     if has_cyl and nk == 4 and tuple(dy.flip_idx) == FLIP_IDX:
         rep.issues.append(
             Issue(
@@ -365,6 +343,79 @@ def check_dataset(path: str | Path, fix: bool = False, progress: Callable | None
             )
         )
     return rep
+
+
+def _shape_issues(dy) -> list[Issue]:
+    """Errors about data.yaml's ``kpt_shape`` and ``flip_idx`` against agilesight's."""
+    out = []
+    if tuple(dy.kpt_shape) != KPT_SHAPE:
+        msg = f"kpt_shape {list(dy.kpt_shape)} is not agilesight's {list(KPT_SHAPE)}"
+        out.append(Issue(dy.file, 0, "error", msg))
+    if dy.kpt_shape[0] == 4 and tuple(dy.flip_idx) != FLIP_IDX:
+        msg = f"flip_idx {list(dy.flip_idx)} would scramble gate corners; expected {list(FLIP_IDX)}"
+        out.append(Issue(dy.file, 0, "error", msg))
+    return out
+
+
+def _empty_split_issue(file: Path, split: str, entries: list[Path]) -> Issue:
+    """An empty split: a warning for ``train`` (a held-out set), an error for the others."""
+    where = ", ".join(str(e) for e in entries)
+    if split == "train":
+        msg = f"split train is empty ({where}): fine for a held-out set to validate on, not to train"
+        return Issue(file, 0, "warning", msg)
+    msg = (
+        f"split {split} is empty ({where}); Ultralytics' loader fails on it "
+        "(split it with 'agilesight data split DIR --val 0.2')"
+    )
+    return Issue(file, 0, "error", msg)
+
+
+def _check_split_images(
+    images: Iterable[Path], dy, rep: CheckReport, fix: bool, seen_labels: set[Path]
+) -> bool:
+    """Check one split's images and their label files; True when a label holds a cylinder."""
+    nk, nd = dy.kpt_shape
+    has_cyl = False
+    stems: dict[str, Path] = {}
+    for img in images:
+        rep.images += 1
+        if img.stem in stems and stems[img.stem].suffix != img.suffix:
+            rep.issues.append(Issue(img, 0, "error", f"two images share the label of {stems[img.stem].name}"))
+        stems[img.stem] = img
+        size = _check_image(img, rep)
+        lp = label_path_for(img)
+        seen_labels.add(lp.resolve())
+        if not lp.is_file():
+            rep.issues.append(
+                Issue(img, 0, "warning", f"image without labels (no {lp.name}: background image)")
+            )
+            continue
+        rep.labels += 1
+        has_cyl |= _check_label_file(lp, size or (1, 1), nk, nd, dy.names, rep, fix)
+    return has_cyl
+
+
+def _check_image(img: Path, rep: CheckReport) -> tuple[int, int] | None:
+    """The image's size (None when it is missing or unreadable), its findings added to ``rep``."""
+    size = _image_ok(img) if img.is_file() else None
+    if size is None:
+        rep.issues.append(Issue(img, 0, "error", "unreadable image" if img.exists() else "image not found"))
+    elif min(size) < 10:
+        rep.issues.append(Issue(img, 0, "error", f"image size {size[0]}×{size[1]} under 10 pixels"))
+    if size is not None and img.suffix.lower() in (".jpg", ".jpeg") and not _jpeg_complete(img):
+        rep.issues.append(Issue(img, 0, "warning", "corrupt JPEG: no end-of-image marker (truncated?)"))
+    return size
+
+
+def _orphan_label_issues(label_dirs: set[Path], seen_labels: set[Path]) -> list[Issue]:
+    """Label files under the splits' label folders that no image names."""
+    return [
+        Issue(lp, 0, "error", "label file without an image")
+        for d in sorted(label_dirs)
+        if d.is_dir()
+        for lp in sorted(d.rglob("*.txt"))
+        if lp.resolve() not in seen_labels
+    ]
 
 
 def _path_issues(dy) -> list[Issue]:
@@ -439,22 +490,7 @@ def _check_label_file(
             continue
         rep.objects += 1
         has_cyl |= chk.cls == 1
-        # duplicates: same class, all keypoints within 1 px of an earlier object's
-        dup = next(
-            (
-                j
-                for j, other in kept
-                if other.cls == chk.cls
-                and np.array_equal(
-                    other.row[5:].reshape(nk, 3)[:, 2] > 0, chk.row[5:].reshape(nk, 3)[:, 2] > 0
-                )
-                and np.abs(
-                    (other.row[5:].reshape(nk, 3)[:, :2] - chk.row[5:].reshape(nk, 3)[:, :2]) * (w, h)
-                ).max()
-                <= 1.0
-            ),
-            None,
-        )
+        dup = _duplicate_of(chk, kept, nk, w, h)
         if dup is not None:
             file_issues.append((i, "error", f"duplicate of the object on line {dup} (dropped)", True))
             changed = True
@@ -474,6 +510,24 @@ def _check_label_file(
         atomic_write_text(lp, "".join(line + "\n" for line in out_lines))
         rep.fixed_files.append(lp)
     return has_cyl
+
+
+def _duplicate_of(chk: _Line, kept: list[tuple[int, _Line]], nk: int, w: int, h: int) -> int | None:
+    """The line of an earlier object ``chk`` duplicates (same class, same labelled keypoints, each
+    within 1 px), or None."""
+    return next(
+        (
+            j
+            for j, other in kept
+            if other.cls == chk.cls
+            and np.array_equal(other.row[5:].reshape(nk, 3)[:, 2] > 0, chk.row[5:].reshape(nk, 3)[:, 2] > 0)
+            and np.abs(
+                (other.row[5:].reshape(nk, 3)[:, :2] - chk.row[5:].reshape(nk, 3)[:, :2]) * (w, h)
+            ).max()
+            <= 1.0
+        ),
+        None,
+    )
 
 
 def _backup(lp: Path, rep: CheckReport) -> None:
