@@ -32,6 +32,8 @@ from agilesight.datasets.labels import (
     LabelledImage,
     make_object,
 )
+from agilesight.datasets.yolo import _refuse_inside, image_size
+from agilesight.detection import KeypointObject
 from agilesight.errors import DatasetError
 from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
 from agilesight.objects import CLASS_IDS, CLASS_NAMES, NUM_KEYPOINTS
@@ -119,9 +121,27 @@ def read_coco(
     for key in ("images", "annotations", "categories"):
         if not isinstance(d.get(key), list):
             raise DatasetError(f"{p}: field {key} missing or not a list")
+    cat_cls, kp_names = _coco_categories(p, d["categories"])
+    dirs = [Path(images_dir)] if images_dir is not None else [p.parent, p.parent / "images", p.parent.parent]
+    ims: dict[int, LabelledImage] = {}
+    order: list[int] = []
+    for i, im in enumerate(d["images"]):
+        image_id, image = _coco_image(im, f"{p}: images[{i}]", dirs, split, require_images)
+        ims[image_id] = image
+        order.append(image_id)
+    for i, a in enumerate(d["annotations"]):
+        image_id, obj = _coco_annotation(a, f"{p}: annotations[{i}]", cat_cls, ims)
+        ims[image_id].objects.append(obj)
+    ds = KeypointDataset(images=[ims[i] for i in order], root=p.parent)
+    ds.keypoint_names.update(kp_names)
+    return ds
+
+
+def _coco_categories(p: Path, categories: list) -> tuple[dict[int, int], dict[int, list[str]]]:
+    """``(category id → class id, class id → keypoint names)`` of a COCO ``categories`` list."""
     cat_cls: dict[int, int] = {}
     kp_names: dict[int, list[str]] = {}
-    for i, c in enumerate(d["categories"]):
+    for i, c in enumerate(categories):
         where = f"{p}: categories[{i}]"
         if not isinstance(c, dict) or "id" not in c or "name" not in c:
             raise DatasetError(f"{where}: needs id and name")
@@ -136,70 +156,72 @@ def read_coco(
             )
         cat_cls[int(c["id"])] = cls
         kp_names[cls] = [str(n) for n in (names or DEFAULT_KEYPOINT_NAMES[cls])][: NUM_KEYPOINTS[name]]
-    dirs = [Path(images_dir)] if images_dir is not None else [p.parent, p.parent / "images", p.parent.parent]
-    ims: dict[int, LabelledImage] = {}
-    order: list[int] = []
-    for i, im in enumerate(d["images"]):
-        where = f"{p}: images[{i}]"
-        if not isinstance(im, dict):
-            raise DatasetError(f"{where}: not an object")
-        for key in ("id", "file_name", "width", "height"):
-            if key not in im:
-                raise DatasetError(f"{where}.{key}: missing")
-        w, h = _num(im["width"], f"{where}.width"), _num(im["height"], f"{where}.height")
-        found = _find_image(str(im["file_name"]), dirs)
-        if found is None and require_images:
-            raise DatasetError(
-                f"{where}.file_name: image {im['file_name']!r} not found in {', '.join(map(str, dirs))}"
-            )
-        meta = dict(im.get("agilesight_meta") or {})
-        meta["split"] = split
-        meta["coco_file_name"] = str(im["file_name"])
-        ims[int(im["id"])] = LabelledImage(found or dirs[0] / str(im["file_name"]), int(w), int(h), [], meta)
-        order.append(int(im["id"]))
-    for i, a in enumerate(d["annotations"]):
-        where = f"{p}: annotations[{i}]"
-        if not isinstance(a, dict):
-            raise DatasetError(f"{where}: not an object")
-        for key in ("image_id", "category_id", "keypoints"):
-            if key not in a:
-                raise DatasetError(f"{where}.{key}: missing")
-        if int(a["image_id"]) not in ims:
-            raise DatasetError(f"{where}.image_id: no image with id {a['image_id']}")
-        if int(a["category_id"]) not in cat_cls:
-            raise DatasetError(f"{where}.category_id: unknown category {a['category_id']}")
-        cls = cat_cls[int(a["category_id"])]
-        nk = NUM_KEYPOINTS[CLASS_NAMES[cls]]
-        flat = a["keypoints"]
-        if not isinstance(flat, list) or len(flat) % 3 or len(flat) // 3 < nk:
-            raise DatasetError(
-                f"{where}.keypoints: expected {nk}×3 numbers, got "
-                f"{len(flat) if isinstance(flat, list) else repr(flat)}"
-            )
-        kp = np.array([_num(v, f"{where}.keypoints[{j}]") for j, v in enumerate(flat)]).reshape(-1, 3)[:nk]
-        if not np.isin(kp[:, 2], (0, 1, 2)).all():
-            raise DatasetError(f"{where}.keypoints: visibility must be 0, 1 or 2, got {kp[:, 2].tolist()}")
-        kp[:, :2] -= FILE_OFFSET
-        box = None
-        if a.get("bbox") is not None:
-            b = a["bbox"]
-            if not isinstance(b, list) or len(b) != 4:
-                raise DatasetError(f"{where}.bbox: expected [x, y, w, h], got {b!r}")
-            x, y, bw, bh = (_num(v, f"{where}.bbox[{j}]") for j, v in enumerate(b))
-            box = np.array([x, y, x + bw, y + bh]) - FILE_OFFSET
-        attrs = a.get("attributes") if isinstance(a.get("attributes"), dict) else {}
-        obj = make_object(
-            cls,
-            kp,
-            box,
-            name=str(attrs.get("name", "")),
-            meta=dict(a.get("agilesight_meta") or {}),
-            score=float(a.get("score", 1.0)),
+    return cat_cls, kp_names
+
+
+def _coco_image(
+    im: object, where: str, dirs: list[Path], split: str, require_images: bool
+) -> tuple[int, LabelledImage]:
+    """``(id, image without objects)`` of one entry of a COCO ``images`` list."""
+    if not isinstance(im, dict):
+        raise DatasetError(f"{where}: not an object")
+    for key in ("id", "file_name", "width", "height"):
+        if key not in im:
+            raise DatasetError(f"{where}.{key}: missing")
+    w, h = _num(im["width"], f"{where}.width"), _num(im["height"], f"{where}.height")
+    found = _find_image(str(im["file_name"]), dirs)
+    if found is None and require_images:
+        raise DatasetError(
+            f"{where}.file_name: image {im['file_name']!r} not found in {', '.join(map(str, dirs))}"
         )
-        ims[int(a["image_id"])].objects.append(obj)
-    ds = KeypointDataset(images=[ims[i] for i in order], root=p.parent)
-    ds.keypoint_names.update(kp_names)
-    return ds
+    meta = dict(im.get("agilesight_meta") or {})
+    meta["split"] = split
+    meta["coco_file_name"] = str(im["file_name"])
+    return int(im["id"]), LabelledImage(found or dirs[0] / str(im["file_name"]), int(w), int(h), [], meta)
+
+
+def _coco_annotation(
+    a: object, where: str, cat_cls: dict[int, int], ims: dict[int, LabelledImage]
+) -> tuple[int, KeypointObject]:
+    """``(image id, object)`` of one entry of a COCO ``annotations`` list."""
+    if not isinstance(a, dict):
+        raise DatasetError(f"{where}: not an object")
+    for key in ("image_id", "category_id", "keypoints"):
+        if key not in a:
+            raise DatasetError(f"{where}.{key}: missing")
+    if int(a["image_id"]) not in ims:
+        raise DatasetError(f"{where}.image_id: no image with id {a['image_id']}")
+    if int(a["category_id"]) not in cat_cls:
+        raise DatasetError(f"{where}.category_id: unknown category {a['category_id']}")
+    cls = cat_cls[int(a["category_id"])]
+    nk = NUM_KEYPOINTS[CLASS_NAMES[cls]]
+    flat = a["keypoints"]
+    if not isinstance(flat, list) or len(flat) % 3 or len(flat) // 3 < nk:
+        raise DatasetError(
+            f"{where}.keypoints: expected {nk}×3 numbers, got "
+            f"{len(flat) if isinstance(flat, list) else repr(flat)}"
+        )
+    kp = np.array([_num(v, f"{where}.keypoints[{j}]") for j, v in enumerate(flat)]).reshape(-1, 3)[:nk]
+    if not np.isin(kp[:, 2], (0, 1, 2)).all():
+        raise DatasetError(f"{where}.keypoints: visibility must be 0, 1 or 2, got {kp[:, 2].tolist()}")
+    kp[:, :2] -= FILE_OFFSET
+    box = None
+    if a.get("bbox") is not None:
+        b = a["bbox"]
+        if not isinstance(b, list) or len(b) != 4:
+            raise DatasetError(f"{where}.bbox: expected [x, y, w, h], got {b!r}")
+        x, y, bw, bh = (_num(v, f"{where}.bbox[{j}]") for j, v in enumerate(b))
+        box = np.array([x, y, x + bw, y + bh]) - FILE_OFFSET
+    attrs = a.get("attributes") if isinstance(a.get("attributes"), dict) else {}
+    obj = make_object(
+        cls,
+        kp,
+        box,
+        name=str(attrs.get("name", "")),
+        meta=dict(a.get("agilesight_meta") or {}),
+        score=float(a.get("score", 1.0)),
+    )
+    return int(a["image_id"]), obj
 
 
 def read_coco_dir(path: str | Path) -> KeypointDataset:
@@ -275,8 +297,6 @@ def write_coco(ds: KeypointDataset, out: str | Path, copy_images: bool = True) -
 
     Returns the JSON files written. Image names must be unique per split.
     """
-    from agilesight.datasets.yolo import _refuse_inside
-
     out = Path(out)
     _refuse_inside(ds.root, out)
     written = []
@@ -345,86 +365,103 @@ def read_label_studio(
     dirs = [Path(images_dir)] if images_dir is not None else [p.parent, p.parent / "images"]
     out = KeypointDataset(root=p.parent)
     for ti, task in enumerate(d):
-        where = f"{p}: [{ti}]"
-        if not isinstance(task, dict) or not isinstance(task.get("data"), dict):
-            raise DatasetError(f"{where}.data: missing")
-        img_ref = next((v for v in task["data"].values() if isinstance(v, str)), None)
-        if img_ref is None:
-            raise DatasetError(f"{where}.data: no image reference")
-        img_name = img_ref.split("?d=")[-1]
-        anns = [
-            a
-            for a in (task.get("annotations") or task.get("completions") or [])
-            if not a.get("was_cancelled")
-        ]
-        results = anns[0].get("result", []) if anns else []
-        if not isinstance(results, list):
-            raise DatasetError(f"{where}.annotations[0].result: not a list")
-        w = h = None
-        rects: dict[str, tuple[int | None, np.ndarray]] = {}
-        points = []
-        for ri, r in enumerate(results):
-            rw = f"{where}.annotations[0].result[{ri}]"
-            if not isinstance(r, dict) or not isinstance(r.get("value"), dict):
-                raise DatasetError(f"{rw}.value: missing")
-            if "original_width" in r:
-                w = _num(r["original_width"], f"{rw}.original_width")
-                h = _num(r.get("original_height"), f"{rw}.original_height")
-            v = r["value"]
-            if r.get("type") == "rectanglelabels":
-                lab = _ls_label(v, "rectanglelabels")
-                cls = CLASS_IDS.get(lab.strip().lower()) if lab else None
-                if lab and cls is None:
-                    raise DatasetError(f"{rw}.value.rectanglelabels: unknown class {lab!r}")
-                xywh = np.array([_num(v.get(k), f"{rw}.value.{k}") for k in ("x", "y", "width", "height")])
-                rects[str(r.get("id"))] = (cls, xywh)
-            elif r.get("type") == "keypointlabels":
-                lab = _ls_label(v, "keypointlabels")
-                if lab is None:
-                    raise DatasetError(f"{rw}.value.keypointlabels: missing")
-                xy = np.array([_num(v.get("x"), f"{rw}.value.x"), _num(v.get("y"), f"{rw}.value.y")])
-                points.append((str(r.get("id")), r.get("parentID"), lab, xy, rw))
-        found = _find_image(img_name, dirs)
-        if w is None:
-            if found is None:
-                raise DatasetError(f"{where}: no original_width/height and image {img_name!r} not found")
-            from agilesight.datasets.yolo import image_size
-
-            w, h = image_size(found)
-        scale = np.array([w, h]) / 100.0
-        parent_of = {pid: (par if par is not None else pid) for pid, par, *_ in points}
-
-        def root(i: str, parent_of: dict = parent_of) -> str:
-            seen = set()
-            while i in parent_of and parent_of[i] != i and i not in seen:
-                seen.add(i)
-                i = parent_of[i]
-            return i
-
-        groups: dict[str, list] = {}
-        for pt in points:
-            groups.setdefault(root(pt[0]), []).append(pt)
-        objects = []
-        for gid, pts in groups.items():
-            rect = rects.pop(gid, None)
-            pcls = rect[0] if rect else None
-            assigned = [
-                (_ls_keypoint(lab, pcls, f"{rw}.value.keypointlabels"), xy) for _, _, lab, xy, rw in pts
-            ]
-            classes = {c for (c, _), _ in assigned}
-            if len(classes) != 1:
-                raise DatasetError(f"{where}: instance {gid} mixes keypoints of classes {sorted(classes)}")
-            cls = classes.pop()
-            kp = np.zeros((NUM_KEYPOINTS[CLASS_NAMES[cls]], 3))
-            for (_, k), xy in assigned:
-                kp[k] = [*(xy * scale - FILE_OFFSET), 2.0]
-            box = None
-            if rect is not None:
-                x, y, bw, bh = rect[1]
-                box = np.array([x, y, x + bw, y + bh]) * np.tile(scale, 2) - FILE_OFFSET
-            objects.append(make_object(cls, kp, box))
-        meta = {"split": split, "label_studio_task": task.get("id", ti)}
-        out.images.append(
-            LabelledImage(found or dirs[0] / Path(img_name).name, int(w), int(h), objects, meta)
-        )
+        out.images.append(_ls_task(task, ti, f"{p}: [{ti}]", dirs, split))
     return out
+
+
+def _ls_task(task: object, ti: int, where: str, dirs: list[Path], split: str) -> LabelledImage:
+    """The labelled image of one Label Studio task (its first non-cancelled annotation)."""
+    if not isinstance(task, dict) or not isinstance(task.get("data"), dict):
+        raise DatasetError(f"{where}.data: missing")
+    img_ref = next((v for v in task["data"].values() if isinstance(v, str)), None)
+    if img_ref is None:
+        raise DatasetError(f"{where}.data: no image reference")
+    img_name = img_ref.split("?d=")[-1]
+    anns = [
+        a for a in (task.get("annotations") or task.get("completions") or []) if not a.get("was_cancelled")
+    ]
+    results = anns[0].get("result", []) if anns else []
+    if not isinstance(results, list):
+        raise DatasetError(f"{where}.annotations[0].result: not a list")
+    size, rects, points = _ls_results(results, where)
+    found = _find_image(img_name, dirs)
+    if size is None:
+        if found is None:
+            raise DatasetError(f"{where}: no original_width/height and image {img_name!r} not found")
+        size = image_size(found)
+    w, h = size
+    objects = _ls_objects(points, rects, np.array([w, h]) / 100.0, where)
+    meta = {"split": split, "label_studio_task": task.get("id", ti)}
+    return LabelledImage(found or dirs[0] / Path(img_name).name, int(w), int(h), objects, meta)
+
+
+def _ls_results(
+    results: list, where: str
+) -> tuple[tuple | None, dict[str, tuple[int | None, np.ndarray]], list]:
+    """``(original (width, height) or None, rectangles by id, points)`` of an annotation's results;
+    a point is ``(id, parent id, label, xy in percent, where)``."""
+    size = None
+    rects: dict[str, tuple[int | None, np.ndarray]] = {}
+    points = []
+    for ri, r in enumerate(results):
+        rw = f"{where}.annotations[0].result[{ri}]"
+        if not isinstance(r, dict) or not isinstance(r.get("value"), dict):
+            raise DatasetError(f"{rw}.value: missing")
+        if "original_width" in r:
+            size = (
+                _num(r["original_width"], f"{rw}.original_width"),
+                _num(r.get("original_height"), f"{rw}.original_height"),
+            )
+        v = r["value"]
+        if r.get("type") == "rectanglelabels":
+            lab = _ls_label(v, "rectanglelabels")
+            cls = CLASS_IDS.get(lab.strip().lower()) if lab else None
+            if lab and cls is None:
+                raise DatasetError(f"{rw}.value.rectanglelabels: unknown class {lab!r}")
+            xywh = np.array([_num(v.get(k), f"{rw}.value.{k}") for k in ("x", "y", "width", "height")])
+            rects[str(r.get("id"))] = (cls, xywh)
+        elif r.get("type") == "keypointlabels":
+            lab = _ls_label(v, "keypointlabels")
+            if lab is None:
+                raise DatasetError(f"{rw}.value.keypointlabels: missing")
+            xy = np.array([_num(v.get("x"), f"{rw}.value.x"), _num(v.get("y"), f"{rw}.value.y")])
+            points.append((str(r.get("id")), r.get("parentID"), lab, xy, rw))
+    return size, rects, points
+
+
+def _ls_root(i: str, parent_of: dict) -> str:
+    """The instance a point belongs to: the end of its chain of parents (a loop ends it too)."""
+    seen = set()
+    while i in parent_of and parent_of[i] != i and i not in seen:
+        seen.add(i)
+        i = parent_of[i]
+    return i
+
+
+def _ls_objects(
+    points: list, rects: dict[str, tuple[int | None, np.ndarray]], scale: np.ndarray, where: str
+) -> list[KeypointObject]:
+    """The objects of a task: its points grouped by instance, each with its parent rectangle's box
+    (``rects`` loses the rectangles used); ``scale``: pixels per percent in x and y."""
+    parent_of = {pid: (par if par is not None else pid) for pid, par, *_ in points}
+    groups: dict[str, list] = {}
+    for pt in points:
+        groups.setdefault(_ls_root(pt[0], parent_of), []).append(pt)
+    objects = []
+    for gid, pts in groups.items():
+        rect = rects.pop(gid, None)
+        pcls = rect[0] if rect else None
+        assigned = [(_ls_keypoint(lab, pcls, f"{rw}.value.keypointlabels"), xy) for _, _, lab, xy, rw in pts]
+        classes = {c for (c, _), _ in assigned}
+        if len(classes) != 1:
+            raise DatasetError(f"{where}: instance {gid} mixes keypoints of classes {sorted(classes)}")
+        cls = classes.pop()
+        kp = np.zeros((NUM_KEYPOINTS[CLASS_NAMES[cls]], 3))
+        for (_, k), xy in assigned:
+            kp[k] = [*(xy * scale - FILE_OFFSET), 2.0]
+        box = None
+        if rect is not None:
+            x, y, bw, bh = rect[1]
+            box = np.array([x, y, x + bw, y + bh]) * np.tile(scale, 2) - FILE_OFFSET
+        objects.append(make_object(cls, kp, box))
+    return objects
