@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agilesight.datasets.labels import LabelledImage
+from agilesight.datasets.labels import KeypointDataset, LabelledImage
+from agilesight.datasets.yolo import YoloWriter, read_yolo
 from agilesight.errors import DatasetError
 from agilesight.fileio import atomic_write_text
 
@@ -88,71 +89,22 @@ def split_dataset(
     Returns:
         ``{"train", "val", "val_fraction", "groups", "val_groups", "data_yaml", "group_sizes"}``.
     """
-    import yaml
-
-    from agilesight.datasets.yolo import YoloWriter, read_yolo
-
     ds = read_yolo(path)
     if not ds.images:
         raise DatasetError(f"{path}: no images to split")
     root = Path(ds.root)
-    groups: dict[str, list[LabelledImage]] = {}
-    for im in ds.images:
-        groups.setdefault(group_of(im, block, cut), []).append(im)
-    if 0 < val < 1 and len(groups) < 2:
-        raise DatasetError(
-            f"{path}: all {len(ds.images)} images are one group ({next(iter(groups))}), which cannot be "
-            "split without frames of one sequence in both train and val (see 'data split --help' for "
-            "how groups are found; --cut-sequences cuts a sequence into blocks of --block frames, "
-            "a smaller --block cuts finer)"
-        )
+    groups = _groups(ds.images, path, val, block, cut)
     chosen = assign_groups({k: len(v) for k, v in groups.items()}, val, seed)
     split_of = {id(im): ("val" if g in chosen else "train") for g, ims in groups.items() for im in ims}
     n_val = sum(len(groups[g]) for g in chosen)
     if copy_to is None and not overwrite:
-        for name in ("split.yaml", "split_train.txt", "split_val.txt"):
-            if (root / name).exists():
-                raise DatasetError(
-                    f"{root / name}: an earlier split is there; pass --overwrite to replace it "
-                    "(or --copy OUT for a new dataset)"
-                )
+        _refuse_earlier_split(root)
     if copy_to is not None:
-        out = Path(copy_to)
-        if out.resolve() == root.resolve():
-            raise DatasetError(f"{out}: --copy must be a new folder, not the dataset itself")
-        seen: set[tuple[str, str]] = set()
-        with YoloWriter(out, ds.names, ds.kpt_shape, ds.flip_idx) as w:
-            for im in ds.images:
-                s = split_of[id(im)]
-                stem = im.stem if (s, im.stem) not in seen else f"{im.split}-{im.stem}"
-                if (s, stem) in seen:
-                    raise DatasetError(f"{im.image_path}: two images named {im.stem!r} would land in {s}")
-                seen.add((s, stem))
-                meta = {k: v for k, v in im.meta.items() if k != "split"}
-                meta.setdefault("seq", group_of(im, block, cut))  # keeps the grouping if it is split again
-                w.add(s, stem, im.image_path, im.objects, meta, size=(im.width, im.height))
-        data_yaml = out / "data.yaml"
+        data_yaml = _copy_split(ds, Path(copy_to), split_of, block, cut)
     else:
-        lists = {"train": [], "val": []}
-        for im in ds.images:
-            try:
-                rel = im.image_path.resolve().relative_to(root.resolve())
-                line = f"./{rel.as_posix()}"
-            except ValueError:
-                line = str(im.image_path.resolve())
-            lists[split_of[id(im)]].append(line)
-        for s, lines in lists.items():
-            atomic_write_text(root / f"split_{s}.txt", "".join(x + "\n" for x in lines))
-        d = {
-            "train": "split_train.txt",
-            "val": "split_val.txt",
-            "names": {int(k): v for k, v in sorted(ds.names.items())},
-            "kpt_shape": list(ds.kpt_shape),
-            "flip_idx": list(ds.flip_idx),
-            "split": {"val": val, "seed": seed, "block": block, "cut_sequences": cut},
-        }
-        data_yaml = root / "split.yaml"
-        atomic_write_text(data_yaml, yaml.safe_dump(d, sort_keys=False, default_flow_style=None))
+        data_yaml = _write_split_lists(
+            ds, split_of, {"val": val, "seed": seed, "block": block, "cut_sequences": cut}
+        )
     return {
         "train": len(ds.images) - n_val,
         "val": n_val,
@@ -162,3 +114,79 @@ def split_dataset(
         "data_yaml": str(data_yaml),
         "group_sizes": {k: len(v) for k, v in sorted(groups.items())},
     }
+
+
+def _groups(
+    images: list[LabelledImage], path: str | Path, val: float, block: int, cut: bool
+) -> dict[str, list[LabelledImage]]:
+    """The images by group; DatasetError when a split into train and val needs two groups and
+    there is one."""
+    groups: dict[str, list[LabelledImage]] = {}
+    for im in images:
+        groups.setdefault(group_of(im, block, cut), []).append(im)
+    if 0 < val < 1 and len(groups) < 2:
+        raise DatasetError(
+            f"{path}: all {len(images)} images are one group ({next(iter(groups))}), which cannot be "
+            "split without frames of one sequence in both train and val (see 'data split --help' for "
+            "how groups are found; --cut-sequences cuts a sequence into blocks of --block frames, "
+            "a smaller --block cuts finer)"
+        )
+    return groups
+
+
+def _refuse_earlier_split(root: Path) -> None:
+    """DatasetError naming the first list file or split.yaml of an earlier split in ``root``."""
+    for name in ("split.yaml", "split_train.txt", "split_val.txt"):
+        if (root / name).exists():
+            raise DatasetError(
+                f"{root / name}: an earlier split is there; pass --overwrite to replace it "
+                "(or --copy OUT for a new dataset)"
+            )
+
+
+def _copy_split(ds: KeypointDataset, out: Path, split_of: dict[int, str], block: int, cut: bool) -> Path:
+    """Write the split as a new YOLO-pose dataset at ``out``; its data.yaml."""
+    root = Path(ds.root)
+    if out.resolve() == root.resolve():
+        raise DatasetError(f"{out}: --copy must be a new folder, not the dataset itself")
+    seen: set[tuple[str, str]] = set()
+    with YoloWriter(out, ds.names, ds.kpt_shape, ds.flip_idx) as w:
+        for im in ds.images:
+            s = split_of[id(im)]
+            stem = im.stem if (s, im.stem) not in seen else f"{im.split}-{im.stem}"
+            if (s, stem) in seen:
+                raise DatasetError(f"{im.image_path}: two images named {im.stem!r} would land in {s}")
+            seen.add((s, stem))
+            meta = {k: v for k, v in im.meta.items() if k != "split"}
+            meta.setdefault("seq", group_of(im, block, cut))  # keeps the grouping if it is split again
+            w.add(s, stem, im.image_path, im.objects, meta, size=(im.width, im.height))
+    return out / "data.yaml"
+
+
+def _write_split_lists(ds: KeypointDataset, split_of: dict[int, str], settings: dict) -> Path:
+    """Write ``split_train.txt``, ``split_val.txt`` and ``split.yaml`` (with ``settings`` as its
+    ``split`` field) into the dataset's folder; the yaml's path."""
+    import yaml
+
+    root = Path(ds.root)
+    lists: dict[str, list[str]] = {"train": [], "val": []}
+    for im in ds.images:
+        try:
+            rel = im.image_path.resolve().relative_to(root.resolve())
+            line = f"./{rel.as_posix()}"
+        except ValueError:
+            line = str(im.image_path.resolve())
+        lists[split_of[id(im)]].append(line)
+    for s, lines in lists.items():
+        atomic_write_text(root / f"split_{s}.txt", "".join(x + "\n" for x in lines))
+    d = {
+        "train": "split_train.txt",
+        "val": "split_val.txt",
+        "names": {int(k): v for k, v in sorted(ds.names.items())},
+        "kpt_shape": list(ds.kpt_shape),
+        "flip_idx": list(ds.flip_idx),
+        "split": settings,
+    }
+    data_yaml = root / "split.yaml"
+    atomic_write_text(data_yaml, yaml.safe_dump(d, sort_keys=False, default_flow_style=None))
+    return data_yaml
