@@ -10,7 +10,9 @@ mounted forward-looking on a body whose attitude is yaw·pitch·roll (roll and p
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -25,6 +27,7 @@ from agilesight.datasets.synth.scene import (
     SceneSpec,
     TextureSpec,
 )
+from agilesight.errors import UsageError
 from agilesight.geometry import R_B_C_FORWARD, make_T, rot_z
 from agilesight.objects import CylinderSpec, GateSpec
 
@@ -111,12 +114,7 @@ SKIMAGE_PHOTOS = (
 def texture_photos(source: str) -> tuple[str, ...]:
     """The photo files of ``--textures SOURCE``: a folder's images (sorted, each checked to read)
     or, for ``skimage``, the photographs scikit-image ships. UsageError naming the folder or file."""
-    import importlib.util
-    from pathlib import Path
-
     import cv2
-
-    from agilesight.errors import UsageError
 
     if source == "skimage":
         spec = importlib.util.find_spec("skimage")
@@ -186,50 +184,87 @@ def sample_layout(rng: np.random.Generator, cfg: RandomizationConfig | None = No
     n_g = int(rng.integers(0, cfg.max_gates + 1))
     n_c = int(rng.integers(0, cfg.max_cylinders + 1))
     placed: list[np.ndarray] = []
+    gates = [_sample_gate(rng, cfg, i, cam_xy, cam_yaw, placed) for i in range(n_g)]
+    cylinders = [_sample_cylinder(rng, cfg, i, cam_xy, cam_yaw, placed) for i in range(n_c)]
+    distractors = _sample_distractors(rng, cfg, cam_xy, placed)
+    env = _sample_environment(rng, cfg)
+    lighting = _sample_lighting(rng)
+    vel = rng.normal(0, 0.8, 3) * [1.0, 1.0, 0.3]
+    scene = SceneSpec(tuple(gates), tuple(cylinders), tuple(distractors), env)
+    return Layout(scene, lighting, cam_xy, cam_z, cam_yaw, vel)
 
-    def place(min_sep: float) -> np.ndarray:
-        for _ in range(30):
-            d = _distance(rng, cfg)
-            az = rng.uniform(-1.4, 1.4) if rng.random() < 0.85 else rng.uniform(-np.pi, np.pi)
-            xy = cam_xy + d * np.array([np.cos(cam_yaw + az), np.sin(cam_yaw + az)])
-            if all(np.linalg.norm(xy - q) >= min_sep for q in placed):
-                break
-        placed.append(xy)
-        return xy
 
-    gates = []
-    for i in range(n_g):
-        size = float(rng.choice(cfg.gate_sizes))
-        spec = GateSpec(
-            size=size, bar_width=float(rng.uniform(*cfg.bar_width)), depth=float(rng.uniform(*cfg.bar_depth))
-        )
-        xy = place(1.2)
-        zmin = size / 2 + spec.bar_width + 0.02
-        z = float(rng.uniform(zmin, zmin + 1.6))
-        to_cam = cam_xy - xy
-        yaw = float(np.arctan2(to_cam[1], to_cam[0]))
-        yaw += rng.uniform(-1.2, 1.2) if rng.random() < 0.85 else rng.uniform(-np.pi, np.pi)
-        gates.append(
-            GateObject(
-                name=f"gate_{i + 1}",
-                T_W_O=make_T(rot_z(yaw), [xy[0], xy[1], z]),
-                spec=spec,
-                appearance=_appearance(rng, 0.4, cfg),
-                stand=bool(rng.random() < 0.5),
-            )
-        )
-    cylinders = []
-    for i in range(n_c):
-        xy = place(0.5)
-        z = 0.0 if rng.random() < 0.6 else float(rng.uniform(0.0, 1.8))
-        cylinders.append(
-            CylinderObject(
-                name=f"cylinder_{i + 1}",
-                T_W_O=make_T(np.eye(3), [xy[0], xy[1], z]),
-                spec=CylinderSpec(),
-                appearance=_appearance(rng, 0.4),
-            )
-        )
+def _place(
+    rng: np.random.Generator,
+    cfg: RandomizationConfig,
+    cam_xy: np.ndarray,
+    cam_yaw: float,
+    placed: list[np.ndarray],
+    min_sep: float,
+) -> np.ndarray:
+    """A ground position in front of the camera (mostly), ``min_sep`` from those ``placed`` when
+    30 tries find one; appended to ``placed``."""
+    for _ in range(30):
+        d = _distance(rng, cfg)
+        az = rng.uniform(-1.4, 1.4) if rng.random() < 0.85 else rng.uniform(-np.pi, np.pi)
+        xy = cam_xy + d * np.array([np.cos(cam_yaw + az), np.sin(cam_yaw + az)])
+        if all(np.linalg.norm(xy - q) >= min_sep for q in placed):
+            break
+    placed.append(xy)
+    return xy
+
+
+def _sample_gate(
+    rng: np.random.Generator,
+    cfg: RandomizationConfig,
+    i: int,
+    cam_xy: np.ndarray,
+    cam_yaw: float,
+    placed: list[np.ndarray],
+) -> GateObject:
+    """Gate ``i``: size and bars, a place, a height, a yaw mostly facing the camera."""
+    size = float(rng.choice(cfg.gate_sizes))
+    spec = GateSpec(
+        size=size, bar_width=float(rng.uniform(*cfg.bar_width)), depth=float(rng.uniform(*cfg.bar_depth))
+    )
+    xy = _place(rng, cfg, cam_xy, cam_yaw, placed, 1.2)
+    zmin = size / 2 + spec.bar_width + 0.02
+    z = float(rng.uniform(zmin, zmin + 1.6))
+    to_cam = cam_xy - xy
+    yaw = float(np.arctan2(to_cam[1], to_cam[0]))
+    yaw += rng.uniform(-1.2, 1.2) if rng.random() < 0.85 else rng.uniform(-np.pi, np.pi)
+    return GateObject(
+        name=f"gate_{i + 1}",
+        T_W_O=make_T(rot_z(yaw), [xy[0], xy[1], z]),
+        spec=spec,
+        appearance=_appearance(rng, 0.4, cfg),
+        stand=bool(rng.random() < 0.5),
+    )
+
+
+def _sample_cylinder(
+    rng: np.random.Generator,
+    cfg: RandomizationConfig,
+    i: int,
+    cam_xy: np.ndarray,
+    cam_yaw: float,
+    placed: list[np.ndarray],
+) -> CylinderObject:
+    """Cylinder ``i``: a place, on the floor or raised."""
+    xy = _place(rng, cfg, cam_xy, cam_yaw, placed, 0.5)
+    z = 0.0 if rng.random() < 0.6 else float(rng.uniform(0.0, 1.8))
+    return CylinderObject(
+        name=f"cylinder_{i + 1}",
+        T_W_O=make_T(np.eye(3), [xy[0], xy[1], z]),
+        spec=CylinderSpec(),
+        appearance=_appearance(rng, 0.4),
+    )
+
+
+def _sample_distractors(
+    rng: np.random.Generator, cfg: RandomizationConfig, cam_xy: np.ndarray, placed: list[np.ndarray]
+) -> list[Distractor]:
+    """Boxes, spheres, columns and non-square frames, some between the camera and an object."""
     distractors = []
     w = np.array([0.35, 0.2, 0.3, cfg.frame_weight])
     kind_p = w / w.sum()  # the default weights sum to exactly 1: sets rendered before are unchanged
@@ -255,8 +290,13 @@ def sample_layout(rng: np.random.Generator, cfg: RandomizationConfig | None = No
             zc = he[2] + 0.1 + float(rng.uniform(0.0, 0.8))
         R = rot_z(float(rng.uniform(-np.pi, np.pi)))
         distractors.append(Distractor(kind, make_T(R, [xy[0], xy[1], zc]), he, _appearance(rng, 0.6, cfg)))  # type: ignore[arg-type]
+    return distractors
+
+
+def _sample_environment(rng: np.random.Generator, cfg: RandomizationConfig) -> Environment:
+    """Floor, walls (or none), room size and sky colour."""
     walls = bool(rng.random() < cfg.p_walls)
-    env = Environment(
+    return Environment(
         floor=_appearance(rng, 0.85, cfg),
         floor_tile_m=float(rng.uniform(0.5, 4.0)),
         walls=walls,
@@ -265,19 +305,20 @@ def sample_layout(rng: np.random.Generator, cfg: RandomizationConfig | None = No
         wall_height=float(rng.uniform(3.0, 8.0)),
         sky_rgb=_color(rng),
     )
+
+
+def _sample_lighting(rng: np.random.Generator) -> Lighting:
+    """A light from above at a random direction, tint and strengths."""
     light_dir = rng.normal(size=3)
     light_dir[2] = abs(light_dir[2]) + 0.3
     tint = 1.0 - 0.25 * rng.random(3)
-    lighting = Lighting(
+    return Lighting(
         direction=tuple(float(v) for v in light_dir),  # type: ignore[arg-type]
         color=tuple(float(v) for v in tint),  # type: ignore[arg-type]
         ambient=float(rng.uniform(0.3, 0.8)),
         diffuse=float(rng.uniform(0.2, 0.7)),
         specular=float(rng.uniform(0.0, 0.3)),
     )
-    vel = rng.normal(0, 0.8, 3) * [1.0, 1.0, 0.3]
-    scene = SceneSpec(tuple(gates), tuple(cylinders), tuple(distractors), env)
-    return Layout(scene, lighting, cam_xy, cam_z, cam_yaw, vel)
 
 
 def sample_camera_pose(
