@@ -27,8 +27,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from agilesight.errors import RenderError
 from agilesight.geometry import make_T, rot_z
 from agilesight.objects import GateSpec
+from agilesight.profile import ObjectInfo
 
 __all__ = [
     "Bounce",
@@ -171,10 +173,8 @@ class Scenario:
     def cylinders(self) -> tuple[ScenarioObject, ...]:
         return tuple(o for o in self.objects if o.cls == "cylinder")
 
-    def object_infos(self) -> list:
+    def object_infos(self) -> list[ObjectInfo]:
         """:class:`agilesight.flightlog.ObjectInfo` of every object (for a log's metadata)."""
-        from agilesight.flightlog import ObjectInfo
-
         return [
             ObjectInfo(o.name, o.cls, size=o.size, length=o.length, diameter=o.diameter) for o in self.objects
         ]
@@ -239,8 +239,6 @@ def make_scenario(name: str, rng: np.random.Generator, gate_size: float = 1.5) -
     Raises:
         RenderError: an unknown name (the message lists the known ones).
     """
-    from agilesight.errors import RenderError
-
     if name not in SCENARIOS:
         raise RenderError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     if not 0.2 <= gate_size <= 2.5:
@@ -263,28 +261,8 @@ def _make(name: str, rng: np.random.Generator) -> Scenario:
     if name in ("case3", "case4"):
         target[2] = rng.uniform(0.6, 2.2)
     if name == "case1":
-        # Two obstacles flanking the line from the gate's exit to the target, 0.6 m apart: their
-        # lateral repulsions cancel on the line and push back towards it off the line, and their
-        # sum along the line cancels the attraction, so a potential-field planner is held in a
-        # stable local minimum in front of the pair even when it leaves the (moving) gate a few
-        # tens of centimetres off the line. The gap (0.5 m between surfaces) is too narrow to fly.
         target[1] = gy
-        a = np.array([gx + 1.8, gy])
-        u = (target[:2] - a) / np.linalg.norm(target[:2] - a)
-        mid = a + 0.55 * (target[:2] - a)
-        n = np.array([-u[1], u[0]])
-        # The gate moves at 0.3 m/s along the flight direction (x), so a drone that flies through
-        # its centre leaves it on the line.
-        gate = ScenarioObject(
-            "gate_1",
-            "gate",
-            Bounce((gx, gy, _GATE_Z), (v, 0.0, 0.0), (gx - 0.8, gy, _GATE_Z), (gx + 0.8, gy, _GATE_Z)),
-        )
-        objs = (
-            gate,
-            _cyl("cylinder_1", *(mid + 0.3 * n)),
-            _cyl("cylinder_2", *(mid - 0.3 * n)),
-        )
+        objs = _local_minimum_objects(gx, gy, v, target)
         notes["local_minimum_obstacles"] = ["cylinder_1", "cylinder_2"]
     elif name in ("case2", "case3", "case5"):
         speed = 0.6 if name == "case5" else 0.3
@@ -299,47 +277,82 @@ def _make(name: str, rng: np.random.Generator) -> Scenario:
             _cyl("cylinder_1", gx - 1.7, rng.uniform(0.6, 1.2) * _sign(rng), vy=-v),
             _cyl("cylinder_2", gx + 2.0, rng.uniform(0.9, 1.6) * _sign(rng)),
         )
-    elif name == "real1":
+    elif name in ("real1", "real2", "real3"):
+        objs = _real_objects(name, rng, gx, gy, notes)
+    else:  # random
+        vmax, dt = 0.5, 0.1
+        objs = _random_walk_objects(rng, gx, gy, vmax, dt)
+        return Scenario(name, objs, target, start, 0.0, 15.0, vmax, {"step_dt": dt})
+    speed_scale = 0.6 if name == "case5" else 0.3
+    return Scenario(name, objs, target, start, 0.0, 15.0, speed_scale, notes)
+
+
+def _local_minimum_objects(gx: float, gy: float, v: float, target: np.ndarray) -> tuple[ScenarioObject, ...]:
+    """case1: a gate moving along the flight direction and two obstacles that hold a planner.
+
+    Two obstacles flank the line from the gate's exit to the target, 0.6 m apart: their lateral
+    repulsions cancel on the line and push back towards it off the line, and their sum along the
+    line cancels the attraction, so a potential-field planner is held in a stable local minimum in
+    front of the pair even when it leaves the (moving) gate a few tens of centimetres off the line.
+    The gap (0.5 m between surfaces) is too narrow to fly.
+    """
+    a = np.array([gx + 1.8, gy])
+    u = (target[:2] - a) / np.linalg.norm(target[:2] - a)
+    mid = a + 0.55 * (target[:2] - a)
+    n = np.array([-u[1], u[0]])
+    # The gate moves at 0.3 m/s along the flight direction (x), so a drone that flies through
+    # its centre leaves it on the line.
+    gate = ScenarioObject(
+        "gate_1",
+        "gate",
+        Bounce((gx, gy, _GATE_Z), (v, 0.0, 0.0), (gx - 0.8, gy, _GATE_Z), (gx + 0.8, gy, _GATE_Z)),
+    )
+    return (
+        gate,
+        _cyl("cylinder_1", *(mid + 0.3 * n)),
+        _cyl("cylinder_2", *(mid - 0.3 * n)),
+    )
+
+
+def _real_objects(
+    name: str, rng: np.random.Generator, gx: float, gy: float, notes: dict
+) -> tuple[ScenarioObject, ...]:
+    """real1–real3: a gate sliding sideways (slowly, fast) or standing, and one obstacle; the
+    gate's speed goes into ``notes``."""
+    if name == "real1":
         speed = rng.uniform(0.15, 0.25)
-        objs = (
-            ScenarioObject(
-                "gate_1",
-                "gate",
-                Bounce((gx, gy - 0.8, _GATE_Z), (0.0, speed, 0.0), (gx, -2.5, _GATE_Z), (gx, 2.5, _GATE_Z)),
-            ),
-            _cyl("cylinder_1", gx - 1.6, rng.uniform(0.8, 1.3) * _sign(rng)),
+        gate = ScenarioObject(
+            "gate_1",
+            "gate",
+            Bounce((gx, gy - 0.8, _GATE_Z), (0.0, speed, 0.0), (gx, -2.5, _GATE_Z), (gx, 2.5, _GATE_Z)),
         )
         notes["gate_speed"] = speed
     elif name == "real2":
         speed = rng.uniform(0.4, 0.7)
-        objs = (
-            ScenarioObject(
-                "gate_1",
-                "gate",
-                Bounce((gx, gy + 1.0, _GATE_Z), (0.0, -speed, 0.0), (gx, -3.0, _GATE_Z), (gx, 3.0, _GATE_Z)),
-            ),
-            _cyl("cylinder_1", gx - 1.6, rng.uniform(0.8, 1.3) * _sign(rng)),
+        gate = ScenarioObject(
+            "gate_1",
+            "gate",
+            Bounce((gx, gy + 1.0, _GATE_Z), (0.0, -speed, 0.0), (gx, -3.0, _GATE_Z), (gx, 3.0, _GATE_Z)),
         )
         notes["gate_speed"] = speed
-    elif name == "real3":
-        objs = (
-            ScenarioObject("gate_1", "gate", Static((gx, gy, _GATE_Z))),
-            _cyl("cylinder_1", gx - 1.6, rng.uniform(0.8, 1.3) * _sign(rng)),
-        )
-    else:  # random
-        vmax, dt, n = 0.5, 0.1, 1200
-        objs_l = []
-        for nm, cls, p0 in (
-            ("gate_1", "gate", (gx, gy, _GATE_Z)),
-            ("cylinder_1", "cylinder", (gx - 1.6, rng.uniform(0.8, 1.5) * _sign(rng), _OBST_Z)),
-            ("cylinder_2", "cylinder", (gx + 2.0, rng.uniform(0.8, 1.5) * _sign(rng), _OBST_Z)),
-        ):
-            steps = rng.uniform(-vmax * dt, vmax * dt, (n, 3)) * [1.0, 1.0, 0.0]
-            off = np.vstack([np.zeros(3), np.cumsum(steps, 0)])
-            # Keep objects near their start (reflect the walk into ±1.5 m).
-            off = 1.5 - np.abs(np.mod(off + 1.5, 6.0) - 3.0)
-            objs_l.append(ScenarioObject(nm, cls, RandomWalk(p0, dt, off)))
-        objs = tuple(objs_l)
-        return Scenario(name, objs, target, start, 0.0, 15.0, vmax, {"step_dt": dt})
-    speed_scale = 0.6 if name == "case5" else 0.3
-    return Scenario(name, objs, target, start, 0.0, 15.0, speed_scale, notes)
+    else:
+        gate = ScenarioObject("gate_1", "gate", Static((gx, gy, _GATE_Z)))
+    return (gate, _cyl("cylinder_1", gx - 1.6, rng.uniform(0.8, 1.3) * _sign(rng)))
+
+
+def _random_walk_objects(
+    rng: np.random.Generator, gx: float, gy: float, vmax: float, dt: float, n: int = 1200
+) -> tuple[ScenarioObject, ...]:
+    """random: a gate and two obstacles on random walks of ``n`` steps of ``dt`` at up to ``vmax``."""
+    objs = []
+    for nm, cls, p0 in (
+        ("gate_1", "gate", (gx, gy, _GATE_Z)),
+        ("cylinder_1", "cylinder", (gx - 1.6, rng.uniform(0.8, 1.5) * _sign(rng), _OBST_Z)),
+        ("cylinder_2", "cylinder", (gx + 2.0, rng.uniform(0.8, 1.5) * _sign(rng), _OBST_Z)),
+    ):
+        steps = rng.uniform(-vmax * dt, vmax * dt, (n, 3)) * [1.0, 1.0, 0.0]
+        off = np.vstack([np.zeros(3), np.cumsum(steps, 0)])
+        # Keep objects near their start (reflect the walk into ±1.5 m).
+        off = 1.5 - np.abs(np.mod(off + 1.5, 6.0) - 3.0)
+        objs.append(ScenarioObject(nm, cls, RandomWalk(p0, dt, off)))
+    return tuple(objs)
