@@ -29,9 +29,22 @@ import numpy as np
 
 from agilesight.calib import Camera, FisheyeCamera
 from agilesight.datasets.synth.dynamics import DroneModel, DroneState
+from agilesight.datasets.synth.labels import label_objects
 from agilesight.datasets.synth.planner import ScriptedPlanner
+from agilesight.datasets.synth.randomize import _appearance, _color
+from agilesight.datasets.synth.render import FisheyeRenderer, Lighting
 from agilesight.datasets.synth.scenarios import Scenario, make_scenario
+from agilesight.datasets.synth.scene import (
+    CylinderObject,
+    Environment,
+    GateObject,
+    PyBulletScene,
+    SceneSpec,
+)
 from agilesight.errors import RenderError
+from agilesight.flightlog import FlightLogWriter
+from agilesight.geometry import T_from_pose7, interpolate_poses, pose7_from_T
+from agilesight.objects import CylinderSpec, GateSpec
 
 __all__ = [
     "FlightConfig",
@@ -79,8 +92,6 @@ class FlightTrajectory:
 
     def pose_at(self, t: np.ndarray) -> np.ndarray:
         """Body poses (M, 4, 4) at times ``t`` (interpolated; clamped to the flight)."""
-        from agilesight.geometry import interpolate_poses
-
         return interpolate_poses(np.atleast_1d(t), self.t, self.T_W_B)[0]
 
 
@@ -111,10 +122,6 @@ def simulate_flight(
 def flight_scene(scenario: Scenario, t: float, rng: np.random.Generator):
     """The :class:`SceneSpec` of ``scenario`` at time ``t``; appearance drawn from ``rng`` (use a
     fresh Generator from the same seed for every frame so the appearance stays fixed)."""
-    from agilesight.datasets.synth.randomize import _appearance, _color
-    from agilesight.datasets.synth.scene import CylinderObject, Environment, GateObject, SceneSpec
-    from agilesight.objects import CylinderSpec, GateSpec
-
     gates, cyls = [], []
     for o in scenario.objects:
         app = _appearance(rng, 0.3)
@@ -153,9 +160,6 @@ class ScenarioRenderer:
         mono: bool = False,
         noise_sigma: float = 2.0,
     ) -> None:
-        from agilesight.datasets.synth.render import FisheyeRenderer, Lighting
-        from agilesight.datasets.synth.scene import PyBulletScene
-
         self.scenario = scenario
         self.camera = camera if camera is not None else FisheyeCamera.t265()
         self.seed = int(seed)
@@ -178,8 +182,6 @@ class ScenarioRenderer:
         """``(image, objects)`` at time ``t`` from ``T_W_C``: a uint8 image (mono H×W, or BGR
         H×W×3 as OpenCV and the flight log want it) and the labelled :class:`KeypointObject` s."""
         import cv2
-
-        from agilesight.datasets.synth.labels import label_objects
 
         spec = flight_scene(self.scenario, float(t), np.random.default_rng([self.seed, 1]))
         self.scene.build(spec)
@@ -221,7 +223,6 @@ def _vicon_topic(name: str) -> str:
 
 def lab_profile(scenario: Scenario, T_B_C: np.ndarray, camera_file: str) -> dict[str, Any]:
     """The log profile that reads a lab-style flight log of ``scenario`` (see the module doc)."""
-    from agilesight.geometry import pose7_from_T
 
     def seven(T: np.ndarray) -> list[float]:
         return [round(float(v), 12) + 0.0 for v in pose7_from_T(T)]
@@ -260,9 +261,6 @@ def render_flight(
     Raises:
         RenderError: unknown scenario or an unwritable output.
     """
-    from agilesight.flightlog import FlightLogWriter
-    from agilesight.geometry import T_from_pose7, pose7_from_T
-
     camera = camera if camera is not None else FisheyeCamera.t265()
     scenario = make_scenario(config.scenario, np.random.default_rng([config.seed, 0]), config.gate_size)
     seconds = float(config.seconds if config.seconds is not None else scenario.duration)
@@ -275,73 +273,82 @@ def render_flight(
         raise RenderError(f"{out.parent}: cannot create the output folder ({e.strerror})") from None
     model = DroneModel()
     traj = simulate_flight(scenario, seconds, model, config.sim_rate)
-    noise_rng = np.random.default_rng([config.seed, 2])
 
     def ns(t: float) -> int:
         return int(config.t0_ns + round(t * 1e9))
 
+    try:
+        writer = FlightLogWriter(out)
+    except OSError as e:
+        raise RenderError(f"{out}: cannot write ({e.strerror})") from None
+    write = _write_lab if config.lab else _write_sim
+    with writer as w, ScenarioRenderer(scenario, camera, config.seed, config.mono) as sr:
+        n_images = write(w, sr, scenario, config, traj, model, ns, seconds, progress)
+    return _summary(out, n_images, seconds, traj, scenario)
+
+
+def _write_sim(w, sr, scenario, config, traj, model, ns, seconds, progress) -> int:
+    """The simulator-style records of a flight (see the module doc); returns the image count."""
     t_img = np.arange(0.0, seconds + 1e-9, 1.0 / config.fps)
     t_moc = np.arange(0.0, seconds + 1e-9, 1.0 / config.mocap_rate)
     t_cmd = np.arange(0.0, seconds + 1e-9, 1.0 / config.cmd_rate)
     T_img = traj.pose_at(t_img)
     T_moc = traj.pose_at(np.maximum(t_moc - config.mocap_latency, 0.0))
-    try:
-        writer = FlightLogWriter(out)
-    except OSError as e:
-        raise RenderError(f"{out}: cannot write ({e.strerror})") from None
-    n_images = 0
-    if config.lab:
-        with writer as w, ScenarioRenderer(scenario, camera, config.seed, config.mono) as sr:
-            n_images = _write_lab(w, sr, scenario, config, traj, model, ns, seconds, progress)
-        return _summary(out, n_images, seconds, traj, scenario)
-    with writer as w, ScenarioRenderer(scenario, camera, config.seed, config.mono) as sr:
-        w.set_metadata(
-            scenario=scenario.name,
-            seed=config.seed,
-            drone="drone",
-            objects=scenario.object_infos(),
-            extra={
-                "generator": "agilesight.datasets.synth",
-                "scenario_def": scenario.to_dict(),
-                "reached_target": traj.reached_target,
-                "passed_gate": traj.passed_gate,
-                "mocap_noise": config.mocap_noise,
-                "mocap_latency": config.mocap_latency,
-                "mono": config.mono,
-            },
-        )
-        w.camera_info(ns(0.0), camera)
-        w.tf_static(ns(0.0), parent="body", child="camera", T_parent_child=model.T_B_C)
+    w.set_metadata(
+        scenario=scenario.name,
+        seed=config.seed,
+        drone="drone",
+        objects=scenario.object_infos(),
+        extra={
+            "generator": "agilesight.datasets.synth",
+            "scenario_def": scenario.to_dict(),
+            "reached_target": traj.reached_target,
+            "passed_gate": traj.passed_gate,
+            "mocap_noise": config.mocap_noise,
+            "mocap_latency": config.mocap_latency,
+            "mono": config.mono,
+        },
+    )
+    w.camera_info(ns(0.0), sr.camera)
+    w.tf_static(ns(0.0), parent="body", child="camera", T_parent_child=model.T_B_C)
+    _write_sim_mocap(w, scenario, config, t_moc, T_moc, ns)
+    for t in t_cmd:
+        i = min(int(round(t * config.sim_rate)), len(traj.t) - 1)
+        w.cmd_vel(ns(float(t)), traj.cmd_v[i], float(traj.cmd_yaw_rate[i]))
+    for t in t_moc:
+        i = min(int(round(max(float(t) - config.mocap_latency, 0.0) * config.sim_rate)), len(traj.t) - 1)
+        w.twist(ns(float(t)), "drone", traj.v[i], [0.0, 0.0, float(traj.cmd_yaw_rate[i])])
+    n = 0
+    wrap = progress or (lambda it, total: it)
+    for k, t in wrap(list(enumerate(t_img)), len(t_img)):
+        img, objs = sr.render(float(t), T_img[k] @ model.T_B_C)
+        st = ns(float(t))
+        if k > 0:
+            w.camera_info(st, sr.camera)
+        w.image(st, img, quality=config.jpeg_quality)
+        w.keypoints(st, objs)
+        n += 1
+    return n
 
-        def noisy(T: np.ndarray) -> np.ndarray:
-            if config.mocap_noise <= 0:
-                return T
-            p7 = pose7_from_T(T)
-            p7[:3] += noise_rng.normal(0.0, config.mocap_noise, 3)
-            p7[3:6] += noise_rng.normal(0.0, config.mocap_noise / 2.0, 3)  # ≈ σ rad for σ m at 1 m
-            return T_from_pose7(p7)
 
-        for k, t in enumerate(t_moc):
-            st = ns(float(t))
-            w.pose(st, noisy(T_moc[k]), name="drone")
-            for name, T_o in scenario.object_poses(max(float(t) - config.mocap_latency, 0.0)).items():
-                w.pose(st, noisy(T_o), name=name)
-        for t in t_cmd:
-            i = min(int(round(t * config.sim_rate)), len(traj.t) - 1)
-            w.cmd_vel(ns(float(t)), traj.cmd_v[i], float(traj.cmd_yaw_rate[i]))
-        for t in t_moc:
-            i = min(int(round(max(float(t) - config.mocap_latency, 0.0) * config.sim_rate)), len(traj.t) - 1)
-            w.twist(ns(float(t)), "drone", traj.v[i], [0.0, 0.0, float(traj.cmd_yaw_rate[i])])
-        wrap = progress or (lambda it, total: it)
-        for k, t in wrap(list(enumerate(t_img)), len(t_img)):
-            img, objs = sr.render(float(t), T_img[k] @ model.T_B_C)
-            st = ns(float(t))
-            if k > 0:
-                w.camera_info(st, camera)
-            w.image(st, img, quality=config.jpeg_quality)
-            w.keypoints(st, objs)
-            n_images += 1
-    return _summary(out, n_images, seconds, traj, scenario)
+def _write_sim_mocap(w, scenario, config, t_moc, T_moc, ns) -> None:
+    """Mocap poses of the drone (``T_moc``, at ``t_moc``) and of every object, with the
+    configured latency and Gaussian noise."""
+    noise_rng = np.random.default_rng([config.seed, 2])
+
+    def noisy(T: np.ndarray) -> np.ndarray:
+        if config.mocap_noise <= 0:
+            return T
+        p7 = pose7_from_T(T)
+        p7[:3] += noise_rng.normal(0.0, config.mocap_noise, 3)
+        p7[3:6] += noise_rng.normal(0.0, config.mocap_noise / 2.0, 3)  # ≈ σ rad for σ m at 1 m
+        return T_from_pose7(p7)
+
+    for k, t in enumerate(t_moc):
+        st = ns(float(t))
+        w.pose(st, noisy(T_moc[k]), name="drone")
+        for name, T_o in scenario.object_poses(max(float(t) - config.mocap_latency, 0.0)).items():
+            w.pose(st, noisy(T_o), name=name)
 
 
 def _summary(out: Path, n_images: int, seconds: float, traj: FlightTrajectory, scenario: Scenario) -> dict:

@@ -139,10 +139,10 @@ def test_invalid_camera_and_unwritable_output(tmp_path, capsys):
 
 
 def test_interrupted_flight_leaves_no_file(tmp_path, small_camera, monkeypatch):
-    import agilesight.datasets.synth.labels as labels
+    import agilesight.datasets.synth.flight as flight
 
     calls = {"n": 0}
-    real = labels.label_objects
+    real = flight.label_objects
 
     def boom(*a, **k):
         calls["n"] += 1
@@ -150,7 +150,7 @@ def test_interrupted_flight_leaves_no_file(tmp_path, small_camera, monkeypatch):
             raise KeyboardInterrupt
         return real(*a, **k)
 
-    monkeypatch.setattr(labels, "label_objects", boom)
+    monkeypatch.setattr(flight, "label_objects", boom)
     out = tmp_path / "k.mcap"
     args = ["data", "flight", "--out", str(out), "--scenario", "case1", "--seconds", "0.5"]
     assert main([*args, "--camera", str(small_camera)]) == 130
