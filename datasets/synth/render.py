@@ -88,6 +88,21 @@ def _tiny():
     return p
 
 
+def _dominant_face(r: np.ndarray) -> np.ndarray:
+    """Index (into :data:`_FACE_ROTATIONS`) of the face each ray ``r`` (N, 3) falls on: the
+    dominant axis of the ray."""
+    axes = {
+        "front": r[:, 2],
+        "right": r[:, 0],
+        "left": -r[:, 0],
+        "down": r[:, 1],
+        "up": -r[:, 1],
+        "back": -r[:, 2],
+    }
+    score = np.stack([axes[n] for n in _FACE_ROTATIONS], 1)
+    return np.argmax(score, 1)
+
+
 class FisheyeRenderer:
     """Renders a PyBullet scene through a :class:`FisheyeCamera` (or a :class:`PinholeCamera`).
 
@@ -129,18 +144,7 @@ class FisheyeRenderer:
         if not inside.any():
             raise RenderError("camera: no pixel of the image has a valid ray")
         r = np.where(inside[:, None], rays, 0.0)
-        # Face per pixel: the dominant axis of its ray.
-        axes = {
-            "front": r[:, 2],
-            "right": r[:, 0],
-            "left": -r[:, 0],
-            "down": r[:, 1],
-            "up": -r[:, 1],
-            "back": -r[:, 2],
-        }
-        names = list(axes)
-        score = np.stack([axes[n] for n in names], 1)
-        face_idx = np.argmax(score, 1)
+        face_idx = _dominant_face(r)
         face_idx[~inside] = -1
         faces: list[Face] = []
         map_x = np.full(H * W, -10.0, np.float32)
@@ -150,32 +154,19 @@ class FisheyeRenderer:
         nearest: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         row0 = 0
         atlas_w = 0
-        for fi, name in enumerate(names):
+        for fi, name in enumerate(_FACE_ROTATIONS):
             sel = np.nonzero(face_idx == fi)[0]
             if len(sel) == 0:
                 continue
-            R = _FACE_ROTATIONS[name]
-            rf = r[sel] @ R  # rays in the face frame (R_C_F^T r)
-            a = rf[:, 0] / rf[:, 2]
-            b = rf[:, 1] / rf[:, 2]
-            fa, fb = self._required_focal(sel, R, r, W, H, percentile)
-            fa, fb = quality * fa, quality * fb
-            a0, a1 = a.min(), a.max()
-            b0, b1 = b.min(), b.max()
-            w = int(np.ceil((a1 - a0) * fa)) + 1 + 2 * margin
-            h = int(np.ceil((b1 - b0) * fb)) + 1 + 2 * margin
-            cx = margin - a0 * fa
-            cy = margin - b0 * fb
-            cam = PinholeCamera(fa, fb, cx, cy, w, h)
-            faces.append(Face(name, R, cam, row0))
-            uf = fa * a + cx
-            vf = fb * b + cy
+            face, uf, vf, z = self._face(name, sel, r, row0, quality, margin, percentile)
+            w, h = face.camera.width, face.camera.height
+            faces.append(face)
             map_x[sel] = uf
             map_y[sel] = vf + row0
             iu = np.clip(np.rint(uf).astype(np.int64), 0, w - 1)
             iv = np.clip(np.rint(vf).astype(np.int64), 0, h - 1) + row0
             nearest.append((sel, iu, iv))
-            dist_factor[sel] = (1.0 / rf[:, 2]).astype(np.float32)
+            dist_factor[sel] = (1.0 / z).astype(np.float32)
             row0 += h
             atlas_w = max(atlas_w, w)
         self.faces: tuple[Face, ...] = tuple(faces)
@@ -188,6 +179,33 @@ class FisheyeRenderer:
         self._map1, self._map2 = m1, m2
         self._mask3 = self.inside[..., None]
         self._atlas: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _face(
+        self,
+        name: str,
+        sel: np.ndarray,
+        r: np.ndarray,
+        row0: int,
+        quality: float,
+        margin: int,
+        percentile: float,
+    ) -> tuple[Face, np.ndarray, np.ndarray, np.ndarray]:
+        """Face ``name`` cropped to the rays ``r[sel]`` it serves, at row ``row0`` of the atlas:
+        ``(face, u, v, z)`` with the rays' face pixel coordinates and depth (unit z in the face)."""
+        R = _FACE_ROTATIONS[name]
+        rf = r[sel] @ R  # rays in the face frame (R_C_F^T r)
+        a = rf[:, 0] / rf[:, 2]
+        b = rf[:, 1] / rf[:, 2]
+        fa, fb = self._required_focal(sel, R, r, self.camera.width, self.camera.height, percentile)
+        fa, fb = quality * fa, quality * fb
+        a0, a1 = a.min(), a.max()
+        b0, b1 = b.min(), b.max()
+        w = int(np.ceil((a1 - a0) * fa)) + 1 + 2 * margin
+        h = int(np.ceil((b1 - b0) * fb)) + 1 + 2 * margin
+        cx = margin - a0 * fa
+        cy = margin - b0 * fb
+        cam = PinholeCamera(fa, fb, cx, cy, w, h)
+        return Face(name, R, cam, row0), fa * a + cx, fb * b + cy, rf[:, 2]
 
     @staticmethod
     def _required_focal(
