@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from agilesight.calib.formats import camera_info_fields
 from agilesight.fileio import json_default
 from agilesight.flightlog_msgs import (
     KEYPOINT_ARRAY,
@@ -196,8 +197,6 @@ class FlightLogWriter:
     ) -> None:
         """``sensor_msgs/msg/CameraInfo`` of a camera (:func:`agilesight.calib.formats.camera_info_fields`:
         a FisheyeCamera ``equidistant``, d = k1..k4; a PinholeCamera ``plumb_bob``, zeros)."""
-        from agilesight.calib.formats import camera_info_fields
-
         msg = {
             "header": header(stamp_ns, frame_id),
             **camera_info_fields(camera),

@@ -15,6 +15,7 @@ import functools
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "KEYPOINT_ARRAY",
@@ -89,8 +90,6 @@ def stamp_ns_of(stamp: Any) -> int:
 
 def pose_dict(T: np.ndarray) -> dict[str, Any]:
     """``geometry_msgs/Pose`` dict of a 4×4 pose."""
-    from scipy.spatial.transform import Rotation
-
     q = Rotation.from_matrix(np.asarray(T)[:3, :3]).as_quat()
     p = np.asarray(T)[:3, 3]
     return {
@@ -113,8 +112,6 @@ def _T(px: float, py: float, pz: float, qx: float, qy: float, qz: float, qw: flo
     if not np.isfinite(n) or n < 1e-9 or not np.all(np.isfinite([px, py, pz])):
         T[:3, :] = np.nan
         return T
-    from scipy.spatial.transform import Rotation
-
     T[:3, :3] = Rotation.from_quat(q / n).as_matrix()
     T[:3, 3] = (px, py, pz)
     return T

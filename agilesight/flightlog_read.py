@@ -30,7 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from agilesight.errors import FlightLogError
+from agilesight.calib.camera import Camera
+from agilesight.calib.formats import camera_from_camera_info
+from agilesight.detection import KeypointObject
+from agilesight.errors import CameraFileError, FlightLogError
 from agilesight.flightlog_msgs import (
     KEYPOINT_ARRAY,
     METADATA_NAME,
@@ -516,7 +519,29 @@ class FlightLog:
                 ObjectInfo.from_dict(o, f"{self.path}: metadata objects[{i}]")
                 for i, o in enumerate(md.get("objects", []))
             ]
-        # --- truth poses
+        self._assemble_poses(gap_s)
+        self._assemble_estimates()
+        self._assemble_camera(cam_infos)
+        # --- extrinsics
+        self.T_B_C = _static_chain(static, ("body", "base_link", self.drone), "camera")
+        if self.T_B_C is None and prof is not None and prof.T_B_C is not None:
+            self.T_B_C = prof.T_B_C
+        self._assemble_images(images)
+        # --- commands and body velocities
+        for topic, tw in twists.items():
+            tw.sort(key=lambda r: r[0])
+            st = np.array([r[0] for r in tw], dtype=np.int64)
+            v = np.array([r[1] for r in tw], dtype=float)
+            w = np.array([r[2] for r in tw], dtype=float)
+            if topic == "/cmd_vel":
+                self.cmd_vel = (st, v, w[:, 2])
+            elif (m := _TWIST_RE.match(topic)) is not None:
+                self.twists[m.group(1)] = (st, v, w)
+
+    def _pose_specs(self) -> list[tuple[str, TopicSpec, np.ndarray, str]]:
+        """``(name, topic, T_M_O, field)`` of every truth pose: the profile's drone and objects, or
+        else every mocap pose topic of the log."""
+        prof = self.profile
         pose_specs: list[tuple[str, TopicSpec, np.ndarray, str]] = []
         if prof and prof.drone:
             pose_specs.append((self.drone, prof.drone, prof.drone_T_M_B, "drone"))
@@ -529,7 +554,11 @@ class FlightLog:
                 if m and typ in POSE_TYPES and typ != "tf2_msgs/msg/TFMessage":
                     name = m.group(1)
                     pose_specs.append((name, TopicSpec(topic), T_M_O.get(name, np.eye(4)), topic))
-        for name, spec, T_M_O, fld in pose_specs:
+        return pose_specs
+
+    def _assemble_poses(self, gap_s: float | None) -> None:
+        """The truth poses and their gaps (a warning for each series with gaps)."""
+        for name, spec, T_M_O, fld in self._pose_specs():
             ps, _ = self._series_for(spec, fld, name)
             if not np.allclose(T_M_O, np.eye(4)):
                 ps = PoseSeries(ps.stamps_ns, ps.T @ T_M_O, name)
@@ -543,7 +572,10 @@ class FlightLog:
                     f"{self.path}:{spec}: {len(gaps)} gaps in the poses (largest {dur[k]:.3f} s after "
                     f"t = {(gaps[k, 0] - ps.stamps_ns[0]) * 1e-9:.3f} s); nothing is interpolated across them"
                 )
-        # --- estimates
+
+    def _assemble_estimates(self) -> None:
+        """The estimated poses and covariances: the profile's, or else every estimate topic's."""
+        prof = self.profile
         est_specs: list[tuple[str, TopicSpec]] = list(prof.estimates) if prof and prof.estimates else []
         if not est_specs:
             for topic, typ in self.topics.items():
@@ -554,24 +586,25 @@ class FlightLog:
             ps, cov = self._series_for(spec, f"estimates.{name}", name)
             self.estimates[name] = ps
             self.estimate_covariances[name] = cov
-        # --- camera
-        if prof and prof.camera is not None:
-            from agilesight.calib.camera import Camera
 
+    def _assemble_camera(self, cam_infos: dict[str, Any]) -> None:
+        """The camera: the profile's camera file, or else a CameraInfo topic's (the profile's, else
+        ``/camera/camera_info``, else the first)."""
+        prof = self.profile
+        if prof and prof.camera is not None:
             self.camera = Camera.load(prof.camera)
-        else:
-            topic = prof.camera_info_topic if prof and prof.camera_info_topic else None
-            if topic is not None and topic not in cam_infos:
-                raise self._missing(topic, "camera_info_topic")
-            if topic is None and cam_infos:
-                topic = "/camera/camera_info" if "/camera/camera_info" in cam_infos else sorted(cam_infos)[0]
-            if topic is not None:
-                self.camera = _camera_from_info(cam_infos[topic], f"{self.path}:{topic}")
-        # --- extrinsics
-        self.T_B_C = _static_chain(static, ("body", "base_link", self.drone), "camera")
-        if self.T_B_C is None and prof is not None and prof.T_B_C is not None:
-            self.T_B_C = prof.T_B_C
-        # --- images
+            return
+        topic = prof.camera_info_topic if prof and prof.camera_info_topic else None
+        if topic is not None and topic not in cam_infos:
+            raise self._missing(topic, "camera_info_topic")
+        if topic is None and cam_infos:
+            topic = "/camera/camera_info" if "/camera/camera_info" in cam_infos else sorted(cam_infos)[0]
+        if topic is not None:
+            self.camera = _camera_from_info(cam_infos[topic], f"{self.path}:{topic}")
+
+    def _assemble_images(self, images: dict[str, list[int]]) -> None:
+        """The image topic (the profile's, else the default one, else the only one) and its stamps."""
+        prof = self.profile
         if prof and prof.image_topic:
             if prof.image_topic not in self.topics:
                 raise self._missing(prof.image_topic, "image_topic")
@@ -588,16 +621,6 @@ class FlightLog:
         if self.image_topic is not None:
             st = np.array(images.get(self.image_topic, []), dtype=np.int64)
             self.image_stamps_ns = np.sort(st)
-        # --- commands and body velocities
-        for topic, tw in twists.items():
-            tw.sort(key=lambda r: r[0])
-            st = np.array([r[0] for r in tw], dtype=np.int64)
-            v = np.array([r[1] for r in tw], dtype=float)
-            w = np.array([r[2] for r in tw], dtype=float)
-            if topic == "/cmd_vel":
-                self.cmd_vel = (st, v, w[:, 2])
-            elif (m := _TWIST_RE.match(topic)) is not None:
-                self.twists[m.group(1)] = (st, v, w)
 
     # ------------------------------------------------------------------ lazy parts
     def iter_images(self) -> Iterator[tuple[int, np.ndarray]]:
@@ -636,8 +659,6 @@ class FlightLog:
             raise self._missing(topic, "keypoints")
         if self.topics[topic] != KEYPOINT_ARRAY:
             raise FlightLogError(f"{self.path}: topic {topic} is {self.topics[topic]}, not {KEYPOINT_ARRAY}")
-        from agilesight.detection import KeypointObject
-
         dec = _Decoders()
         out: dict[int, list[Any]] = {}
         for ch, rec in _iter_messages(self.path, {topic}):
@@ -685,9 +706,6 @@ def _decode_metadata(raw: dict[str, str], path: Path) -> dict[str, Any]:
 def _camera_from_info(msg: Any, where: str) -> Any:
     """The camera of a CameraInfo message (:func:`agilesight.calib.formats.camera_from_camera_info`),
     or None with a warning naming what it cannot read."""
-    from agilesight.calib.formats import camera_from_camera_info
-    from agilesight.errors import CameraFileError
-
     header = getattr(msg, "header", None)
     fields = {
         "k": [float(v) for v in msg.k],

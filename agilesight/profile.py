@@ -22,6 +22,7 @@ the profile's own folder.
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from agilesight.errors import FlightLogError
+from agilesight.geometry import T_from_pose7, pose7_from_T
 
 __all__ = ["LogProfile", "ObjectInfo", "TopicSpec"]
 
@@ -45,8 +47,6 @@ OBJECT_KEYS = ("name", "topic", "child", "parent", "class", "size", "length", "d
 def _check_keys(d: dict, known: tuple[str, ...], where: str, aliases: tuple[str, ...] = ()) -> None:
     """One line naming the first key of ``d`` not in ``known`` (nor ``aliases``), with the
     closest known key when one is close."""
-    import difflib
-
     for key in d:
         if key in known or key in aliases:
             continue
@@ -85,8 +85,6 @@ class ObjectInfo:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (``T_M_O`` as 7 numbers x y z qx qy qz qw)."""
-        from agilesight.geometry import pose7_from_T
-
         return {
             "name": self.name,
             "class": self.cls,
@@ -163,8 +161,6 @@ class TopicSpec:
 
 
 def _pose7_field(value: Any, where: str) -> np.ndarray:
-    from agilesight.geometry import T_from_pose7
-
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
