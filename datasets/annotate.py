@@ -27,8 +27,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from agilesight.datasets.labels import make_object
+from agilesight.datasets.yolo import YoloWriter
 from agilesight.detection import KeypointObject
 from agilesight.errors import DatasetError
+from agilesight.flightlog import FlightLog, LogProfile
 from agilesight.geometry import invert_T, transform_points
 from agilesight.objects import CLASS_IDS, cylinder_keypoints, gate_keypoints_seen_from
 
@@ -316,9 +318,6 @@ def annotate_log(
     Returns:
         ``{"images", "objects", "skipped", "data_yaml"}``.
     """
-    from agilesight.datasets.yolo import YoloWriter
-    from agilesight.flightlog import FlightLog, LogProfile
-
     prof = LogProfile.load(profile) if profile else None
     log = FlightLog.read(log_path, profile=prof)
     stamps = np.asarray(log.image_stamps_ns, dtype=np.int64)

@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from agilesight.datasets.augment import AugmentConfig, augment, mosaic
+from agilesight.datasets.formats import read_dataset
 from agilesight.datasets.labels import make_object
+from agilesight.datasets.yolo import YoloWriter, _refuse_inside
 from agilesight.errors import DatasetError
 
 __all__ = ["augment_dataset", "load_image"]
@@ -63,9 +65,6 @@ def augment_dataset(
     Returns:
         ``{"images", "objects", "out", "data_yaml"}``.
     """
-    from agilesight.datasets.formats import read_dataset
-    from agilesight.datasets.yolo import YoloWriter, _refuse_inside
-
     ds = read_dataset(src)
     out = Path(out)
     _refuse_inside(ds.root, out)

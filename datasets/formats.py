@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from agilesight.datasets import alphapilot, coco, yolo
 from agilesight.datasets.labels import KeypointDataset
 from agilesight.errors import DatasetError
 
@@ -18,8 +19,6 @@ def detect_format(path: str | Path) -> str:
     file is COCO (an object with images/annotations), Label Studio (a list of tasks) or
     AlphaPilot (an object of image names → lists of corner lists).
     """
-    from agilesight.datasets.coco import detect_json_kind
-
     p = Path(path)
     if not p.exists():
         raise DatasetError(f"{p}: dataset not found")
@@ -33,12 +32,9 @@ def detect_format(path: str | Path) -> str:
         return "yolo"
     if p.suffix.lower() == ".json":
         try:
-            return detect_json_kind(p)
+            return coco.detect_json_kind(p)
         except DatasetError:
-            from agilesight.datasets.alphapilot import is_alphapilot
-            from agilesight.datasets.coco import _load_json
-
-            if is_alphapilot(_load_json(p)):
+            if alphapilot.is_alphapilot(coco._load_json(p)):
                 return "alphapilot"
             raise
     raise DatasetError(f"{p}: not a dataset (expected a folder with data.yaml, a data.yaml or a JSON file)")
@@ -46,8 +42,6 @@ def detect_format(path: str | Path) -> str:
 
 def read_dataset(path: str | Path, images_dir: str | Path | None = None) -> KeypointDataset:
     """Read a keypoint dataset of any supported format (see :func:`detect_format`)."""
-    from agilesight.datasets import alphapilot, coco, yolo
-
     kind = detect_format(path)
     if kind == "alphapilot":
         return alphapilot.read_alphapilot(path, images_dir=images_dir)

@@ -14,13 +14,19 @@ convention (sub-pixel, 4 fractional bits).
 
 from __future__ import annotations
 
+import contextlib
+import os
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 
+from agilesight.datasets.augment_dataset import load_image
+from agilesight.datasets.formats import read_dataset
 from agilesight.detection import KeypointObject
 from agilesight.fileio import atomic_write_bytes
+from agilesight.flightlog import FlightLog, LogProfile
 
 __all__ = ["draw_overlay", "iter_source", "show"]
 
@@ -99,8 +105,6 @@ def iter_source(
     """
     p = Path(src)
     if p.suffix.lower() == ".mcap":
-        from agilesight.flightlog import FlightLog, LogProfile
-
         log = FlightLog.read(p, profile=LogProfile.load(profile) if profile else None)
         if topic == TRUTH_TOPIC:
             from agilesight.viewer import truth_keypoints
@@ -117,9 +121,6 @@ def iter_source(
                 yield f"{stamp}", int(stamp), img, list(objects_at(stamp))
 
         return len(log.image_stamps_ns), gen_log()
-    from agilesight.datasets.augment_dataset import load_image
-    from agilesight.datasets.formats import read_dataset
-
     ds = read_dataset(p)
 
     def gen_ds():
@@ -179,10 +180,6 @@ def show(
     Returns:
         ``{"images", "objects", "files"}`` (the .rrd and the PNG folder when written).
     """
-    import contextlib
-    import os
-    import tempfile
-
     import cv2
 
     total, it = iter_source(src, topic, profile)

@@ -8,6 +8,8 @@ with the image's ``T_W_C``), matched by name, else by order among labelled objec
 
 from __future__ import annotations
 
+import io
+import os
 from pathlib import Path
 
 import numpy as np
@@ -121,11 +123,7 @@ def format_stats(st: dict) -> str:
 
 def write_stats(st: dict, out: str | Path) -> list[Path]:
     """Write ``out/stats.json`` and ``out/stats.png`` (class counts, visibility, size, distance)."""
-    import os
-
     os.environ.setdefault("MPLBACKEND", "Agg")
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")

@@ -20,6 +20,9 @@ cylinder's 4th keypoint are written ``0 0 0``.
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
+import os
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -28,6 +31,8 @@ from typing import Any
 import numpy as np
 
 from agilesight.calib import Camera, FisheyeCamera
+from agilesight.calib.formats import camera_to_dict
+from agilesight.datasets.synth.randomize import RandomizationConfig
 from agilesight.datasets.synth.sampler import Sample, SamplerConfig, SampleRenderer, check_splittable
 from agilesight.detection import KeypointObject
 from agilesight.errors import RenderError
@@ -124,8 +129,6 @@ def data_yaml_text(out: Path) -> str:
 
 
 def _settings(job: RenderJob) -> dict[str, Any]:
-    from agilesight.calib.formats import camera_to_dict
-
     return {
         "generator": "agilesight.datasets.synth",
         "n_images": job.n_images,
@@ -205,8 +208,6 @@ def _prepare(job: RenderJob) -> None:
 def _with_defaults(config):
     """A set's recorded sampler config with the randomisation fields added since it was rendered
     at their defaults (those defaults reproduce the old sets exactly), so that it resumes."""
-    from agilesight.datasets.synth.randomize import RandomizationConfig
-
     if not isinstance(config, dict) or not isinstance(config.get("randomization"), dict):
         return config
     defaults = json.loads(json.dumps(asdict(RandomizationConfig())))
@@ -216,8 +217,6 @@ def _with_defaults(config):
 def _remove_stale_temporaries(out: Path, age_s: float = 600.0) -> None:
     """Remove temporary files left by a killed run (``.NAME.*.tmp`` older than ``age_s``; younger
     ones may belong to a shard running beside this one)."""
-    import time
-
     now = time.time()
     for sub in ("images", "labels", "meta"):
         for split in ("train", "val"):
@@ -235,8 +234,6 @@ _WORKER_JOB: RenderJob | None = None
 
 def _worker_init(job: RenderJob) -> None:
     global _WORKER, _WORKER_JOB
-    import os
-
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     _WORKER = SampleRenderer(job.config, job.camera, job.n_images)
     _WORKER_JOB = job
@@ -277,8 +274,6 @@ def render_dataset(
                 write_sample(job, s)
                 n_obj += len(s.objects)
     else:
-        import multiprocessing as mp
-
         ctx = mp.get_context("spawn")
         with ctx.Pool(job.workers, initializer=_worker_init, initargs=(job,)) as pool:
             for n in wrap(

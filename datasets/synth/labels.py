@@ -14,11 +14,12 @@ span whole pixels (the leftmost labelled pixel column c contributes x1 = c − 0
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 
 from agilesight.calib import Camera
 from agilesight.datasets.synth.render import RenderOutput
 from agilesight.datasets.synth.scene import CylinderObject, GateObject, SceneSpec
-from agilesight.detection import KeypointObject
+from agilesight.detection import KeypointObject, box_from_keypoints
 from agilesight.geometry import invert_T, transform_points
 from agilesight.objects import CLASS_IDS, cylinder_keypoints, gate_keypoints_seen_from
 
@@ -52,8 +53,6 @@ def segment_boxes(seg: np.ndarray, ids: list[int]) -> dict[int, tuple[np.ndarray
 
     Returns ``{id: (box_xyxy (4,), n_pixels)}`` for the ids that have at least one pixel.
     """
-    from scipy import ndimage
-
     lab = seg.astype(np.int64) + 1  # background -1 → 0
     top = int(lab.max()) if lab.size else 0
     counts = np.bincount(lab.ravel(), minlength=top + 1)
@@ -164,8 +163,6 @@ def truth_keypoints(spec: SceneSpec, T_W_C: np.ndarray, camera: Camera) -> list[
     """Projected keypoints of every labelled object from geometry alone (no render): v = 2 inside
     the image, 0 outside; the box is the keypoints' extent. For flight-log truth of frames where
     no segmentation is at hand."""
-    from agilesight.detection import box_from_keypoints
-
     T_C_W = invert_T(T_W_C)
     out = []
     for o in spec.labelled():

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from agilesight.calib import Camera, FisheyeCamera
+from agilesight.calib.formats import camera_to_dict
 from agilesight.datasets.synth.labels import label_objects, project_object
 from agilesight.datasets.synth.randomize import (
     RandomizationConfig,
@@ -131,8 +132,6 @@ class SampleRenderer:
 
     def render(self, index: int) -> Sample:
         """Render image ``index``."""
-        from agilesight.calib.formats import camera_to_dict
-
         cfg = self.config
         seq, frame = divmod(int(index), max(int(cfg.seq_len), 1))
         layout = sample_layout(np.random.default_rng([cfg.seed, seq, 0]), cfg.randomization)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from agilesight.datasets.synth.meshes import frame_boxes, gate_boxes, write_tiled_quad
 from agilesight.errors import RenderError
@@ -256,8 +257,6 @@ class PyBulletScene:
         )
 
     def _body(self, visual: int, T: np.ndarray) -> int:
-        from scipy.spatial.transform import Rotation
-
         q = Rotation.from_matrix(T[:3, :3]).as_quat()
         return self._p.createMultiBody(
             baseMass=0,
@@ -369,8 +368,6 @@ class PyBulletScene:
 
     def set_poses(self, spec: SceneSpec) -> None:
         """Move the labelled objects of the built scene to the poses in ``spec``."""
-        from scipy.spatial.transform import Rotation
-
         for o in spec.labelled():
             b = self.body_of.get(o.name)
             if b is None:
