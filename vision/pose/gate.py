@@ -29,6 +29,7 @@ applied on the left (``R_true = exp([θ]×) · R_est``), radians.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -386,151 +387,56 @@ def solve_gate(
         return _fail(err, vis)
     idx = [0, 1, 2, 3] if vis == _ALL4 else [i for i in range(4) if vis[i]]
     n = len(idx)
-    R_prior = None
-    if prior_T_C_G is not None:
-        try:
-            Tp = np.asarray(prior_T_C_G, dtype=float)
-        except (TypeError, ValueError):
-            return _fail("prior_T_C_G is not a numeric array", vis)
-        if Tp.shape != (4, 4) or not np.isfinite(Tp).all():
-            return _fail(f"prior_T_C_G must be a finite 4×4 pose, got shape {Tp.shape}", vis)
-        R_prior, err = check_rotation(Tp[:3, :3], "prior_T_C_G rotation")
-        if err:
-            return _fail(err, vis)
-        if float(R_prior[:, 0] @ Tp[:3, 3]) > 0:  # make its +x face the camera (yaw modulo π)
-            R_prior = R_prior * np.array([-1.0, -1.0, 1.0])
-    if n < 3:
-        return _fail(f"only {n} gate corners visible (need 4, or 3 with R_W_C or a prior)", vis)
-    if n == 3 and R_wc is None and R_prior is None:
-        missing = CORNER_NAMES[vis.index(False)]
-        return _fail(f"3 gate corners visible ({missing} missing): need R_W_C or prior_T_C_G", vis)
-    if upright and R_wc is None:
-        return _fail("upright=True needs R_W_C", vis)
-
+    R_prior, err = _check_prior(prior_T_C_G)
+    if not err:
+        err = _check_corner_count(n, vis, R_wc is not None, R_prior is not None, upright)
+    if err:
+        return _fail(err, vis)
     obs: list[tuple[float, float]] = pts if n == 4 else [pts[i] for i in idx]  # type: ignore[assignment]
-    sep2 = min_separation_px * min_separation_px
-    for a in range(n):
-        ua, va = obs[a]
-        for b in range(a + 1, n):
-            du, dv = ua - obs[b][0], va - obs[b][1]
-            if not du * du + dv * dv >= sep2:
-                return _fail(f"corners {CORNER_NAMES[idx[a]]} and {CORNER_NAMES[idx[b]]} coincide", vis)
-    rays_o = _kernels.rays_near_circle(camera, obs, circle_margin_px)
-    for k, r in enumerate(rays_o):
-        if r is None:
-            u, v = obs[k]
-            return _fail(
-                f"corner {CORNER_NAMES[idx[k]]} at ({u:.1f}, {v:.1f}) px is outside the image circle "
-                "(by more than circle_margin_px)",
-                vis,
-            )
-    rays: list[tuple[float, float, float]] = rays_o  # type: ignore[assignment]
-    # Virtual pinhole camera V looking along the mean ray.
-    mx = my = mz = 0.0
-    for rx, ry, rz in rays:
-        mx += rx
-        my += ry
-        mz += rz
-    mn = math.sqrt(mx * mx + my * my + mz * mz)
-    if mn < 1e-9:
-        return _fail("corner rays point in opposite directions", vis)
-    V = _rot_to_z(mx / mn, my / mn, mz / mn)
-    (v00, v01, v02), (v10, v11, v12), (v20, v21, v22) = V
-    nv: list[tuple[float, float]] = []
-    for rx, ry, rz in rays:
-        qz = v20 * rx + v21 * ry + v22 * rz
-        if qz < 1e-6:
-            return _fail("corner rays span more than a hemisphere", vis)
-        nv.append(((v00 * rx + v01 * ry + v02 * rz) / qz, (v10 * rx + v11 * ry + v12 * rz) / qz))
-    # Shape and order: consecutive edges turn the same way (clockwise in the image, y down), in
-    # the virtual plane (straight edges) and, for the collinearity test, in the pixels too.
-    turn_v = _turns(nv)
-    least = min(map(abs, turn_v))
-    if least < 1e-3 or (least < 0.05 and min(map(abs, _turns(obs))) < 1e-3):
-        return _fail("gate corners are collinear", vis)
-    if min(turn_v) < 0:
-        return _fail("gate corners are not in TL, TR, BR, BL order as seen from the camera", vis)
+    rays, mean_ray, V, nv, err = _corner_geometry(camera, obs, idx, min_separation_px, circle_margin_px)
+    if err:
+        return _fail(err, vis)
+    frame_C_W = None if R_wc is None else R_wc.tolist()  # rows: world x, y, z (up) in the camera frame
+    if n == 3 and frame_C_W is None:
+        # Up from the prior (an upright gate's z axis), yaw measured from the prior's x axis.
+        frame_C_W = R_prior.T.tolist()  # type: ignore[union-attr]
+    obj = _gate_corners(size, idx)
+    if n == 4:
+        start, err = _ippe_start(
+            camera, size, nv, mean_ray, V, R_prior, frame_C_W, sigma_px, tilt_sigma, upright
+        )
+    else:
+        start, err = _three_corner_start(rays, obj, frame_C_W)  # type: ignore[arg-type]
+    if err:
+        return _fail(err, vis)
+    R0, t0, psi0, criterion, alternative, ambiguity = start
+    frame = frame_C_W if upright or n == 3 else None  # 4 DoF: x, y, z, yaw
+    out = _refine(camera, obj, obs, R0, t0, psi0, frame, max_iterations if refine else 0, sigma_px)
+    return _finish(
+        out, n, vis, sigma_px, frame, alternative, criterion, ambiguity, rays, obj, max_reprojection_error
+    )
 
+
+def _gate_corners(size: float, idx: list[int]) -> tuple | list:
+    """The gate-frame corners (TL, TR, BR, BL) numbered ``idx``."""
     h = size / 2
     corners = ((0.0, -h, h), (0.0, h, h), (0.0, h, -h), (0.0, -h, -h))
-    obj = corners if n == 4 else [corners[i] for i in idx]
-    frame_C_W = None if R_wc is None else R_wc.tolist()  # rows: world x, y, z (up) in the camera frame
-    alternative = None
-    ambiguity = math.nan
+    return corners if len(idx) == 4 else [corners[i] for i in idx]
 
-    if n == 4:
-        objQ = _ippe_object(size)
-        try:
-            nsol, rvecs, tvecs, errs = cv2.solvePnPGeneric(
-                objQ, np.array(nv), _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
-            )
-        except cv2.error as exc:  # pragma: no cover - OpenCV rejects only degenerate input
-            return _fail(f"IPPE failed: {str(exc).strip().splitlines()[-1]}", vis)
-        # IPPE's errors are RMS in the virtual normalised plane: scale to pixels for the choice.
-        px_scale = _kernels.pixel_scale(camera, (mx / mn, my / mn, mz / mn))
-        VT = [[v00, v10, v20], [v01, v11, v21], [v02, v12, v22]]
-        cands: list[tuple[tuple, tuple, float]] = []
-        for rv, tv, (e_k,) in zip(rvecs, tvecs, errs.tolist(), strict=False):
-            (w0,), (w1,), (w2,) = rv.tolist()
-            (s0,), (s1,), (s2,) = tv.tolist()
-            e_k *= px_scale
-            if math.isfinite(e_k + s0 + s1 + s2 + w0 + w1 + w2):
-                cands.append(((w0, w1, w2), (s0, s1, s2), e_k))
-        if not cands:
-            return _fail("IPPE found no finite solution", vis)
-        criterion = "reprojection"
-        best = 0
-        if len(cands) == 2:
-            if R_prior is not None:
-                Rp = R_prior.tolist()
-                d = [_rot_angle(_ippe_to_camera(w, sv, VT)[0], Rp) for w, sv, _ in cands]
-                best = int(d[1] < d[0])
-                criterion = "prior"
-            elif R_wc is not None:
-                # Gate z (= Q_y) in the world: up · (Vᵀ · column 1 of R_V_Q).
-                u0, u1, u2 = frame_C_W[2]  # type: ignore[index]
-                up_V = (
-                    u0 * v00 + u1 * v01 + u2 * v02,
-                    u0 * v10 + u1 * v11 + u2 * v12,
-                    u0 * v20 + u1 * v21 + u2 * v22,
-                )
-                score = []
-                k_chi = n / (sigma_px * sigma_px)
-                for w, _, e_rms in cands:
-                    cz = _dot_col1_so3(up_V, w)
-                    tilt = math.acos(max(-1.0, min(1.0, cz)))
-                    score.append(k_chi * e_rms * e_rms + (tilt / tilt_sigma) ** 2)
-                best = int(score[1] < score[0])
-                criterion = "upright"
-            else:
-                best = int(cands[1][2] < cands[0][2])
-            wa, sa, ea = cands[1 - best]
-            alternative = GateAlternative(reprojection_error=ea, _ippe=(wa, sa, VT))
-            eb = cands[best][2]
-            ambiguity = ea / eb if eb > 0 else math.inf
-        R0, t0 = _ippe_to_camera(cands[best][0], cands[best][1], VT)
-        psi0 = 0.0
-        if upright:
-            # Yaw of the gate's x axis in the world: R_W_G[:, 0] = R_W_C · R0[:, 0].
-            (e0, e1, e2), (f0, f1, f2) = frame_C_W[0], frame_C_W[1]  # type: ignore[index]
-            psi0 = math.atan2(
-                f0 * R0[0][0] + f1 * R0[1][0] + f2 * R0[2][0], e0 * R0[0][0] + e1 * R0[1][0] + e2 * R0[2][0]
-            )
-    else:
-        criterion = "three-corner"
-        if frame_C_W is None:
-            # Up from the prior (an upright gate's z axis), yaw measured from the prior's x axis.
-            frame_C_W = R_prior.T.tolist()  # type: ignore[union-attr]
-        sol = _upright_linear(rays, obj, np.array(frame_C_W))
-        if sol is None:
-            return _fail("3-corner upright solve is degenerate", vis)
-        psi0, t0a = sol
-        t0 = t0a.tolist()
-        R0 = upright_R(frame_C_W, psi0)
 
-    four_dof = upright or n == 3
-    frame = frame_C_W if four_dof else None
-    out = lm_pose(
+def _refine(
+    camera: object,
+    obj: Sequence,
+    obs: list[tuple[float, float]],
+    R0: Mat3,
+    t0: list[float],
+    psi0: float,
+    frame: list | None,
+    max_iterations: int,
+    sigma_px: float,
+) -> LMOutcome:
+    """LM on the pixel reprojection error from the start pose (4 DoF when ``frame`` is given)."""
+    return lm_pose(
         camera,
         obj,
         obs,
@@ -538,13 +444,233 @@ def solve_gate(
         t0,
         frame_C_W=frame,
         psi=psi0,
-        max_iterations=max_iterations if refine else 0,
+        max_iterations=max_iterations,
         step_tol=1e-2 * sigma_px**2,
         last_step_tol=sigma_px**2,
     )
-    return _finish(
-        out, n, vis, sigma_px, frame, alternative, criterion, ambiguity, rays, obj, max_reprojection_error
-    )
+
+
+def _check_prior(prior_T_C_G: object) -> tuple[np.ndarray | None, str]:
+    """The prior's rotation with its +x facing the camera (yaw modulo π), or ``(None, reason)``;
+    ``(None, '')`` without a prior."""
+    if prior_T_C_G is None:
+        return None, ""
+    try:
+        Tp = np.asarray(prior_T_C_G, dtype=float)
+    except (TypeError, ValueError):
+        return None, "prior_T_C_G is not a numeric array"
+    if Tp.shape != (4, 4) or not np.isfinite(Tp).all():
+        return None, f"prior_T_C_G must be a finite 4×4 pose, got shape {Tp.shape}"
+    R_prior, err = check_rotation(Tp[:3, :3], "prior_T_C_G rotation")
+    if err:
+        return None, err
+    if float(R_prior[:, 0] @ Tp[:3, 3]) > 0:  # type: ignore[index]
+        R_prior = R_prior * np.array([-1.0, -1.0, 1.0])
+    return R_prior, ""
+
+
+def _check_corner_count(n: int, vis: tuple[bool, ...], attitude: bool, prior: bool, upright: bool) -> str:
+    """Why ``n`` visible corners cannot be solved with what is known ('' when they can)."""
+    if n < 3:
+        return f"only {n} gate corners visible (need 4, or 3 with R_W_C or a prior)"
+    if n == 3 and not attitude and not prior:
+        missing = CORNER_NAMES[vis.index(False)]
+        return f"3 gate corners visible ({missing} missing): need R_W_C or prior_T_C_G"
+    if upright and not attitude:
+        return "upright=True needs R_W_C"
+    return ""
+
+
+def _corner_geometry(
+    camera: object,
+    obs: list[tuple[float, float]],
+    idx: list[int],
+    min_separation_px: float,
+    circle_margin_px: float,
+) -> tuple[
+    list[tuple[float, float, float]], tuple[float, float, float], Mat3, list[tuple[float, float]], str
+]:
+    """Rays of the corners (:func:`_corner_rays`) and the virtual camera looking along them
+    (:func:`_virtual_view`): ``(rays, mean ray, V, normalised corners in V, reason)``."""
+    rays, err = _corner_rays(camera, obs, idx, min_separation_px, circle_margin_px)
+    if err:
+        return rays, (0.0, 0.0, 0.0), [], [], err
+    mean_ray, V, nv, err = _virtual_view(rays, obs)
+    return rays, mean_ray, V, nv, err
+
+
+def _corner_rays(
+    camera: object,
+    obs: list[tuple[float, float]],
+    idx: list[int],
+    min_separation_px: float,
+    circle_margin_px: float,
+) -> tuple[list[tuple[float, float, float]], str]:
+    """Unit rays of the corner pixels ``obs`` (corner numbers ``idx``), or ``([], reason)`` when two
+    coincide or one lies outside the image circle."""
+    n = len(obs)
+    sep2 = min_separation_px * min_separation_px
+    for a in range(n):
+        ua, va = obs[a]
+        for b in range(a + 1, n):
+            du, dv = ua - obs[b][0], va - obs[b][1]
+            if not du * du + dv * dv >= sep2:
+                return [], f"corners {CORNER_NAMES[idx[a]]} and {CORNER_NAMES[idx[b]]} coincide"
+    rays = _kernels.rays_near_circle(camera, obs, circle_margin_px)
+    for k, r in enumerate(rays):
+        if r is None:
+            u, v = obs[k]
+            return [], (
+                f"corner {CORNER_NAMES[idx[k]]} at ({u:.1f}, {v:.1f}) px is outside the image circle "
+                "(by more than circle_margin_px)"
+            )
+    return rays, ""  # type: ignore[return-value]
+
+
+def _virtual_view(
+    rays: list[tuple[float, float, float]], obs: list[tuple[float, float]]
+) -> tuple[tuple[float, float, float], Mat3, list[tuple[float, float]], str]:
+    """The virtual pinhole camera V looking along the mean ray: ``(mean ray, V, the corners'
+    normalised coordinates in V, '')``, or a reason (last item) when the corners are unusable:
+    rays too far apart, collinear corners, or corners out of order."""
+    mx = my = mz = 0.0
+    for rx, ry, rz in rays:
+        mx += rx
+        my += ry
+        mz += rz
+    mn = math.sqrt(mx * mx + my * my + mz * mz)
+    if mn < 1e-9:
+        return (0.0, 0.0, 0.0), [], [], "corner rays point in opposite directions"
+    m = (mx / mn, my / mn, mz / mn)
+    V = _rot_to_z(*m)
+    (v00, v01, v02), (v10, v11, v12), (v20, v21, v22) = V
+    nv: list[tuple[float, float]] = []
+    for rx, ry, rz in rays:
+        qz = v20 * rx + v21 * ry + v22 * rz
+        if qz < 1e-6:
+            return m, V, [], "corner rays span more than a hemisphere"
+        nv.append(((v00 * rx + v01 * ry + v02 * rz) / qz, (v10 * rx + v11 * ry + v12 * rz) / qz))
+    # Shape and order: consecutive edges turn the same way (clockwise in the image, y down), in
+    # the virtual plane (straight edges) and, for the collinearity test, in the pixels too.
+    turn_v = _turns(nv)
+    least = min(map(abs, turn_v))
+    if least < 1e-3 or (least < 0.05 and min(map(abs, _turns(obs))) < 1e-3):
+        return m, V, nv, "gate corners are collinear"
+    if min(turn_v) < 0:
+        return m, V, nv, "gate corners are not in TL, TR, BR, BL order as seen from the camera"
+    return m, V, nv, ""
+
+
+def _ippe_start(
+    camera: object,
+    size: float,
+    nv: list[tuple[float, float]],
+    mean_ray: tuple[float, float, float],
+    V: Mat3,
+    R_prior: np.ndarray | None,
+    frame_C_W: list | None,
+    sigma_px: float,
+    tilt_sigma: float,
+    upright: bool,
+) -> tuple[tuple, str]:
+    """The 4-corner start: IPPE's two solutions, the choice between them, and the chosen one in the
+    camera frame as ``((R0, t0, psi0, criterion, alternative, ambiguity), '')``, or ``((), reason)``."""
+    # IPPE's errors are RMS in the virtual normalised plane: scale to pixels for the choice.
+    cands, err = _ippe_candidates(size, nv, _kernels.pixel_scale(camera, mean_ray))
+    if err:
+        return (), err
+    (v00, v01, v02), (v10, v11, v12), (v20, v21, v22) = V
+    VT = [[v00, v10, v20], [v01, v11, v21], [v02, v12, v22]]
+    criterion = "reprojection"
+    best = 0
+    alternative = None
+    ambiguity = math.nan
+    if len(cands) == 2:
+        best, criterion = _choose(cands, VT, V, R_prior, frame_C_W, sigma_px, tilt_sigma)
+        wa, sa, ea = cands[1 - best]
+        alternative = GateAlternative(reprojection_error=ea, _ippe=(wa, sa, VT))
+        eb = cands[best][2]
+        ambiguity = ea / eb if eb > 0 else math.inf
+    R0, t0 = _ippe_to_camera(cands[best][0], cands[best][1], VT)
+    psi0 = 0.0
+    if upright:
+        # Yaw of the gate's x axis in the world: R_W_G[:, 0] = R_W_C · R0[:, 0].
+        (e0, e1, e2), (f0, f1, f2) = frame_C_W[0], frame_C_W[1]  # type: ignore[index]
+        psi0 = math.atan2(
+            f0 * R0[0][0] + f1 * R0[1][0] + f2 * R0[2][0], e0 * R0[0][0] + e1 * R0[1][0] + e2 * R0[2][0]
+        )
+    return (R0, t0, psi0, criterion, alternative, ambiguity), ""
+
+
+def _ippe_candidates(
+    size: float, nv: list[tuple[float, float]], px_scale: float
+) -> tuple[list[tuple[tuple, tuple, float]], str]:
+    """IPPE_SQUARE's finite solutions in V as ``(rotation vector, translation, RMS error in px)``,
+    or ``([], reason)``."""
+    objQ = _ippe_object(size)
+    try:
+        nsol, rvecs, tvecs, errs = cv2.solvePnPGeneric(
+            objQ, np.array(nv), _EYE3, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        )
+    except cv2.error as exc:  # pragma: no cover - OpenCV rejects only degenerate input
+        return [], f"IPPE failed: {str(exc).strip().splitlines()[-1]}"
+    cands: list[tuple[tuple, tuple, float]] = []
+    for rv, tv, (e_k,) in zip(rvecs, tvecs, errs.tolist(), strict=False):
+        (w0,), (w1,), (w2,) = rv.tolist()
+        (s0,), (s1,), (s2,) = tv.tolist()
+        e_k *= px_scale
+        if math.isfinite(e_k + s0 + s1 + s2 + w0 + w1 + w2):
+            cands.append(((w0, w1, w2), (s0, s1, s2), e_k))
+    if not cands:
+        return [], "IPPE found no finite solution"
+    return cands, ""
+
+
+def _choose(
+    cands: list[tuple[tuple, tuple, float]],
+    VT: Mat3,
+    V: Mat3,
+    R_prior: np.ndarray | None,
+    frame_C_W: list | None,
+    sigma_px: float,
+    tilt_sigma: float,
+) -> tuple[int, str]:
+    """Which of the two IPPE solutions to keep, and by what criterion: the one nearer the prior in
+    rotation, else the upright score (reprojection χ² plus tilt from world up), else the lower
+    reprojection error."""
+    if R_prior is not None:
+        Rp = R_prior.tolist()
+        d = [_rot_angle(_ippe_to_camera(w, sv, VT)[0], Rp) for w, sv, _ in cands]
+        return int(d[1] < d[0]), "prior"
+    if frame_C_W is not None:
+        # Gate z (= Q_y) in the world: up · (Vᵀ · column 1 of R_V_Q).
+        (v00, v01, v02), (v10, v11, v12), (v20, v21, v22) = V
+        u0, u1, u2 = frame_C_W[2]
+        up_V = (
+            u0 * v00 + u1 * v01 + u2 * v02,
+            u0 * v10 + u1 * v11 + u2 * v12,
+            u0 * v20 + u1 * v21 + u2 * v22,
+        )
+        score = []
+        k_chi = 4 / (sigma_px * sigma_px)
+        for w, _, e_rms in cands:
+            cz = _dot_col1_so3(up_V, w)
+            tilt = math.acos(max(-1.0, min(1.0, cz)))
+            score.append(k_chi * e_rms * e_rms + (tilt / tilt_sigma) ** 2)
+        return int(score[1] < score[0]), "upright"
+    return int(cands[1][2] < cands[0][2]), "reprojection"
+
+
+def _three_corner_start(
+    rays: list[tuple[float, float, float]], obj: list, frame_C_W: list
+) -> tuple[tuple, str]:
+    """The 3-corner start, an upright linear solve: ``((R0, t0, psi0, 'three-corner', None, nan),
+    '')``, or ``((), reason)``."""
+    sol = _upright_linear(rays, obj, np.array(frame_C_W))
+    if sol is None:
+        return (), "3-corner upright solve is degenerate"
+    psi0, t0a = sol
+    return (upright_R(frame_C_W, psi0), t0a.tolist(), psi0, "three-corner", None, math.nan), ""
 
 
 def _finish(
