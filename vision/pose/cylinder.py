@@ -433,6 +433,26 @@ def _tilt_marginal_covariance(
     entries 00 01 02 11 12 22 of the 3×3 result.
     """
     # Plain floats: numpy's per-call overhead dominates at 3-vectors and a few nodes.
+    rays, f0, u, sf2 = _tilt_gradient(base, axis, C, E, length)
+    if not (sf2 > 0.0 and math.isfinite(sf2)):
+        return _linear_block(C)
+    lb, r, o, _ = rays
+    g_t, g_b = _ray_regression(rays, u, sf2, E, length)
+    tot, s2, sa, sab, sbb = _tilt_quadrature(r, o, g_t, g_b, f0, math.sqrt(sf2), lb, length)
+    if not (tot > 0.0 and math.isfinite(tot + sa + sab + sbb)):
+        return _linear_block(C)
+    x = _tilt_combine(C, u, sf2, r, g_b, lb, tot, s2, sa, sab, sbb)
+    if not math.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5]):
+        return _linear_block(C)
+    return x
+
+
+def _tilt_gradient(
+    base: Sequence[float], axis: Sequence[float], C: Sequence[float], E: tuple, length: float
+) -> tuple[tuple, float, tuple[float, float, float, float, float], float]:
+    """The midpoint fraction ``f`` of a collinear solution and its spread:
+    ``((|b|, r_b, r_t, |t|), f, u = Cov(θ, f) (5,), Var f)`` (b, t: base and top) for the 5
+    parameters θ of :func:`_tilt_marginal_covariance`."""
     sqrt = math.sqrt
     b0, b1, b2 = base
     a0, a1, a2 = axis
@@ -460,20 +480,46 @@ def _tilt_marginal_covariance(
     u3 = c03 * tf0 + c13 * tf1 + c23 * tf2 + c33 * tf3 + c34 * tf4
     u4 = c04 * tf0 + c14 * tf1 + c24 * tf2 + c34 * tf3 + c44 * tf4
     sf2 = ux * tf0 + uy * tf1 + uz * tf2 + u3 * tf3 + u4 * tf4  # Cov(θ, f) = u, Var f
-    if not (sf2 > 0.0 and math.isfinite(sf2)):
-        return _linear_block(C)
-    # Regression of the rays on f, d(r_t)/df and d(r_b)/df, along the conditional mean.
+    return (lb, (r0, r1, r2), (o0, o1, o2), lt), f0, (ux, uy, uz, u3, u4), sf2
+
+
+def _ray_regression(
+    rays: tuple, u: tuple[float, float, float, float, float], sf2: float, E: tuple, length: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Regression of the rays on f along the conditional mean: ``(g_t, g_b)``, d(r_t)/df and
+    d(r_b)/df (each orthogonal to its ray)."""
+    lb, (r0, r1, r2), (o0, o1, o2), lt = rays
+    ux, uy, uz, u3, u4 = u
+    (e00, e10, e20), (e01, e11, e21) = E
     k = 1.0 / (lt * sf2)
     gx = (ux + length * (e00 * u3 + e01 * u4)) * k
     gy = (uy + length * (e10 * u3 + e11 * u4)) * k
     gz = (uz + length * (e20 * u3 + e21 * u4)) * k
     k = gx * o0 + gy * o1 + gz * o2
-    v0, v1, v2 = gx - k * o0, gy - k * o1, gz - k * o2  # g_t
+    g_t = (gx - k * o0, gy - k * o1, gz - k * o2)
     k = 1.0 / (lb * sf2)
     q0, q1, q2 = ux * k, uy * k, uz * k
     k = q0 * r0 + q1 * r1 + q2 * r2
-    q0, q1, q2 = q0 - k * r0, q1 - k * r1, q2 - k * r2  # g_b
-    sf = sqrt(sf2)
+    return g_t, (q0 - k * r0, q1 - k * r1, q2 - k * r2)
+
+
+def _tilt_quadrature(
+    r: tuple[float, float, float],
+    o: tuple[float, float, float],
+    g_t: tuple[float, float, float],
+    g_b: tuple[float, float, float],
+    f0: float,
+    sf: float,
+    lb: float,
+    length: float,
+) -> tuple[float, float, float, float, float]:
+    """The prior-weighted sums over the Gauss–Hermite nodes of f: ``(Σw, Σw|b_k|², Σw ea²,
+    Σw ea eb, Σw eb²)`` with ``d_k = b_k − b̂ = ea r_b + eb g_b``."""
+    sqrt = math.sqrt
+    r0, r1, r2 = r
+    o0, o1, o2 = o
+    v0, v1, v2 = g_t
+    q0, q1, q2 = g_b
     # Along the line the rays are r_t + δf g_t and r_b + δf g_b normalised (g ⊥ r), so every node
     # needs only scalars: their norms, their dot product, |w| with w = ρ p − h (p, h the unit rays)
     # and the prior weight; the base b_k = L h/|w| = c_k (r_b + δf g_b) (c_k = L/(|w| |r_b + δf g_b|))
@@ -491,55 +537,51 @@ def _tilt_marginal_covariance(
         nh = sqrt(1.0 + df2 * Gb)
         nth = sqrt(1.0 + df2 * Gt) * nh
         pe = P0 + df2 * P2
-        po = df * P1
         ck0 = length / nh
-        fk = f0 + df
-        om = 1.0 - fk
-        if fk > 0.0 and om > 0.0:
-            ph = (pe + po) / nth  # p · h
-            rk = fk / om
-            nw2 = rk * rk + 1.0 - 2.0 * rk * ph
-            if nw2 > 0.0:
-                # |(I − a aᵀ) p| with a = w/|w| (the in-plane turn rate of the axis per unit ρ, times
-                # |w|): √(1 − (w·p)²/|w|²), w·p = ρ − p·h.
-                e = rk - ph
-                v2 = 1.0 - e * e / nw2
-                nw = sqrt(nw2)
-                wk = w * sqrt(v2 if v2 > 0.0 else 0.0) / (nw * om * om)
-                ck = ck0 / nw
-                ea = ck - lb  # d_k = ea r_b + eb g_b
-                eb = ck * df
-                tot += wk
-                s2 += wk / nw2  # |b_k|² / L²
-                wa = wk * ea
-                sa += wa * ea
-                sab += wa * eb
-                sbb += wk * eb * eb
-        fk = f0 - df
-        om = 1.0 - fk
-        if fk > 0.0 and om > 0.0:
-            ph = (pe - po) / nth  # p · h
-            rk = fk / om
-            nw2 = rk * rk + 1.0 - 2.0 * rk * ph
-            if nw2 > 0.0:
-                # |(I − a aᵀ) p| with a = w/|w| (the in-plane turn rate of the axis per unit ρ, times
-                # |w|): √(1 − (w·p)²/|w|²), w·p = ρ − p·h.
-                e = rk - ph
-                v2 = 1.0 - e * e / nw2
-                nw = sqrt(nw2)
-                wk = w * sqrt(v2 if v2 > 0.0 else 0.0) / (nw * om * om)
-                ck = ck0 / nw
-                ea = ck - lb  # d_k = ea r_b + eb g_b
-                eb = -ck * df
-                tot += wk
-                s2 += wk / nw2  # |b_k|² / L²
-                wa = wk * ea
-                sa += wa * ea
-                sab += wa * eb
-                sbb += wk * eb * eb
-    s2 *= length * length
-    if not (tot > 0.0 and math.isfinite(tot + sa + sab + sbb)):
-        return _linear_block(C)
+        for d in (df, -df):
+            fk = f0 + d
+            om = 1.0 - fk
+            if fk > 0.0 and om > 0.0:
+                ph = (pe + d * P1) / nth  # p · h
+                rk = fk / om
+                nw2 = rk * rk + 1.0 - 2.0 * rk * ph
+                if nw2 > 0.0:
+                    # |(I − a aᵀ) p| with a = w/|w| (the in-plane turn rate of the axis per unit ρ,
+                    # times |w|): √(1 − (w·p)²/|w|²), w·p = ρ − p·h.
+                    e = rk - ph
+                    s = 1.0 - e * e / nw2
+                    nw = sqrt(nw2)
+                    wk = w * sqrt(s if s > 0.0 else 0.0) / (nw * om * om)
+                    ck = ck0 / nw
+                    ea = ck - lb  # d_k = ea r_b + eb g_b
+                    eb = ck * d
+                    tot += wk
+                    s2 += wk / nw2  # |b_k|² / L²
+                    wa = wk * ea
+                    sa += wa * ea
+                    sab += wa * eb
+                    sbb += wk * eb * eb
+    return tot, s2 * (length * length), sa, sab, sbb
+
+
+def _tilt_combine(
+    C: Sequence[float],
+    u: tuple[float, float, float, float, float],
+    sf2: float,
+    r: tuple[float, float, float],
+    q: tuple[float, float, float],
+    lb: float,
+    tot: float,
+    s2: float,
+    sa: float,
+    sab: float,
+    sbb: float,
+) -> tuple[float, float, float, float, float, float]:
+    """Entries 00 01 02 11 12 22 of ``Σ wₖ dₖdₖᵀ + scale · Cov(base | f)`` from the node sums."""
+    r0, r1, r2 = r
+    q0, q1, q2 = q
+    ux, uy, uz = u[0], u[1], u[2]
+    c00, c01, c02, c11, c12, c22 = C[0], C[1], C[2], C[5], C[6], C[9]
     m00 = sa * r0 * r0 + 2.0 * sab * r0 * q0 + sbb * q0 * q0
     m01 = sa * r0 * r1 + sab * (r0 * q1 + q0 * r1) + sbb * q0 * q1
     m02 = sa * r0 * r2 + sab * (r0 * q2 + q0 * r2) + sbb * q0 * q2
@@ -550,15 +592,14 @@ def _tilt_marginal_covariance(
     i = 1.0 / tot
     scale = s2 * i / (lb * lb)
     k = scale / sf2
-    x00 = m00 * i + scale * c00 - k * ux * ux
-    x01 = m01 * i + scale * c01 - k * ux * uy
-    x02 = m02 * i + scale * c02 - k * ux * uz
-    x11 = m11 * i + scale * c11 - k * uy * uy
-    x12 = m12 * i + scale * c12 - k * uy * uz
-    x22 = m22 * i + scale * c22 - k * uz * uz
-    if not math.isfinite(x00 + x01 + x02 + x11 + x12 + x22):
-        return _linear_block(C)
-    return (x00, x01, x02, x11, x12, x22)
+    return (
+        m00 * i + scale * c00 - k * ux * ux,
+        m01 * i + scale * c01 - k * ux * uy,
+        m02 * i + scale * c02 - k * ux * uz,
+        m11 * i + scale * c11 - k * uy * uy,
+        m12 * i + scale * c12 - k * uy * uz,
+        m22 * i + scale * c22 - k * uz * uz,
+    )
 
 
 _ALL3 = (0, 1, 2)
@@ -602,101 +643,24 @@ def solve_cylinder(
     pts, vis, R_wc, err = check_inputs(keypoints_px, visible, 3, "length", length, sigma_px, R_W_C)
     if err:
         return _fail(err, vis)
-    if None not in pts:  # the usual case: all three
-        idx, n, obs = _ALL3, 3, pts
-    else:
-        idx = [i for i in range(3) if vis[i]]
-        n = len(idx)
-        if n < (2 if R_wc is not None else 3):
-            return _fail(f"only {n} cylinder keypoints visible (need 3, or 2 with R_W_C)", vis)
-        obs = [pts[i] for i in idx]  # type: ignore[misc]
-    if n == 3:  # unrolled: all pairs far enough apart (squared distances), else the loop names them
-        (u0, v0), (u1, v1), (u2, v2) = obs
-        s2 = min_separation_px * min_separation_px
-        du, dv, dw = u0 - u1, u1 - u2, u0 - u2
-        ev, ew, ex = v0 - v1, v1 - v2, v0 - v2
-        far = du * du + ev * ev >= s2 and dv * dv + ew * ew >= s2 and dw * dw + ex * ex >= s2
-    else:
-        far = False
-    for a in range(0 if far else n):
-        for b in range(a + 1, n):
-            if math.hypot(obs[a][0] - obs[b][0], obs[a][1] - obs[b][1]) < min_separation_px:
-                return _fail(
-                    f"cylinder keypoints {CYLINDER_KEYPOINT_NAMES[idx[a]]} and "
-                    f"{CYLINDER_KEYPOINT_NAMES[idx[b]]} coincide",
-                    vis,
-                )
-    rays = _kernels.rays_near_circle(camera, obs, circle_margin_px)
-    for k, r in enumerate(rays if None in rays else ()):
-        if r is None:
-            u, v = obs[k]
-            return _fail(
-                f"cylinder keypoint {CYLINDER_KEYPOINT_NAMES[idx[k]]} at ({u:.1f}, {v:.1f}) px is outside "
-                "the image circle (by more than circle_margin_px)",
-                vis,
-            )
+    idx, obs, err = _used_keypoints(pts, vis, R_wc is not None)
+    if not err:
+        rays, err = _keypoint_rays(camera, obs, idx, min_separation_px, circle_margin_px)
+    if err:
+        return _fail(err, vis)
+    n = len(idx)
     s_all = (length, length / 2, 0.0)
-    step_tol = 1e-2 * sigma_px * sigma_px
-    var = sigma_px * sigma_px
     if R_wc is not None:
-        up = tuple(R_wc[2].tolist())
-        out = _vertical(
-            camera,
-            rays,
-            [s_all[i] for i in idx],
-            obs,
-            up,
-            refine,
-            max_iterations,
-            step_tol,  # type: ignore[arg-type]
+        fit = _vertical_fit(
+            camera, rays, [s_all[i] for i in idx], obs, R_wc, refine, max_iterations, sigma_px
         )
-        if isinstance(out, str):
-            return _fail(out, vis)
-        p, N, res, cost, it = out
-        inv = _inv3(*N)
-        if inv is None:
-            return _fail("pole position unobservable (singular Jacobian)", vis)
-        i0, i1, i2, i3, i4, i5 = (x * var for x in inv)
-        if not math.isfinite(cost + i0 + i1 + i2 + i3 + i4 + i5):
-            return _fail("solution is not finite", vis)
-        covs = [i0, i1, i2, i1, i3, i4, i2, i4, i5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        ax_l = up
-        method, dof = "vertical", 3
     else:
-        outc = _collinear_solve(camera, rays, length, obs, refine, max_iterations, step_tol)  # type: ignore[arg-type]
-        if isinstance(outc, str):
-            return _fail(outc, vis)
-        p, ax_l, L5, E, res, cost, it = outc
-        C5 = _chol5_inverse(L5, var)
-        c00, c01, c02, c11, c12, c22 = _tilt_marginal_covariance(p, ax_l, C5, E, length)
-        if not math.isfinite(cost + c00 + c01 + c02 + c11 + c12 + c22):
-            return _fail("solution is not finite", vis)
-        # E C[3:, 3:] Eᵀ: the axis covariance (rank 2).
-        (f0, f1, f2), (g0, g1, g2) = E
-        s33, s34, s44 = C5[12], C5[13], C5[14]
-        y0, y1, y2 = s33 * f0 + s34 * g0, s33 * f1 + s34 * g1, s33 * f2 + s34 * g2
-        z0, z1, z2 = s34 * f0 + s44 * g0, s34 * f1 + s44 * g1, s34 * f2 + s44 * g2
-        a01 = f0 * y1 + g0 * z1
-        a02 = f0 * y2 + g0 * z2
-        a12 = f1 * y2 + g1 * z2
-        covs = [c00, c01, c02, c01, c11, c12, c02, c12, c22]
-        covs += (f0 * y0 + g0 * z0, a01, a02, a01, f1 * y1 + g1 * z1, a12, a02, a12, f2 * y2 + g2 * z2)
-        method, dof = "collinear", 5
-    px, py, pz = p
-    ax, ay, az = ax_l
-    if n == 3:  # unrolled below for the usual case
-        (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = rays  # type: ignore[misc]
-        h = 0.5 * length
-        if (
-            (px + length * ax) * x0 + (py + length * ay) * y0 + (pz + length * az) * z0 <= 0
-            or (px + h * ax) * x1 + (py + h * ay) * y1 + (pz + h * az) * z1 <= 0
-            or px * x2 + py * y2 + pz * z2 <= 0
-        ):
-            return _fail("solution puts the pole behind the camera", vis)
-    for i, (rx, ry, rz) in zip(idx, rays if n != 3 else (), strict=False):  # type: ignore[misc]
-        si = s_all[i]
-        if (px + si * ax) * rx + (py + si * ay) * ry + (pz + si * az) * rz <= 0:
-            return _fail("solution puts the pole behind the camera", vis)
+        fit = _collinear_fit(camera, rays, length, obs, refine, max_iterations, sigma_px)
+    if isinstance(fit, str):
+        return _fail(fit, vis)
+    p, ax_l, covs, res, cost, it, method, dof = fit
+    if not _in_front(p, ax_l, rays, idx, s_all):
+        return _fail("solution puts the pole behind the camera", vis)
     rms = math.sqrt(cost / n)
     if not rms <= max_reprojection_error:
         return _fail(f"reprojection error {rms:.2f} px exceeds max_reprojection_error", vis)
@@ -718,3 +682,137 @@ def solve_cylinder(
         sigma_px=sigma_px,
         length=length,
     )
+
+
+def _used_keypoints(
+    pts: list, vis: tuple[bool, ...], attitude: bool
+) -> tuple[Sequence[int], list[tuple[float, float]], str]:
+    """The numbers and pixels of the usable keypoints, or a reason (last item) when too few are."""
+    if None not in pts:  # the usual case: all three
+        return _ALL3, pts, ""
+    idx = [i for i in range(3) if vis[i]]
+    n = len(idx)
+    if n < (2 if attitude else 3):
+        return idx, [], f"only {n} cylinder keypoints visible (need 3, or 2 with R_W_C)"
+    return idx, [pts[i] for i in idx], ""
+
+
+def _keypoint_rays(
+    camera: object,
+    obs: list[tuple[float, float]],
+    idx: Sequence[int],
+    min_separation_px: float,
+    circle_margin_px: float,
+) -> tuple[list, str]:
+    """Unit rays of the keypoint pixels ``obs``, or ``([], reason)`` when two coincide or one lies
+    outside the image circle."""
+    n = len(obs)
+    if n == 3:  # unrolled: all pairs far enough apart (squared distances), else the loop names them
+        (u0, v0), (u1, v1), (u2, v2) = obs
+        s2 = min_separation_px * min_separation_px
+        du, dv, dw = u0 - u1, u1 - u2, u0 - u2
+        ev, ew, ex = v0 - v1, v1 - v2, v0 - v2
+        far = du * du + ev * ev >= s2 and dv * dv + ew * ew >= s2 and dw * dw + ex * ex >= s2
+    else:
+        far = False
+    for a in range(0 if far else n):
+        for b in range(a + 1, n):
+            if math.hypot(obs[a][0] - obs[b][0], obs[a][1] - obs[b][1]) < min_separation_px:
+                return [], (
+                    f"cylinder keypoints {CYLINDER_KEYPOINT_NAMES[idx[a]]} and "
+                    f"{CYLINDER_KEYPOINT_NAMES[idx[b]]} coincide"
+                )
+    rays = _kernels.rays_near_circle(camera, obs, circle_margin_px)
+    for k, r in enumerate(rays if None in rays else ()):
+        if r is None:
+            u, v = obs[k]
+            return [], (
+                f"cylinder keypoint {CYLINDER_KEYPOINT_NAMES[idx[k]]} at ({u:.1f}, {v:.1f}) px is outside "
+                "the image circle (by more than circle_margin_px)"
+            )
+    return rays, ""
+
+
+def _vertical_fit(
+    camera: object,
+    rays: list,
+    s: list[float],
+    obs: list[tuple[float, float]],
+    R_wc: np.ndarray,
+    refine: bool,
+    max_iterations: int,
+    sigma_px: float,
+) -> tuple | str:
+    """The pole upright in the world (3 DoF): ``(base, axis, the 18 covariance entries of base
+    and axis, residuals, cost, iterations, 'vertical', 3)``, or the reason it failed."""
+    up = tuple(R_wc[2].tolist())
+    step_tol = 1e-2 * sigma_px * sigma_px
+    out = _vertical(camera, rays, s, obs, up, refine, max_iterations, step_tol)  # type: ignore[arg-type]
+    if isinstance(out, str):
+        return out
+    p, N, res, cost, it = out
+    inv = _inv3(*N)
+    if inv is None:
+        return "pole position unobservable (singular Jacobian)"
+    var = sigma_px * sigma_px
+    i0, i1, i2, i3, i4, i5 = (x * var for x in inv)
+    if not math.isfinite(cost + i0 + i1 + i2 + i3 + i4 + i5):
+        return "solution is not finite"
+    covs = [i0, i1, i2, i1, i3, i4, i2, i4, i5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    return p, up, covs, res, cost, it, "vertical", 3
+
+
+def _collinear_fit(
+    camera: object,
+    rays: list,
+    length: float,
+    obs: list[tuple[float, float]],
+    refine: bool,
+    max_iterations: int,
+    sigma_px: float,
+) -> tuple | str:
+    """The general three-point solution (5 DoF, the tilt marginalised in the base covariance):
+    ``(base, axis, the 18 covariance entries of base and axis, residuals, cost, iterations,
+    'collinear', 5)``, or the reason it failed."""
+    step_tol = 1e-2 * sigma_px * sigma_px
+    out = _collinear_solve(camera, rays, length, obs, refine, max_iterations, step_tol)  # type: ignore[arg-type]
+    if isinstance(out, str):
+        return out
+    p, ax_l, L5, E, res, cost, it = out
+    C5 = _chol5_inverse(L5, sigma_px * sigma_px)
+    c00, c01, c02, c11, c12, c22 = _tilt_marginal_covariance(p, ax_l, C5, E, length)
+    if not math.isfinite(cost + c00 + c01 + c02 + c11 + c12 + c22):
+        return "solution is not finite"
+    # E C[3:, 3:] Eᵀ: the axis covariance (rank 2).
+    (f0, f1, f2), (g0, g1, g2) = E
+    s33, s34, s44 = C5[12], C5[13], C5[14]
+    y0, y1, y2 = s33 * f0 + s34 * g0, s33 * f1 + s34 * g1, s33 * f2 + s34 * g2
+    z0, z1, z2 = s34 * f0 + s44 * g0, s34 * f1 + s44 * g1, s34 * f2 + s44 * g2
+    a01 = f0 * y1 + g0 * z1
+    a02 = f0 * y2 + g0 * z2
+    a12 = f1 * y2 + g1 * z2
+    covs = [c00, c01, c02, c01, c11, c12, c02, c12, c22]
+    covs += (f0 * y0 + g0 * z0, a01, a02, a01, f1 * y1 + g1 * z1, a12, a02, a12, f2 * y2 + g2 * z2)
+    return p, ax_l, covs, res, cost, it, "collinear", 5
+
+
+def _in_front(
+    p: Sequence[float], ax_l: Sequence[float], rays: list, idx: Sequence[int], s_all: tuple
+) -> bool:
+    """Whether every used keypoint of the pole (base ``p``, axis ``ax_l``) lies in front of the
+    camera along its ray."""
+    px, py, pz = p
+    ax, ay, az = ax_l
+    if len(rays) == 3:  # unrolled for the usual case
+        (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = rays
+        length, h = s_all[0], s_all[1]
+        return not (
+            (px + length * ax) * x0 + (py + length * ay) * y0 + (pz + length * az) * z0 <= 0
+            or (px + h * ax) * x1 + (py + h * ay) * y1 + (pz + h * az) * z1 <= 0
+            or px * x2 + py * y2 + pz * z2 <= 0
+        )
+    for i, (rx, ry, rz) in zip(idx, rays, strict=True):
+        si = s_all[i]
+        if (px + si * ax) * rx + (py + si * ay) * ry + (pz + si * az) * rz <= 0:
+            return False
+    return True
