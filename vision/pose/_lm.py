@@ -224,30 +224,14 @@ def lm_pose(
     it = 0
     while it < max_iterations and math.isfinite(cost):
         it += 1
-        A = M[:n, :n]
-        g = M[:n, n]
-        B = rhs.copy()
-        B[:, 0] = g
-        if lam > 0.0:
-            A = A.copy()
-            A.flat[:: n + 1] *= 1.0 + lam
-        _, X, info = dposv(A, B)  # A·d = Jᵀr; the step is −d
-        if info != 0:
+        X, dl, dec = _solve_step(M, n, rhs, lam)
+        if X is None:
             break
-        d = X[:, 0]
         if lam == 0.0:
             inv = X[:, 1:]
-        dl = d.tolist()
-        dec = float(g @ d)  # δᵀAδ
         if not math.isfinite(dec) or dec < step_tol:
             break
-        t_new = [t[0] - dl[0], t[1] - dl[1], t[2] - dl[2]]
-        if up is None:
-            R_new = matmul3(exp_so3(-dl[3], -dl[4], -dl[5]), R)
-            psi_new = psi
-        else:
-            psi_new = psi - dl[3]
-            R_new = upright_R(frame_C_W, psi_new)  # type: ignore[arg-type]
+        R_new, t_new, psi_new = _stepped(R, t, psi, dl, frame_C_W)
         if lam == 0.0 and dec < last_step_tol:
             res_new, cost_new = pixel_residuals(camera, R_new, t_new, obj, obs)
             if cost_new < cost:
@@ -265,3 +249,34 @@ def lm_pose(
             if lam > 1e6:
                 break
     return LMOutcome(R, t, psi, res, M[:n, :n], cost, it, cost0, inv)
+
+
+def _solve_step(
+    M: np.ndarray, n: int, rhs: np.ndarray, lam: float
+) -> tuple[np.ndarray | None, list[float], float]:
+    """``(X = A⁻¹ [Jᵀr | I], d = X[:, 0] as a list, δᵀAδ)`` by Cholesky, with ``A = JᵀJ`` and
+    ``Jᵀr`` the blocks of the augmented product ``M`` (the diagonal of ``A`` scaled by ``1 + lam``
+    when damped); ``(None, [], nan)`` when ``A`` is not positive definite."""
+    A = M[:n, :n]
+    g = M[:n, n]
+    B = rhs.copy()
+    B[:, 0] = g
+    if lam > 0.0:
+        A = A.copy()
+        A.flat[:: n + 1] *= 1.0 + lam
+    _, X, info = dposv(A, B)  # A·d = Jᵀr; the step is −d
+    if info != 0:
+        return None, [], math.nan
+    d = X[:, 0]
+    return X, d.tolist(), float(g @ d)
+
+
+def _stepped(
+    R: Mat3, t: list[float], psi: float, dl: list[float], frame_C_W: Sequence[Sequence[float]] | None
+) -> tuple[Mat3, list[float], float]:
+    """The pose after the step ``−d`` (6 DoF, or 4 DoF about world up when ``frame_C_W`` is given)."""
+    t_new = [t[0] - dl[0], t[1] - dl[1], t[2] - dl[2]]
+    if frame_C_W is None:
+        return matmul3(exp_so3(-dl[3], -dl[4], -dl[5]), R), t_new, psi
+    psi_new = psi - dl[3]
+    return upright_R(frame_C_W, psi_new), t_new, psi_new  # type: ignore[arg-type]

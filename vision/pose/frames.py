@@ -151,71 +151,103 @@ def to_world(
     """
     if not result.ok:
         raise PoseError(f"to_world: the pose result is not ok ({result.reason})")
-    T_W_C = np.asarray(T_W_C, dtype=float)
-    if T_W_C.shape != (4, 4) or not np.isfinite(T_W_C).all():
-        raise PoseError(f"T_W_C must be a finite 4×4 pose, got shape {T_W_C.shape}")
-    if cov_T_W_C is not None:
-        cov_T_W_C = np.asarray(cov_T_W_C, dtype=float)
-        if cov_T_W_C.shape != (6, 6) or not np.isfinite(cov_T_W_C).all():
-            raise PoseError(f"cov_T_W_C must be a finite 6×6 covariance, got shape {cov_T_W_C.shape}")
-    R_W_C = T_W_C[:3, :3]
+    T_W_C, cov_T_W_C = _checked_camera_pose(T_W_C, cov_T_W_C)
     meta = dict(meta or {})
     if isinstance(result, GateResult):
-        T_W_G = T_W_C @ result.T_C_G  # type: ignore[operator]
-        R_W_G = T_W_G[:3, :3]
-        # Observation part: δp_W = R_W_C δt_C, δφ_W = R_W_C δθ_C.
-        J = np.zeros((6, 6))
-        J[:3, :3] = R_W_C
-        J[3:, 3:] = R_W_C
-        C6 = J @ result.covariance @ J.T  # type: ignore[operator]
-        if cov_T_W_C is not None:
-            # Camera pose part: δp_W = δp − [R_W_C t_C]× δφ, δφ_W = δφ.
-            Jc = np.eye(6)
-            Jc[:3, 3:] = -_skew(R_W_C @ result.T_C_G[:3, 3])  # type: ignore[index]
-            C6 = C6 + Jc @ cov_T_W_C @ Jc.T
-        H = np.zeros((4, 6))
-        H[:3, :3] = np.eye(3)
-        H[3, 3:] = _yaw_jacobian(R_W_G)
-        R4 = H @ C6 @ H.T
-        yaw = math.atan2(R_W_G[1, 0], R_W_G[0, 0])
-        yaw_w = float(wrap_angle_pi(yaw))
-        if abs(math.remainder(yaw_w - yaw, 2 * math.pi)) > 1.0:  # flipped by π: turn the frame too
-            T_W_G = T_W_G.copy()
-            T_W_G[:3, :2] *= -1.0
-        z = np.array([T_W_G[0, 3], T_W_G[1, 3], T_W_G[2, 3], yaw_w])
-        src = source or f"gate/{result.criterion}"
-        return WorldMeasurement(
-            stamp_ns=int(stamp_ns),
-            class_name="gate",
-            z=z,
-            R=0.5 * (R4 + R4.T),
-            T_W_O=T_W_G,
-            source=src,
-            reprojection_error=result.reprojection_error,
-            meta=meta,
-        )
+        return _gate_to_world(result, T_W_C, cov_T_W_C, int(stamp_ns), source, meta)
     if isinstance(result, CylinderResult):
-        p_C = result.p_C_base
-        p_W = R_W_C @ p_C + T_W_C[:3, 3]  # type: ignore[operator]
-        C3 = R_W_C @ result.covariance @ R_W_C.T  # type: ignore[operator]
-        if cov_T_W_C is not None:
-            Jc = np.hstack([np.eye(3), -_skew(R_W_C @ p_C)])  # type: ignore[operator]
-            C3 = C3 + Jc @ cov_T_W_C @ Jc.T
-        axis_W = R_W_C @ result.axis_C  # type: ignore[operator]
-        T_W_O = np.eye(4)
-        T_W_O[:3, :3] = _rotation_z_to(axis_W)
-        T_W_O[:3, 3] = p_W
-        return WorldMeasurement(
-            stamp_ns=int(stamp_ns),
-            class_name="cylinder",
-            z=p_W,
-            R=0.5 * (C3 + C3.T),
-            T_W_O=T_W_O,
-            source=source or f"cylinder/{result.method}",
-            reprojection_error=result.reprojection_error,
-            meta=meta,
-        )
+        return _cylinder_to_world(result, T_W_C, cov_T_W_C, int(stamp_ns), source, meta)
     raise PoseError(f"to_world: unsupported result type {type(result).__name__}")
+
+
+def _checked_camera_pose(T_W_C: object, cov_T_W_C: object) -> tuple[np.ndarray, np.ndarray | None]:
+    """``T_W_C`` (finite 4×4) and ``cov_T_W_C`` (finite 6×6, or None) as float arrays; raises
+    :class:`PoseError` otherwise."""
+    T = np.asarray(T_W_C, dtype=float)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise PoseError(f"T_W_C must be a finite 4×4 pose, got shape {T.shape}")
+    if cov_T_W_C is None:
+        return T, None
+    cov = np.asarray(cov_T_W_C, dtype=float)
+    if cov.shape != (6, 6) or not np.isfinite(cov).all():
+        raise PoseError(f"cov_T_W_C must be a finite 6×6 covariance, got shape {cov.shape}")
+    return T, cov
+
+
+def _gate_to_world(
+    result: GateResult,
+    T_W_C: np.ndarray,
+    cov_T_W_C: np.ndarray | None,
+    stamp_ns: int,
+    source: str,
+    meta: dict,
+) -> WorldMeasurement:
+    """The gate's ``[x, y, z, yaw]`` in the world with its 4×4 covariance (see :func:`to_world`)."""
+    R_W_C = T_W_C[:3, :3]
+    T_W_G = T_W_C @ result.T_C_G  # type: ignore[operator]
+    R_W_G = T_W_G[:3, :3]
+    # Observation part: δp_W = R_W_C δt_C, δφ_W = R_W_C δθ_C.
+    J = np.zeros((6, 6))
+    J[:3, :3] = R_W_C
+    J[3:, 3:] = R_W_C
+    C6 = J @ result.covariance @ J.T  # type: ignore[operator]
+    if cov_T_W_C is not None:
+        # Camera pose part: δp_W = δp − [R_W_C t_C]× δφ, δφ_W = δφ.
+        Jc = np.eye(6)
+        Jc[:3, 3:] = -_skew(R_W_C @ result.T_C_G[:3, 3])  # type: ignore[index]
+        C6 = C6 + Jc @ cov_T_W_C @ Jc.T
+    H = np.zeros((4, 6))
+    H[:3, :3] = np.eye(3)
+    H[3, 3:] = _yaw_jacobian(R_W_G)
+    R4 = H @ C6 @ H.T
+    yaw = math.atan2(R_W_G[1, 0], R_W_G[0, 0])
+    yaw_w = float(wrap_angle_pi(yaw))
+    if abs(math.remainder(yaw_w - yaw, 2 * math.pi)) > 1.0:  # flipped by π: turn the frame too
+        T_W_G = T_W_G.copy()
+        T_W_G[:3, :2] *= -1.0
+    z = np.array([T_W_G[0, 3], T_W_G[1, 3], T_W_G[2, 3], yaw_w])
+    return WorldMeasurement(
+        stamp_ns=stamp_ns,
+        class_name="gate",
+        z=z,
+        R=0.5 * (R4 + R4.T),
+        T_W_O=T_W_G,
+        source=source or f"gate/{result.criterion}",
+        reprojection_error=result.reprojection_error,
+        meta=meta,
+    )
+
+
+def _cylinder_to_world(
+    result: CylinderResult,
+    T_W_C: np.ndarray,
+    cov_T_W_C: np.ndarray | None,
+    stamp_ns: int,
+    source: str,
+    meta: dict,
+) -> WorldMeasurement:
+    """The pole's base ``[x, y, z]`` in the world with its 3×3 covariance (see :func:`to_world`)."""
+    R_W_C = T_W_C[:3, :3]
+    p_C = result.p_C_base
+    p_W = R_W_C @ p_C + T_W_C[:3, 3]  # type: ignore[operator]
+    C3 = R_W_C @ result.covariance @ R_W_C.T  # type: ignore[operator]
+    if cov_T_W_C is not None:
+        Jc = np.hstack([np.eye(3), -_skew(R_W_C @ p_C)])  # type: ignore[operator]
+        C3 = C3 + Jc @ cov_T_W_C @ Jc.T
+    axis_W = R_W_C @ result.axis_C  # type: ignore[operator]
+    T_W_O = np.eye(4)
+    T_W_O[:3, :3] = _rotation_z_to(axis_W)
+    T_W_O[:3, 3] = p_W
+    return WorldMeasurement(
+        stamp_ns=stamp_ns,
+        class_name="cylinder",
+        z=p_W,
+        R=0.5 * (C3 + C3.T),
+        T_W_O=T_W_O,
+        source=source or f"cylinder/{result.method}",
+        reprojection_error=result.reprojection_error,
+        meta=meta,
+    )
 
 
 def _rotation_z_to(a: np.ndarray) -> np.ndarray:
