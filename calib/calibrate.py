@@ -411,21 +411,10 @@ def calibrate(
         raise CalibrationError(f"unknown camera model {model!r} (expected kb4 or pinhole)")
     size = (int(image_size[0]), int(image_size[1]))
     rejected: list[tuple[str, str]] = []
-    active: list[ViewObservation] = []
-    for v in observations:
-        spread = _spread(v.corners)
-        if len(v.corners) < max(4, board.n_corners // 2):
-            rejected.append((v.name, f"only {len(v.corners)} corners"))
-        elif spread < MIN_SPREAD_PX:
-            rejected.append(
-                (v.name, f"degenerate view: the corners span {spread:.2f} px (RMS, narrowest axis)")
-            )
-        else:
-            active.append(ViewObservation(v.name, v.corners.copy(), v.ids.copy()))
+    active = _usable_views(observations, board, rejected)
     if len(active) < MIN_VIEWS:
         raise CalibrationError(f"only {len(active)} usable views (need at least {MIN_VIEWS})")
-    dropped_corners = {v.name: 0 for v in active}
-    dropped_pts: dict[str, list[np.ndarray]] = {v.name: [] for v in active}
+    dropped = _Dropped({v.name: 0 for v in active}, {v.name: [] for v in active})
     fitter = _fit_fisheye if model == "kb4" else _fit_pinhole
 
     rounds = 0
@@ -440,35 +429,9 @@ def calibrate(
         res = [_residuals(cam, board, v, T) for v, T in zip(active, poses, strict=True)]
         if rounds >= max_rounds:
             break
-        all_e = np.concatenate(res)
-        sigma = float(np.sqrt(np.mean(all_e**2)))
-        view_rms = np.array([np.sqrt(np.mean(np.sum(e**2, axis=1))) for e in res])
-        med = float(np.median(view_rms))
-        bad_views = {
-            i
-            for i, r in enumerate(view_rms)
-            if r > view_rms_factor * med and r > 0.5 and len(active) > MIN_VIEWS
-        }
-        changed = False
-        new_active: list[ViewObservation] = []
-        for i, (v, e) in enumerate(zip(active, res, strict=True)):
-            if i in bad_views:
-                rejected.append(
-                    (v.name, f"outlier view: RMS {view_rms[i]:.3f} px > {view_rms_factor:g}× median")
-                )
-                changed = True
-                continue
-            if len(active) > 20:
-                keep = np.linalg.norm(e, axis=1) <= outlier_sigma * sigma
-                if not keep.all():
-                    changed = True
-                    dropped_corners[v.name] += int((~keep).sum())
-                    dropped_pts[v.name].append(v.corners[~keep])
-                    v = ViewObservation(v.name, v.corners[keep], v.ids[keep])
-                    if len(v.corners) < max(4, board.n_corners // 2):
-                        rejected.append((v.name, f"too many outlier corners ({dropped_corners[v.name]})"))
-                        continue
-            new_active.append(v)
+        new_active, changed = _without_outliers(
+            active, res, board, outlier_sigma, view_rms_factor, rejected, dropped
+        )
         if not changed:
             break
         if len(new_active) < MIN_VIEWS:
@@ -487,17 +450,94 @@ def calibrate(
             "check the --board spec and the images"
         )
     std = _std(model, fit, active, board, sse)
-    views = [
+    views = _view_results(active, poses, res, dropped)
+    return CalibrationResult(cam, model, rms, std, views, rejected, rounds)
+
+
+@dataclass(frozen=True)
+class _Dropped:
+    """Outlier corners dropped so far, per view name: how many, and the dropped pixels."""
+
+    count: dict[str, int]
+    points: dict[str, list[np.ndarray]]
+
+
+def _enough_corners(n: int, board: CheckerBoard) -> bool:
+    return n >= max(4, board.n_corners // 2)
+
+
+def _usable_views(
+    observations: list[ViewObservation], board: CheckerBoard, rejected: list[tuple[str, str]]
+) -> list[ViewObservation]:
+    """Copies of the views with enough corners spread over more than :data:`MIN_SPREAD_PX`; the
+    others are appended to ``rejected`` with the reason."""
+    active: list[ViewObservation] = []
+    for v in observations:
+        spread = _spread(v.corners)
+        if not _enough_corners(len(v.corners), board):
+            rejected.append((v.name, f"only {len(v.corners)} corners"))
+        elif spread < MIN_SPREAD_PX:
+            rejected.append(
+                (v.name, f"degenerate view: the corners span {spread:.2f} px (RMS, narrowest axis)")
+            )
+        else:
+            active.append(ViewObservation(v.name, v.corners.copy(), v.ids.copy()))
+    return active
+
+
+def _without_outliers(
+    active: list[ViewObservation],
+    res: list[np.ndarray],
+    board: CheckerBoard,
+    outlier_sigma: float,
+    view_rms_factor: float,
+    rejected: list[tuple[str, str]],
+    dropped: _Dropped,
+) -> tuple[list[ViewObservation], bool]:
+    """The views without outlier views and (beyond 20 views) outlier corners, and whether anything
+    was removed; rejected views go to ``rejected``, dropped corners to ``dropped``."""
+    all_e = np.concatenate(res)
+    sigma = float(np.sqrt(np.mean(all_e**2)))
+    view_rms = np.array([np.sqrt(np.mean(np.sum(e**2, axis=1))) for e in res])
+    med = float(np.median(view_rms))
+    bad_views = {
+        i for i, r in enumerate(view_rms) if r > view_rms_factor * med and r > 0.5 and len(active) > MIN_VIEWS
+    }
+    changed = False
+    new_active: list[ViewObservation] = []
+    for i, (v, e) in enumerate(zip(active, res, strict=True)):
+        if i in bad_views:
+            rejected.append((v.name, f"outlier view: RMS {view_rms[i]:.3f} px > {view_rms_factor:g}× median"))
+            changed = True
+            continue
+        if len(active) > 20:
+            keep = np.linalg.norm(e, axis=1) <= outlier_sigma * sigma
+            if not keep.all():
+                changed = True
+                dropped.count[v.name] += int((~keep).sum())
+                dropped.points[v.name].append(v.corners[~keep])
+                v = ViewObservation(v.name, v.corners[keep], v.ids[keep])
+                if not _enough_corners(len(v.corners), board):
+                    rejected.append((v.name, f"too many outlier corners ({dropped.count[v.name]})"))
+                    continue
+        new_active.append(v)
+    return new_active, changed
+
+
+def _view_results(
+    active: list[ViewObservation], poses: list[np.ndarray], res: list[np.ndarray], dropped: _Dropped
+) -> list[ViewResult]:
+    """One :class:`ViewResult` per view in use."""
+    return [
         ViewResult(
             name=v.name,
             T_C_B=T,
             rms=float(np.sqrt(np.mean(np.sum(e**2, axis=1)))),
             corners=len(e),
-            outliers=dropped_corners[v.name],
+            outliers=dropped.count[v.name],
             residuals=e,
             ids=v.ids,
-            dropped=np.concatenate(dropped_pts[v.name]) if dropped_pts[v.name] else np.zeros((0, 2)),
+            dropped=np.concatenate(dropped.points[v.name]) if dropped.points[v.name] else np.zeros((0, 2)),
         )
         for v, T, e in zip(active, poses, res, strict=True)
     ]
-    return CalibrationResult(cam, model, rms, std, views, rejected, rounds)
