@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from agilesight.errors import TrackingError
+from agilesight.geometry import wrap_angle_pi
 from agilesight.trajectory import PoseSeries
 
 if TYPE_CHECKING:
@@ -276,12 +277,70 @@ def estimate_offset(
     """
     if len(ref) < 2 or len(est) < 2:
         raise TrackingError("offset estimation needs at least 2 poses in each trajectory")
-    ax = list(axes)
+    prob = _offset_problem(ref, est, max_offset, list(axes), align, exclude_ns)
+    cost = prob.cost
+    grid, vals = _offset_grid(prob, max_offset)
+    k = int(np.argmin(vals))
+    lo = grid[max(k - 1, 0)]
+    hi = grid[min(k + 1, len(grid) - 1)]
+    tau = _golden(cost, lo, hi, tol)
+    best = cost(tau)
+    if vals[k] < best:
+        tau, best = float(grid[k]), float(vals[k])
+    p0 = prob.interp(0.0)
+    motion = float(np.sqrt(np.mean(np.sum((p0 - p0.mean(axis=0)) ** 2, axis=1))))
+    return OffsetResult(
+        t_offset=float(tau),
+        rmse=best,
+        rmse_at_zero=cost(0.0) if -max_offset <= 0.0 <= max_offset else float("nan"),
+        n=len(prob.te),
+        observable=motion >= min_motion,
+        curve=np.stack([grid, vals], axis=1),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _OffsetProblem:
+    """Truth ``(tr, pr)`` and the estimate samples ``(te, pe)`` that stay inside it at every offset
+    tried (seconds from the truth's first stamp; positions on the compared axes)."""
+
+    tr: np.ndarray
+    pr: np.ndarray
+    te: np.ndarray
+    pe: np.ndarray
+    dt_est: float
+    align: bool
+
+    def interp(self, tau: float) -> np.ndarray:
+        """Truth positions at the estimate stamps shifted by ``tau`` (linear interpolation)."""
+        q = self.te + tau
+        return np.stack([np.interp(q, self.tr, self.pr[:, k]) for k in range(self.pr.shape[1])], axis=1)
+
+    def cost(self, tau: float) -> float:
+        """Position RMSE at offset ``tau`` (after Umeyama SE(3) alignment with ``align``)."""
+        p_ref = self.interp(tau)
+        p_est = self.pe
+        if self.align:
+            if self.pr.shape[1] != 3:
+                raise ValueError("align needs all 3 axes")
+            R, t, _ = umeyama(p_est, p_ref)
+            p_est = p_est @ R.T + t
+        return float(np.sqrt(np.mean(np.sum((p_est - p_ref) ** 2, axis=1))))
+
+
+def _offset_problem(
+    ref: PoseSeries,
+    est: PoseSeries,
+    max_offset: float,
+    ax: list[int],
+    align: bool,
+    exclude_ns: np.ndarray | None,
+) -> _OffsetProblem:
+    """The samples :func:`estimate_offset` compares; raises :class:`TrackingError` when fewer than
+    3 estimate poses stay inside the truth's span (and out of its gaps) at every offset."""
     base = int(ref.stamps_ns[0])
     tr = (ref.stamps_ns - base).astype(float) * 1e-9
     te = (est.stamps_ns - base).astype(float) * 1e-9
-    pr = ref.positions_xyz[:, ax]
-    pe = est.positions_xyz[:, ax]
     use = (te - max_offset >= tr[0]) & (te + max_offset <= tr[-1])
     if exclude_ns is not None and len(exclude_ns):
         g = (np.asarray(exclude_ns, dtype=np.int64) - base).astype(float) * 1e-9
@@ -292,46 +351,20 @@ def estimate_offset(
             f"offset estimation: only {int(use.sum())} estimate poses of {est.name or 'estimate'} lie inside "
             f"the truth's time span ±{max_offset} s; need at least 3"
         )
-    te_u, pe_u = te[use], pe[use]
-
-    def interp(tau: float) -> np.ndarray:
-        q = te_u + tau
-        return np.stack([np.interp(q, tr, pr[:, k]) for k in range(len(ax))], axis=1)
-
-    def cost(tau: float) -> float:
-        p_ref = interp(tau)
-        p_est = pe_u
-        if align:
-            if len(ax) != 3:
-                raise ValueError("align needs all 3 axes")
-            R, t, _ = umeyama(p_est, p_ref)
-            p_est = p_est @ R.T + t
-        return float(np.sqrt(np.mean(np.sum((p_est - p_ref) ** 2, axis=1))))
-
-    dt_ref = float(np.median(np.diff(tr)))
     dt_est = float(np.median(np.diff(te)))
-    step = max(min(dt_ref, dt_est, 0.01), 1e-4)
+    return _OffsetProblem(tr, ref.positions_xyz[:, ax], te[use], est.positions_xyz[:, ax][use], dt_est, align)
+
+
+def _offset_grid(prob: _OffsetProblem, max_offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets on a grid over ``[-max_offset, max_offset]`` (the finer of the two sample periods,
+    at most 10 ms, at most 4001 points) and the cost at each."""
+    dt_ref = float(np.median(np.diff(prob.tr)))
+    step = max(min(dt_ref, prob.dt_est, 0.01), 1e-4)
     n_grid = int(np.ceil(2 * max_offset / step)) + 1
     if n_grid > 4001:
-        n_grid, step = 4001, 2 * max_offset / 4000
+        n_grid = 4001
     grid = np.linspace(-max_offset, max_offset, n_grid)
-    vals = np.array([cost(float(g)) for g in grid])
-    k = int(np.argmin(vals))
-    lo = grid[max(k - 1, 0)]
-    hi = grid[min(k + 1, n_grid - 1)]
-    tau = _golden(cost, lo, hi, tol)
-    best = cost(tau)
-    if vals[k] < best:
-        tau, best = float(grid[k]), float(vals[k])
-    motion = float(np.sqrt(np.mean(np.sum((interp(0.0) - interp(0.0).mean(axis=0)) ** 2, axis=1))))
-    return OffsetResult(
-        t_offset=float(tau),
-        rmse=best,
-        rmse_at_zero=cost(0.0) if -max_offset <= 0.0 <= max_offset else float("nan"),
-        n=int(use.sum()),
-        observable=motion >= min_motion,
-        curve=np.stack([grid, vals], axis=1),
-    )
+    return grid, np.array([prob.cost(float(g)) for g in grid])
 
 
 def _golden(f, a: float, b: float, tol: float) -> float:  # noqa: ANN001 - a scalar function
@@ -490,8 +523,6 @@ def _pos_error(T_est: np.ndarray, T_true: np.ndarray, cls: str) -> np.ndarray:
 
 
 def _yaw_error(T_est: np.ndarray, T_true: np.ndarray) -> np.ndarray:
-    from agilesight.geometry import wrap_angle_pi
-
     ye = np.arctan2(T_est[:, 1, 0], T_est[:, 0, 0])
     yt = np.arctan2(T_true[:, 1, 0], T_true[:, 0, 0])
     return np.asarray(wrap_angle_pi(ye - yt), dtype=float)
@@ -532,6 +563,28 @@ def evaluate_flight(
     est: dict[str, PoseSeries] = dict(tracks if isinstance(tracks, dict) else tracks.estimates)
     poses: dict[str, PoseSeries] = truth.poses
     gaps: dict[str, np.ndarray] = getattr(truth, "pose_gaps", {})
+    objects = _truth_objects(truth)
+    if not est:
+        raise TrackingError("no tracks (estimates) to evaluate")
+    m = _match_tracks(est, objects, poses, gaps, max_match_distance)
+    _drop_duplicates(m, max_shared_fraction)
+    out: dict[str, ObjectEvaluation] = {}
+    for oname, ocls in objects:
+        names = tuple(m.matched[oname])
+        latency, note = None, "no track"
+        if names and estimate_latency:
+            longest = max(names, key=lambda n: len(m.samples[n][0]))
+            latency, note = _latency(poses[oname], est[longest], longest, ocls, max_latency, gaps.get(oname))
+        elif names:
+            note = "not estimated"
+        out[oname] = _object_evaluation(oname, ocls, names, m.samples, latency, note)
+    return FlightEvaluation(out, m.unmatched, m.skipped)
+
+
+def _truth_objects(truth: FlightLog) -> list[tuple[str, str]]:
+    """``(name, class)`` of the truth's objects with poses (the log's objects, else the mocap bodies
+    other than the drone whose names tell their class); raises :class:`TrackingError` if none."""
+    poses = truth.poses
     drone = getattr(truth, "drone", "drone")
     objects = [(o.name, o.cls) for o in getattr(truth, "objects", []) if o.name in poses and o.cls != "drone"]
     if not objects:
@@ -541,106 +594,154 @@ def evaluate_flight(
             f"{getattr(truth, 'path', 'truth')}: no truth objects "
             "(mocap bodies other than the drone) to evaluate"
         )
-    if not est:
-        raise TrackingError("no tracks (estimates) to evaluate")
-    # --- match tracks to objects
-    matched: dict[str, list[str]] = {n: [] for n, _ in objects}
-    unmatched: dict[str, str] = {}
-    skipped: dict[str, int] = {}
-    mean_err: dict[str, float] = {}
-    samples: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    return objects
+
+
+@dataclass(frozen=True, eq=False)
+class _Matches:
+    """Tracks matched to truth objects: per object its track names; per unmatched track why; per
+    matched track the samples skipped (outside the truth), its mean distance, and its samples
+    ``(stamps, T_est, T_true)``."""
+
+    matched: dict[str, list[str]]
+    unmatched: dict[str, str]
+    skipped: dict[str, int]
+    mean_err: dict[str, float]
+    samples: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _nearest_object(
+    ts: PoseSeries,
+    tcls: str | None,
+    objects: list[tuple[str, str]],
+    poses: dict[str, PoseSeries],
+    gaps: dict[str, np.ndarray],
+) -> tuple[tuple[float, str] | None, bool]:
+    """``((mean distance, name) of the nearest object of the track's class or None, whether any of
+    them overlaps the track in time)``."""
+    best: tuple[float, str] | None = None
+    overlap = False
+    for oname, ocls in objects:
+        if tcls is not None and ocls != tcls:
+            continue
+        T_true, ok = _truth_at(poses[oname], ts.stamps_ns, gaps.get(oname))
+        if not ok.any():
+            continue
+        overlap = True
+        d = float(np.mean(_pos_error(ts.T[ok], T_true[ok], ocls)))
+        if best is None or d < best[0]:
+            best = (d, oname)
+    return best, overlap
+
+
+def _match_tracks(
+    est: dict[str, PoseSeries],
+    objects: list[tuple[str, str]],
+    poses: dict[str, PoseSeries],
+    gaps: dict[str, np.ndarray],
+    max_match_distance: float,
+) -> _Matches:
+    """Each track to the nearest truth object of its class within ``max_match_distance``; raises
+    :class:`TrackingError` when no track overlaps the truth in time."""
+    m = _Matches({n: [] for n, _ in objects}, {}, {}, {}, {})
     any_overlap = False
     for tname, ts in est.items():
-        tcls = class_from_name(tname)
-        best: tuple[float, str] | None = None
-        for oname, ocls in objects:
-            if tcls is not None and ocls != tcls:
-                continue
-            T_true, ok = _truth_at(poses[oname], ts.stamps_ns, gaps.get(oname))
-            if not ok.any():
-                continue
-            any_overlap = True
-            d = float(np.mean(_pos_error(ts.T[ok], T_true[ok], ocls)))
-            if best is None or d < best[0]:
-                best = (d, oname)
+        best, overlap = _nearest_object(ts, class_from_name(tname), objects, poses, gaps)
+        any_overlap |= overlap
         if best is None:
-            unmatched[tname] = "no truth object of its class overlaps it in time"
+            m.unmatched[tname] = "no truth object of its class overlaps it in time"
             continue
         if best[0] > max_match_distance:
-            unmatched[tname] = (
+            m.unmatched[tname] = (
                 f"nearest {class_from_name(best[1]) or ''} {best[1]} is {best[0]:.2f} m away on average"
             )
             continue
         oname = best[1]
-        matched[oname].append(tname)
-        mean_err[tname] = best[0]
+        m.matched[oname].append(tname)
+        m.mean_err[tname] = best[0]
         T_true, ok = _truth_at(poses[oname], ts.stamps_ns, gaps.get(oname))
-        skipped[tname] = int((~ok).sum())
-        samples[tname] = (ts.stamps_ns[ok], ts.T[ok], T_true[ok])
+        m.skipped[tname] = int((~ok).sum())
+        m.samples[tname] = (ts.stamps_ns[ok], ts.T[ok], T_true[ok])
     if not any_overlap:
         raise TrackingError("no track overlaps the truth in time (check that tracks and truth share a clock)")
-    # --- one object, one track at a time: a track that runs alongside a better one on the same
-    # object is a false (duplicate) track, not a fragment; it is reported, not pooled.
-    for oname, names in matched.items():
+    return m
+
+
+def _drop_duplicates(m: _Matches, max_shared_fraction: float) -> None:
+    """One object, one track at a time: a track that runs alongside a better one on the same
+    object is a false (duplicate) track, not a fragment; it moves from ``matched`` to
+    ``unmatched``."""
+    for oname, names in m.matched.items():
         kept: list[str] = []
-        for tname in sorted(names, key=lambda n: mean_err[n]):
-            st = samples[tname][0]
-            taken = np.concatenate([samples[k][0] for k in kept]) if kept else np.zeros(0, np.int64)
+        for tname in sorted(names, key=lambda n: m.mean_err[n]):
+            st = m.samples[tname][0]
+            taken = np.concatenate([m.samples[k][0] for k in kept]) if kept else np.zeros(0, np.int64)
             shared = np.isin(st, taken).mean() if len(st) else 0.0
             if shared > max_shared_fraction:
-                unmatched[tname] = (
+                m.unmatched[tname] = (
                     f"duplicate of {kept[0]} on {oname}: runs alongside it ({shared:.0%} of its stamps), "
-                    f"{mean_err[tname]:.2f} m away on average"
+                    f"{m.mean_err[tname]:.2f} m away on average"
                 )
-                skipped.pop(tname, None)
+                m.skipped.pop(tname, None)
                 continue
             kept.append(tname)
-        matched[oname] = sorted(kept, key=names.index)
-    # --- per object
-    out: dict[str, ObjectEvaluation] = {}
-    for oname, ocls in objects:
-        names = tuple(matched[oname])
-        if names:
-            st = np.concatenate([samples[n][0] for n in names])
-            Te = np.concatenate([samples[n][1] for n in names])
-            Tt = np.concatenate([samples[n][2] for n in names])
-            order = np.argsort(st, kind="stable")
-            st, Te, Tt = st[order], Te[order], Tt[order]
-        else:
-            st, Te, Tt = np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
-        perr = _pos_error(Te, Tt, ocls)
-        yerr = _yaw_error(Te, Tt) if ocls == "gate" else None
-        latency, note = None, "no track"
-        if names and estimate_latency:
-            longest = max(names, key=lambda n: len(samples[n][0]))
-            try:
-                r = estimate_offset(
-                    poses[oname],
-                    est[longest],
-                    max_offset=max_latency,
-                    axes=(0, 1) if ocls == "cylinder" else (0, 1, 2),
-                    exclude_ns=gaps.get(oname),
-                )
-            except TrackingError as e:
-                note = f"not estimated: {e}"
-            else:
-                if r.observable:
-                    latency, note = r.latency, f"from track {longest} ({r.n} samples)"
-                else:
-                    note = "not observable: the object barely moves while tracked"
-        elif names:
-            note = "not estimated"
-        out[oname] = ObjectEvaluation(
-            name=oname,
-            cls=ocls,
-            tracks=names,
-            stamps_ns=st,
-            position_errors=perr,
-            error_axes="xy" if ocls == "cylinder" else "xyz",
-            position=error_stats(perr),
-            yaw_errors=yerr,
-            yaw=error_stats(np.abs(yerr)) if yerr is not None else None,
-            latency=latency,
-            latency_note=note,
+        m.matched[oname] = sorted(kept, key=names.index)
+
+
+def _latency(
+    truth: PoseSeries,
+    track: PoseSeries,
+    name: str,
+    cls: str,
+    max_latency: float,
+    gaps: np.ndarray | None,
+) -> tuple[float | None, str]:
+    """The latency of one track against its object's truth (None when it cannot be told), and a
+    note on how it was found."""
+    try:
+        r = estimate_offset(
+            truth,
+            track,
+            max_offset=max_latency,
+            axes=(0, 1) if cls == "cylinder" else (0, 1, 2),
+            exclude_ns=gaps,
         )
-    return FlightEvaluation(out, unmatched, skipped)
+    except TrackingError as e:
+        return None, f"not estimated: {e}"
+    if r.observable:
+        return r.latency, f"from track {name} ({r.n} samples)"
+    return None, "not observable: the object barely moves while tracked"
+
+
+def _object_evaluation(
+    oname: str,
+    ocls: str,
+    names: tuple[str, ...],
+    samples: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    latency: float | None,
+    note: str,
+) -> ObjectEvaluation:
+    """The errors of one object over the samples of its tracks, in stamp order."""
+    if names:
+        st = np.concatenate([samples[n][0] for n in names])
+        Te = np.concatenate([samples[n][1] for n in names])
+        Tt = np.concatenate([samples[n][2] for n in names])
+        order = np.argsort(st, kind="stable")
+        st, Te, Tt = st[order], Te[order], Tt[order]
+    else:
+        st, Te, Tt = np.zeros(0, dtype=np.int64), np.zeros((0, 4, 4)), np.zeros((0, 4, 4))
+    perr = _pos_error(Te, Tt, ocls)
+    yerr = _yaw_error(Te, Tt) if ocls == "gate" else None
+    return ObjectEvaluation(
+        name=oname,
+        cls=ocls,
+        tracks=names,
+        stamps_ns=st,
+        position_errors=perr,
+        error_axes="xy" if ocls == "cylinder" else "xyz",
+        position=error_stats(perr),
+        yaw_errors=yerr,
+        yaw=error_stats(np.abs(yerr)) if yerr is not None else None,
+        latency=latency,
+        latency_note=note,
+    )
