@@ -32,11 +32,17 @@ from typing import Any
 
 import numpy as np
 
+from agilesight.datasets.annotate import SceneBody, annotate_frame
 from agilesight.detection import KeypointObject
 from agilesight.errors import FlightLogError, TrackingError, VisionError
+from agilesight.flightlog import FlightLog, FlightLogWriter
 from agilesight.geometry import invert_T
+from agilesight.objects import cylinder_keypoints, gate_keypoints_seen_from
+from agilesight.tracking.metrics import gospa, identity_metrics
 from agilesight.tracking.tracker import MultiObjectTracker, TrackerConfig
 from agilesight.tracking.types import Track
+from agilesight.vision.detect import Detector
+from agilesight.vision.pose import camera_poses_at, solve_cylinder, solve_gate, to_world
 
 __all__ = [
     "FrameResult",
@@ -166,8 +172,6 @@ def _detector(
     corners: str | None = "auto",
     operating_point: dict | None = None,
 ) -> Callable[[np.ndarray], list[KeypointObject]]:
-    from agilesight.vision.detect import Detector
-
     for f, what in ((model, "detector model"), (refiner, "refiner"), (corners, "corner model")):
         if f not in (None, "auto") and not (Path(f).is_file() or (f is model and Path(f).is_dir())):
             raise TrackingError(f"{f}: {what} not found")
@@ -197,8 +201,6 @@ def track_hints(
     projected keypoints, grown by ``margin`` of its larger side (and by 4 px) on each side.
     Hints are named after their track, score 0, ``meta["hint"]`` True.
     """
-    from agilesight.objects import cylinder_keypoints, gate_keypoints_seen_from
-
     W, H = int(camera.width), int(camera.height)
     out = []
     for tk in tracks:
@@ -322,8 +324,6 @@ def replay(log: Any, config: TrackRunConfig | None = None, tracker: MultiObjectT
         config: run settings.
         tracker: the tracker to drive (a new one from ``config.tracker`` when None).
     """
-    import agilesight.vision.pose as pose
-
     c = config or TrackRunConfig()
     _check_log(log, log.path)
     drone = log.poses[log.drone]
@@ -336,7 +336,7 @@ def replay(log: Any, config: TrackRunConfig | None = None, tracker: MultiObjectT
     tracker = tracker or MultiObjectTracker(c.tracker)
     camera, T_B_C = log.camera, log.T_B_C
     for stamp, keypoints in _Frames(log, c):
-        T_W_Cs, valid = pose.camera_poses_at(drone, T_B_C, np.array([stamp], dtype=np.int64))
+        T_W_Cs, valid = camera_poses_at(drone, T_B_C, np.array([stamp], dtype=np.int64))
         if not bool(valid[0]):
             yield FrameResult(stamp, keypoints(()), [], [], None)
             continue
@@ -352,7 +352,7 @@ def replay(log: Any, config: TrackRunConfig | None = None, tracker: MultiObjectT
             size = gate_size.get(o.name, gate_size0)
             length = cyl_len.get(o.name, cyl_len0)
             s = sigma if c.sigma_px is not None else object_sigma_px(o, sigma)
-            m, why = _measure(o, camera, T_W_C, T_C_W, live, stamp, s, c, pose, size, length)
+            m, why = _measure(o, camera, T_W_C, T_C_W, live, stamp, s, c, size, length)
             if m is None:
                 fails.append(why)
             else:
@@ -383,8 +383,6 @@ def run_tracking(
     Raises:
         TrackingError / FlightLogError: one line naming the file and the missing piece.
     """
-    from agilesight.flightlog import FlightLog, FlightLogWriter
-
     c = config or TrackRunConfig()
     if c.oracle_noise_px is not None and not (np.isfinite(c.oracle_noise_px) and c.oracle_noise_px >= 0):
         raise TrackingError(f"--oracle-noise must be a pixel std >= 0, got {c.oracle_noise_px}")
@@ -401,23 +399,7 @@ def run_tracking(
     if progress is not None:
         it = progress(it, "track", total)
     with FlightLogWriter(out_path) as w:
-        w.set_metadata(
-            scenario=str(log.metadata.get("scenario", "")),
-            seed=log.metadata.get("seed"),
-            drone=log.drone,
-            objects=list(log.objects),
-            extra={
-                "source": str(log_path),
-                "keypoints": "oracle" if c.oracle_noise_px is not None else "detector",
-                "oracle_noise_px": c.oracle_noise_px,
-                "oracle_seed": c.seed,
-                "model": c.model,
-                "refiner": c.refiner,
-                "corners": c.corners,
-                "track_hints": c.track_hints and c.oracle_noise_px is None,
-                **({"operating_point": c.operating_point} if c.operating_point else {}),
-            },
-        )
+        _write_metadata(w, log, log_path, c)
         for fr in it:
             stamp = fr.stamp_ns
             if n_frames == 0:
@@ -432,14 +414,7 @@ def run_tracking(
             n_meas += len(fr.measurements)
             for why in fr.failures:
                 failures[why] = failures.get(why, 0) + 1
-            t = stamp * 1e-9
-            shown = []
-            for tk in fr.tracks:
-                if tk.is_confirmed and t - tk.last_update <= c.publish_coast:
-                    w.estimate(stamp, tk.id, tk.T_W_O(), tk.pose_covariance())
-                    estimates[tk.id] = estimates.get(tk.id, 0) + 1
-                    shown.append((tk.id, tk.class_name, tk.position))
-            published.append((stamp, shown))
+            published.append((stamp, _publish(w, fr, c.publish_coast, estimates)))
             if on_frame is not None:
                 on_frame(fr, w)
     visible, how = truth_visibility(log, [st for st, _ in published], frames.truth_visible())
@@ -447,6 +422,43 @@ def run_tracking(
     return TrackRunResult(
         n_frames, skipped, n_obj, n_meas, failures, estimates, dict(tracker.stats), Path(out_path), truth
     )
+
+
+def _write_metadata(w: FlightLogWriter, log: Any, log_path: str | Path, c: TrackRunConfig) -> None:
+    """The track log's metadata: the flight's scenario, drone and objects, and how it was tracked."""
+    w.set_metadata(
+        scenario=str(log.metadata.get("scenario", "")),
+        seed=log.metadata.get("seed"),
+        drone=log.drone,
+        objects=list(log.objects),
+        extra={
+            "source": str(log_path),
+            "keypoints": "oracle" if c.oracle_noise_px is not None else "detector",
+            "oracle_noise_px": c.oracle_noise_px,
+            "oracle_seed": c.seed,
+            "model": c.model,
+            "refiner": c.refiner,
+            "corners": c.corners,
+            "track_hints": c.track_hints and c.oracle_noise_px is None,
+            **({"operating_point": c.operating_point} if c.operating_point else {}),
+        },
+    )
+
+
+def _publish(
+    w: FlightLogWriter, fr: FrameResult, publish_coast: float, estimates: dict[str, int]
+) -> list[tuple[str, str, np.ndarray]]:
+    """Write the estimate of every confirmed track updated within ``publish_coast`` seconds at the
+    frame's stamp (counted in ``estimates``); ``(id, class, position)`` of each."""
+    stamp = fr.stamp_ns
+    t = stamp * 1e-9
+    shown = []
+    for tk in fr.tracks or ():
+        if tk.is_confirmed and t - tk.last_update <= publish_coast:
+            w.estimate(stamp, tk.id, tk.T_W_O(), tk.pose_covariance())
+            estimates[tk.id] = estimates.get(tk.id, 0) + 1
+            shown.append((tk.id, tk.class_name, tk.position))
+    return shown
 
 
 #: How :func:`truth_visibility` knew which objects were in view, and what the text output says.
@@ -477,8 +489,6 @@ def truth_visibility(
     drone = log.poses.get(log.drone)
     if log.camera is None or log.T_B_C is None or drone is None or len(drone.stamps_ns) < 2:
         return None, "unknown"
-    from agilesight.datasets.annotate import SceneBody, annotate_frame
-
     stamps = np.asarray(sorted({int(s) for s in stamps_ns}), dtype=np.int64)
     objs = [o for o in log.objects if o.name in log.poses and o.cls in ("gate", "cylinder")]
     T_B, ok = drone.interpolate(stamps)
@@ -523,8 +533,6 @@ def score_against_truth(
     Returns:
         ``{}`` when the log has no truth poses for its objects, else see :class:`TrackRunResult`.
     """
-    from agilesight.tracking.metrics import gospa, identity_metrics
-
     objs = [o for o in log.objects if o.name in log.poses and o.cls in ("gate", "cylinder")]
     if not objs or not published:
         return {}
@@ -620,14 +628,13 @@ def _measure(
     stamp: int,
     sigma: float,
     c: TrackRunConfig,
-    pose: Any,
     size: float,
     length: float,
 ) -> tuple[Any, str]:
     """World measurement of one keypoint object (``vision.pose`` solve + frame chain), or the reason."""
     if o.class_name == "gate":
         prior = _prior_for(o, camera, T_C_W, live, c.prior_radius_px)
-        r = pose.solve_gate(
+        r = solve_gate(
             o.keypoints,
             camera,
             size=size,
@@ -637,7 +644,7 @@ def _measure(
             upright=c.upright,
         )
     else:
-        r = pose.solve_cylinder(o.keypoints, camera, length=length, R_W_C=T_W_C[:3, :3], sigma_px=sigma)
+        r = solve_cylinder(o.keypoints, camera, length=length, R_W_C=T_W_C[:3, :3], sigma_px=sigma)
     if not r.ok:
         return None, f"{o.class_name}: {r.reason}"
-    return pose.to_world(r, T_W_C, stamp_ns=stamp), ""
+    return to_world(r, T_W_C, stamp_ns=stamp), ""
