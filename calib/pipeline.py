@@ -8,8 +8,10 @@ they do the I/O (images, camera files, JSON) around the pure modules
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,8 +20,13 @@ import numpy as np
 from agilesight.calib.board import CheckerBoard
 from agilesight.calib.calibrate import CalibrationResult, ViewObservation, calibrate
 from agilesight.calib.camera import Camera, FisheyeCamera
+from agilesight.calib.detect import detect_corners
+from agilesight.calib.formats import dumps_camera, read_camera
+from agilesight.calib.report import coverage, write_report
+from agilesight.calib.synth import RenderSettings, SubpixelRays, render_view, sample_board_poses
 from agilesight.errors import CalibrationError, UsageError
 from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
+from agilesight.geometry import pose7_from_T
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -45,10 +52,6 @@ def _no_progress(it: Iterable, desc: str, total: int) -> Iterable:
 def load_camera_arg(spec: str) -> Camera:
     """``--camera``: a camera file (``FILE:camN`` picks a camera of a Kalibr camchain), or ``t265``
     (T265 fisheye at 424×400) / ``t265-full`` (848×800)."""
-    import re
-
-    from agilesight.calib.formats import read_camera
-
     if spec.lower() == "t265":
         return FisheyeCamera.t265()
     if spec.lower() in ("t265-full", "t265full"):
@@ -117,10 +120,6 @@ def detect_directory(
     another size than the first raise too. Raises CalibrationError when no image shows the board.
     ``workers`` threads detect in parallel (results keep the file order).
     """
-    from concurrent.futures import ThreadPoolExecutor
-
-    from agilesight.calib.detect import detect_corners
-
     t0 = time.perf_counter()
     files = list_images(folder)
     det = DetectionSet(Path(folder), files)
@@ -184,9 +183,6 @@ def calibrate_directory(
     progress: Progress = _no_progress,
 ) -> CalibrationRun:
     """Detect, calibrate, then write the camera file ``out`` and the report (only on success)."""
-    from agilesight.calib.formats import dumps_camera
-    from agilesight.calib.report import coverage, write_report
-
     t0 = time.perf_counter()
     det = detect_directory(folder, board, skip_unreadable, progress)
     if len(det.observations) < 3:
@@ -230,10 +226,6 @@ def synth_board_directory(
 ) -> dict:
     """Render ``views`` views into ``out``: ``view_NNN.png``, ``camera.yaml`` (truth), ``truth.json``."""
     import cv2
-
-    from agilesight.calib.formats import dumps_camera
-    from agilesight.calib.synth import RenderSettings, SubpixelRays, render_view, sample_board_poses
-    from agilesight.geometry import pose7_from_T
 
     out = Path(out)
     if out.exists() and not out.is_dir():

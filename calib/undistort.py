@@ -19,6 +19,7 @@ import numpy as np
 
 from agilesight.calib.camera import Camera, PinholeCamera
 from agilesight.errors import UsageError
+from agilesight.fileio import atomic_write_text
 
 __all__ = [
     "pinhole_view",
@@ -110,7 +111,5 @@ def read_points(path: str | Path) -> np.ndarray:
 
 def write_points(path: str | Path, values: np.ndarray, header: str) -> None:
     """Write rows of numbers (N×2 or N×3) space-separated, NaN for unmapped points, atomically."""
-    from agilesight.fileio import atomic_write_text
-
     rows = [" ".join("nan" if not np.isfinite(x) else repr(float(x)) for x in row) for row in values]
     atomic_write_text(path, f"# {header}\n" + "\n".join(rows) + "\n")

@@ -11,8 +11,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from agilesight.geometry import wrap_angle_pi
+from agilesight.calib.camera import FisheyeCamera
+from agilesight.detection import KeypointObject, box_from_keypoints
+from agilesight.flightlog import FlightLogWriter, ObjectInfo
+from agilesight.geometry import R_B_C_FORWARD, invert_T, make_T, rot_z, transform_points, wrap_angle_pi
+from agilesight.objects import CLASS_IDS, cylinder_keypoints, gate_keypoints_seen_from
 from agilesight.tracking.types import Measurement
 
 __all__ = [
@@ -109,10 +114,6 @@ def simulate(
 
 def drone_pose(t: float, start: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     """Drone body pose: straight line with a small yaw wobble and the pitch of a forward-flying quadrotor."""
-    from scipy.spatial.transform import Rotation
-
-    from agilesight.geometry import make_T
-
     yaw = float(np.arctan2(velocity[1], velocity[0])) + 0.08 * np.sin(1.3 * t)
     R = Rotation.from_euler("ZYX", [yaw, 0.06 + 0.03 * np.sin(2.1 * t), 0.04 * np.sin(1.7 * t)]).as_matrix()
     return make_T(R, start + t * velocity)
@@ -132,10 +133,6 @@ def truth_keypoints(
     cylinder top / middle / bottom), ``v = 2`` when the point projects inside the image, else the
     point is written ``0 0 0``; objects with no visible keypoint are left out.
     """
-    from agilesight.detection import KeypointObject, box_from_keypoints
-    from agilesight.geometry import invert_T, make_T, rot_z, transform_points
-    from agilesight.objects import CLASS_IDS, cylinder_keypoints, gate_keypoints_seen_from
-
     T_C_W = invert_T(T_W_C)
     out = []
     for o in objects:
@@ -176,10 +173,6 @@ def write_flight_log(
 
     Convention: scene time ``t`` (objects' ``position(t)``) is log time minus ``t0`` seconds.
     """
-    from agilesight.calib.camera import FisheyeCamera
-    from agilesight.flightlog import FlightLogWriter, ObjectInfo
-    from agilesight.geometry import R_B_C_FORWARD, make_T, rot_z
-
     camera = FisheyeCamera.t265()
     T_B_C = make_T(R_B_C_FORWARD, [0.1, 0.0, 0.0])
     start, vel = np.asarray(drone_start, float), np.asarray(drone_velocity, float)

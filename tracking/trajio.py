@@ -28,8 +28,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from agilesight.errors import FlightLogError
+from agilesight.fileio import atomic_write_text
+from agilesight.flightlog_read import (
+    POSE_TYPES,
+    FlightLog,
+    FlightLogWarning,
+    clean_pose_series,
+    read_pose_topic,
+)
 from agilesight.trajectory import PoseSeries
 
 __all__ = [
@@ -125,8 +134,6 @@ def detect_format(path: Path) -> str:
 
 def _poses(stamps_ns: np.ndarray, xyz: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
     """(N, 4, 4) poses; rows with a non-finite value or a zero quaternion become NaN."""
-    from scipy.spatial.transform import Rotation
-
     n = len(stamps_ns)
     T = np.tile(np.eye(4), (n, 1, 1))
     norm = np.linalg.norm(q_xyzw, axis=1)
@@ -146,8 +153,6 @@ def _finish(
     w_first: bool,
     keep_duplicates: bool,
 ) -> PoseSeries | Trajectory:
-    from agilesight.flightlog_read import FlightLogWarning, clean_pose_series
-
     if not stamps:
         raise FlightLogError(f"{path}: no poses")
     a = np.asarray(rows, dtype=float)
@@ -256,8 +261,6 @@ def read_trajectory(
     if fmt == "mcap":
         if topic is None:
             raise FlightLogError(f"{path}: an MCAP log needs a topic: {path}:TOPIC ({_pose_topics(path)})")
-        from agilesight.flightlog_read import read_pose_topic
-
         ps = read_pose_topic(path, topic)
         ps = PoseSeries(ps.stamps_ns, ps.T, f"{path.name}:{topic}")
         return Trajectory.from_series(ps) if keep_duplicates else ps
@@ -269,8 +272,6 @@ def read_trajectory(
 
 
 def _pose_topics(path: Path) -> str:
-    from agilesight.flightlog_read import POSE_TYPES, FlightLog
-
     try:
         topics = FlightLog.read(path).topics
     except FlightLogError as e:
@@ -281,8 +282,6 @@ def _pose_topics(path: Path) -> str:
 
 def write_tum(path: str | Path, series: PoseSeries) -> None:
     """Write ``series`` as a TUM file (atomically; seconds with 9 decimals)."""
-    from agilesight.fileio import atomic_write_text
-
     q = series.quats_xyzw
     p = series.positions_xyz
     lines = []
