@@ -75,3 +75,15 @@ def test_the_page_names_every_layer_in_order() -> None:
     assert [r.split("|")[1].strip() for r in rows] == g.LAYERS
     for folder in g.FOLDERS:  # every folder that installs as agilesight.<folder> has its row
         assert any(f"`{folder}/`" in r for r in rows), folder
+
+
+def test_imports_of_our_modules_sit_at_the_top_below_the_app_layer() -> None:
+    # the command modules import the domains when a command runs, so that the parser stays cheap;
+    # everywhere else the top of a module shows all it depends on
+    g = _graph()
+    inside = [
+        f"{e['file']}: {e['from']} imports {e['to']} inside a function"
+        for e in g.edges()
+        if e["deferred"] and g.layer(e["from"]) != "app"
+    ]
+    assert not inside, "\n".join(inside)
