@@ -24,7 +24,14 @@ import numpy as np
 
 from agilesight.detection import KeypointObject
 from agilesight.errors import VisionError
+from agilesight.vision.backend import _load_onnx, _onnx_session, _torch_runner, export_onnx_bytes
+from agilesight.vision.checkpoint import load_model
+from agilesight.vision.data import letterbox, to_channels
+from agilesight.vision.model_folder import check_input, read_model_folder
+from agilesight.vision.nms import box_iou_matrix, postprocess
 from agilesight.vision.operating_point import OperatingPoint
+from agilesight.vision.refine import refine_gate_corners
+from agilesight.vision.refiner import load_refiner
 
 __all__ = ["Detector", "OperatingPoint", "shipped_model_dir", "shipped_model_path", "shipped_refiner_path"]
 
@@ -38,8 +45,6 @@ def shipped_model_dir() -> Path:
 
 def shipped_model_path() -> Path:
     """The shipped model's one-stage network file; VisionError if the package has none."""
-    from agilesight.vision.model_folder import read_model_folder
-
     return read_model_folder(WEIGHTS_DIR).stages["detector"].path_for(None)
 
 
@@ -102,8 +107,6 @@ class Detector:
         ``conf``, ``iou``: of the :class:`OperatingPoint` (the rest at its defaults);
         ``subpixel_corners``: see :attr:`subpixel_corners`.
         """
-        from agilesight.vision.model_folder import read_model_folder
-
         folder = read_model_folder(WEIGHTS_DIR if path is None else path) if _is_dir(path) else None
         ref_stage = None
         if refiner == "auto":
@@ -118,21 +121,15 @@ class Detector:
                     corners = owner.stage("corners")
         ref = None
         if refiner is not None:
-            from agilesight.vision.refiner import load_refiner
-
             corner_stage = corners if not isinstance(corners, (str, Path)) else None
             corner_path = corner_stage.path_for(backend) if corner_stage is not None else corners
             ref = load_refiner(refiner, threads, backend, corners=corner_path)
             if ref_stage is not None:
-                from agilesight.vision.model_folder import check_input
-
                 check_input("refiner", Path(refiner), ref_stage.input, (1, ref.cfg.crop, ref.cfg.crop))
                 if corner_stage is not None:
                     c = ref.corners.cfg
                     check_input("corners", Path(corner_path), corner_stage.input, (1, c.crop, c.crop))
         if folder is not None:
-            from agilesight.vision.model_folder import check_input
-
             st = folder.stages["detector"]
             p = st.path_for(backend)
             det = Detector._load_stage1(p, backend, threads)
@@ -186,16 +183,11 @@ class Detector:
         if is_onnx:
             cfg, run = _load_onnx(p, threads)
         elif backend == "onnx":
-            from agilesight.vision.checkpoint import load_model
-            from agilesight.vision.export import export_onnx_bytes
-
             model, _ = load_model(p)
             cfg = model.cfg
             run, _ = _onnx_session(export_onnx_bytes(model), threads, str(p))
         else:
             import torch
-
-            from agilesight.vision.checkpoint import load_model
 
             torch.set_num_threads(threads)
             model, _ = load_model(p)
@@ -206,8 +198,6 @@ class Detector:
 
     def preprocess(self, image: np.ndarray):
         """uint8 image → ((1, C, H, W) float32 input, Letterbox)."""
-        from agilesight.vision.data import letterbox, to_channels
-
         img = to_channels(image, self.config.in_channels)
         if img.shape[0] < 8 or img.shape[1] < 8:
             raise VisionError(f"image of {img.shape[1]}x{img.shape[0]} px is too small (at least 8×8)")
@@ -239,16 +229,12 @@ class Detector:
         if self.refiner is not None:
             objs = self.refiner.apply(image, objs + _new_hints(objs, hints), self.operating_point)
         if self.subpixel_corners:
-            from agilesight.vision.refine import refine_gate_corners
-
             objs = [refine_gate_corners(image, o) if o.class_id == 0 else o for o in objs]
         return objs
 
     def _candidates(self, image: np.ndarray) -> list[KeypointObject]:
         """The one-stage network's detections (score ≥ ``conf``); with a refiner, its candidates
         (score ≥ ``candidate_conf``, at most ``max_candidates`` per class)."""
-        from agilesight.vision.nms import postprocess
-
         point = self.operating_point
         x, lb = self.preprocess(image)
         out = self._run(x)[0]
@@ -277,8 +263,6 @@ HINT_IOU = 0.5
 
 
 def _new_hints(candidates: list[KeypointObject], hints: Sequence[KeypointObject]) -> list[KeypointObject]:
-    from agilesight.vision.nms import box_iou_matrix
-
     out = []
     for h in hints:
         same = [c.box_xyxy for c in candidates if c.class_id == h.class_id]
@@ -290,8 +274,6 @@ def _new_hints(candidates: list[KeypointObject], hints: Sequence[KeypointObject]
 def shipped_refiner_path(role: str = "refiner") -> Path | None:
     """The shipped second-stage refiner (role ``refiner``) or its corner model (``corners``), or
     None when the package has none."""
-    from agilesight.vision.model_folder import read_model_folder
-
     try:
         st = read_model_folder(WEIGHTS_DIR).stage(role)
     except VisionError:
@@ -305,8 +287,6 @@ def _is_dir(path: str | Path | None) -> bool:
 
 def _folder_of_refiner(refiner: str | Path, folder):
     """The model folder (the one loaded, else the shipped one) whose refiner stage is ``refiner``."""
-    from agilesight.vision.model_folder import read_model_folder
-
     r = Path(refiner).resolve()
     cands = [folder] if folder is not None else []
     if folder is None or folder.root.resolve() != WEIGHTS_DIR.resolve():
@@ -319,58 +299,3 @@ def _folder_of_refiner(refiner: str | Path, folder):
         if st is not None and any(p is not None and p.resolve() == r for p in (st.file, st.checkpoint)):
             return fd
     return None
-
-
-def _onnx_session(model: str | bytes, threads: int, where: str):
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")  # shared CPUs: no busy-wait
-    try:
-        sess = ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
-    except Exception as e:  # onnxruntime raises its own exception types
-        raise VisionError(f"{where}: not a loadable ONNX model ({str(e).splitlines()[0][:120]})") from None
-    name = sess.get_inputs()[0].name
-
-    def run(x: np.ndarray) -> np.ndarray:
-        return sess.run(None, {name: x})[0]
-
-    return run, sess
-
-
-def _torch_runner(model):
-    """``(B, …) float32 array → output array`` through a torch module, without autograd."""
-    import torch
-
-    def run(x: np.ndarray) -> np.ndarray:
-        with torch.inference_mode():
-            return model(torch.from_numpy(x)).numpy()
-
-    return run
-
-
-def _load_onnx(
-    p: Path,
-    threads: int,
-    key: str = "agilesight_config",
-    parse=None,
-    hint: str = "export it with vision export",
-):
-    """(config, run) of an agilesight ONNX export: its config is JSON under metadata ``key``,
-    read by ``parse`` (default :meth:`ModelConfig.from_dict`)."""
-    import json
-
-    from agilesight.vision.model import ModelConfig
-
-    parse = parse or ModelConfig.from_dict
-    run, sess = _onnx_session(str(p), threads, str(p))
-    meta = sess.get_modelmeta().custom_metadata_map
-    if key not in meta:
-        raise VisionError(f"{p}: ONNX file lacks the {key} metadata ({hint})")
-    try:
-        cfg = parse(json.loads(meta[key]))
-    except (KeyError, TypeError, ValueError) as e:
-        raise VisionError(f"{p}: {key} metadata is invalid ({e})") from None
-    return cfg, run

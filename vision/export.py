@@ -13,50 +13,20 @@ from __future__ import annotations
 
 import io
 import json
+import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from agilesight.errors import VisionError
+from agilesight.fileio import atomic_write_bytes
+from agilesight.vision.backend import export_onnx_bytes, onnx_bytes
+from agilesight.vision.checkpoint import load_checkpoint, load_model
+from agilesight.vision.data import load_split, read_image
+from agilesight.vision.quantize import calibration_inputs, quantize_onnx_bytes
+from agilesight.vision.refiner import export_refiner_onnx_bytes, load_refiner_checkpoint
 
 __all__ = ["export_model", "export_onnx_bytes", "onnx_bytes"]
-
-
-def onnx_bytes(
-    model, x, input_name: str, meta_key: str, meta: dict, dynamic_batch: bool = False, opset: int = 17
-) -> bytes:
-    """ONNX bytes of an eval-mode torch module traced on ``x`` (TorchScript-based exporter, no
-    onnxscript), with ``meta`` as JSON under ``meta_key`` in the model metadata; ``dynamic_batch``
-    leaves the first axis of input and output free."""
-    import onnx
-    import torch
-
-    model = model.eval()
-    axes = {input_name: {0: "n"}, "output": {0: "n"}} if dynamic_batch else None
-    buf = io.BytesIO()
-    with torch.no_grad():
-        torch.onnx.export(
-            model,
-            (x,),
-            buf,
-            input_names=[input_name],
-            output_names=["output"],
-            dynamic_axes=axes,
-            opset_version=opset,
-            dynamo=False,
-        )
-    m = onnx.load_from_string(buf.getvalue())
-    prop = m.metadata_props.add()
-    prop.key = meta_key
-    prop.value = json.dumps(meta)
-    return m.SerializeToString()
-
-
-def export_onnx_bytes(model, opset: int = 17) -> bytes:
-    """The ONNX bytes of an eval-mode :class:`PoseModel` (its config as ``agilesight_config``)."""
-    import torch
-
-    h, w = model.cfg.imgsz
-    x = torch.zeros(1, model.cfg.in_channels, h, w)
-    return onnx_bytes(model, x, "images", "agilesight_config", model.cfg.to_dict(), opset=opset)
 
 
 def export_model(
@@ -71,9 +41,6 @@ def export_model(
     ``int8_data`` (a data.yaml) an int8 ONNX calibrated on ``calib_images`` of its training images
     (a refiner's candidates from ``detector``, default the shipped one-stage model)."""
     import torch
-
-    from agilesight.fileio import atomic_write_bytes
-    from agilesight.vision.checkpoint import load_checkpoint, load_model
 
     out = Path(out)
     if int8_data is not None and fmt != "onnx":
@@ -103,9 +70,6 @@ def export_model(
 
 def _export_refiner(model_path, fmt: str, out: Path, int8_data, calib_images: int, detector) -> Path:
     """A refiner checkpoint (:mod:`agilesight.vision.refiner`) → ONNX (dynamic batch of crops)."""
-    from agilesight.fileio import atomic_write_bytes
-    from agilesight.vision.refiner import export_refiner_onnx_bytes, load_refiner_checkpoint
-
     if fmt != "onnx":
         raise VisionError(f"{model_path}: a refiner exports to onnx only (not {fmt})")
     model, cfg = load_refiner_checkpoint(model_path)
@@ -119,13 +83,6 @@ def _export_refiner(model_path, fmt: str, out: Path, int8_data, calib_images: in
 def _int8(fp32: bytes, role: str, channels: int, data, n_images: int, detector) -> bytes:
     """int8 bytes of the fp32 export ``fp32`` of ``role``, calibrated on ``n_images`` random
     training images of dataset ``data``."""
-    import tempfile
-
-    import numpy as np
-
-    from agilesight.vision.data import load_split, read_image
-    from agilesight.vision.quantize import calibration_inputs, quantize_onnx_bytes
-
     if n_images < 1:
         raise VisionError(f"--calib-images must be >= 1, got {n_images}")
     _, ims = load_split(data, "train")

@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from agilesight.errors import VisionError
+from agilesight.vision.detect import Detector, shipped_refiner_path
+from agilesight.vision.refiner import _load_one
 
 __all__ = ["TRUNK_PATTERNS", "calibration_inputs", "quantize_onnx_bytes"]
 
@@ -49,8 +51,6 @@ def calibration_inputs(
     "detector", "object" or "corners") as the pipeline feeds it on ``images``: a refiner's
     candidates come from ``detector`` (default: the shipped one-stage model), a corner model's
     objects from ``detector`` and the shipped refiner."""
-    from agilesight.vision.detect import Detector
-
     if role == "detector":
         det = Detector.load(model_path, refiner=None, backend="onnx", threads=1)
         stage = det
@@ -58,9 +58,6 @@ def calibration_inputs(
         det = Detector.load(detector, refiner=model_path, corners=None, backend="onnx", threads=1)
         stage = det.refiner
     else:
-        from agilesight.vision.detect import shipped_refiner_path
-        from agilesight.vision.refiner import _load_one
-
         ref = shipped_refiner_path()
         if ref is None:
             raise VisionError("a corner model is calibrated behind the shipped refiner; the package has none")

@@ -38,11 +38,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from agilesight.detection import KeypointObject
 from agilesight.errors import VisionError
+from agilesight.vision.backend import _load_onnx, _onnx_session, _torch_runner, onnx_bytes
+from agilesight.vision.checkpoint import load_checkpoint
+from agilesight.vision.data import grey_of
+from agilesight.vision.nms import nms
 from agilesight.vision.operating_point import OperatingPoint
 
 __all__ = [
@@ -288,6 +294,7 @@ def build_refiner(cfg: RefinerConfig):
     import torch
     from torch import nn
 
+    # vision.model imports torch at its top
     from agilesight.vision.model import C2f, Conv
 
     w = cfg.width
@@ -443,10 +450,6 @@ class Refiner:
         at ``point.refined_iou``; candidates scoring below ``point.second_pass_min`` after a pass are
         not cropped again (at every ``conf``: validation lowers it, and must measure what
         ``detect()`` does); boxes ≥ ``point.flip_min_height`` are refined in mirrored crops too."""
-        from agilesight.detection import KeypointObject
-        from agilesight.vision.data import grey_of
-        from agilesight.vision.nms import nms
-
         if not candidates:
             return []
         gray = grey_of(image)
@@ -561,8 +564,6 @@ def _height(o) -> float:
 def _zoom(cfg: RefinerConfig, run, pyr: list[np.ndarray], objs: list, sides: dict[int, float]) -> list:
     """One zoom pass of model ``run``: object ``n`` in ``sides`` gets its placeable keypoints
     re-located in windows of ``sides[n]`` image pixels centred on each."""
-    from agilesight.detection import KeypointObject
-
     S = cfg.crop
     jobs = []
     for n, side in sides.items():
@@ -614,16 +615,12 @@ def export_refiner_onnx_bytes(model, cfg: RefinerConfig, opset: int = 17) -> byt
     """ONNX bytes of a refiner (input ``crops`` (N, 1, S, S), dynamic N; config in the metadata)."""
     import torch
 
-    from agilesight.vision.export import onnx_bytes
-
     x = torch.zeros(2, 1, cfg.crop, cfg.crop)
     return onnx_bytes(model, x, "crops", "agilesight_refiner", cfg.to_dict(), dynamic_batch=True, opset=opset)
 
 
 def load_refiner_checkpoint(path):
     """(torch model in eval mode, RefinerConfig) from a refiner checkpoint; VisionError otherwise."""
-    from agilesight.vision.checkpoint import load_checkpoint
-
     ck = load_checkpoint(path)
     if ck.get("kind") != "refiner":
         raise VisionError(
@@ -658,10 +655,6 @@ def load_refiner(path, threads: int = 2, backend: str | None = None, corners=Non
 
 
 def _load_one(path, threads: int, backend: str | None) -> Refiner:
-    from pathlib import Path
-
-    from agilesight.vision.detect import _load_onnx, _onnx_session, _torch_runner
-
     p = Path(path)
     if not p.is_file():
         raise VisionError(f"{p}: refiner file not found")
