@@ -8,9 +8,12 @@ A checkpoint is a dict of plain types and tensors: ``config`` (:meth:`ModelConfi
 from __future__ import annotations
 
 import io
+import pickle
+import zipfile
 from pathlib import Path
 
 from agilesight.errors import VisionError
+from agilesight.fileio import atomic_write_bytes
 
 __all__ = ["load_checkpoint", "load_model", "save_checkpoint"]
 
@@ -19,8 +22,6 @@ def save_checkpoint(path: str | Path, ckpt: dict) -> None:
     """Write ``ckpt`` with ``torch.save`` through an atomic file."""
     import torch
 
-    from agilesight.fileio import atomic_write_bytes
-
     buf = io.BytesIO()
     torch.save(ckpt, buf)
     atomic_write_bytes(path, buf.getvalue())
@@ -28,9 +29,6 @@ def save_checkpoint(path: str | Path, ckpt: dict) -> None:
 
 def load_checkpoint(path: str | Path) -> dict:
     """Read a checkpoint with ``weights_only=True``; VisionError (one line) when it is not one."""
-    import pickle
-    import zipfile
-
     import torch
 
     p = Path(path)
@@ -48,6 +46,7 @@ def load_checkpoint(path: str | Path) -> dict:
 
 def load_model(path: str | Path, key: str = "model"):
     """(PoseModel in eval mode, checkpoint dict) from a checkpoint file."""
+    # vision.model imports torch at its top
     from agilesight.vision.model import ModelConfig, build_model
 
     ck = load_checkpoint(path)

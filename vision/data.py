@@ -1,7 +1,7 @@
 """Training/validation data: YOLO-pose datasets → letterboxed tensors and loss targets.
 
 Reading goes through :func:`agilesight.datasets.yolo.read_yolo` (the dataset tools' reader);
-augmentation through :func:`agilesight.datasets.augment.augment` when that module exists, else
+augmentation through :func:`agilesight.datasets.augment.augment` when that module provides it, else
 the small built-in :func:`basic_augment` (flip with per-class permutation, photometric jitter,
 scale/translate, noise, blur).
 
@@ -19,8 +19,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from agilesight.datasets import augment as external_augment
+from agilesight.datasets.yolo import read_yolo
 from agilesight.detection import KeypointObject
-from agilesight.errors import DatasetError
+from agilesight.errors import DatasetError, VisionError
 
 __all__ = [
     "AugmentConfig",
@@ -112,8 +114,6 @@ def grey_of(image: np.ndarray) -> np.ndarray:
 def to_channels(image: np.ndarray, channels: int, where: str = "image") -> np.ndarray:
     """Convert an uint8 image to H×W (1 channel, :func:`grey_of`) or H×W×3; VisionError on a bad
     shape/dtype."""
-    from agilesight.errors import VisionError
-
     a = np.asarray(image)
     if a.dtype != np.uint8:
         raise VisionError(f"{where}: expected a uint8 image, got {a.dtype}")
@@ -130,7 +130,7 @@ def to_channels(image: np.ndarray, channels: int, where: str = "image") -> np.nd
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    """Built-in augmentation (used when ``agilesight.datasets.augment`` is absent)."""
+    """Built-in augmentation (used when ``agilesight.datasets.augment`` provides none)."""
 
     fliplr: float = 0.5
     scale: float = 0.25
@@ -202,12 +202,9 @@ def basic_augment(
 
 
 def _external_augment():
-    """``(augment, config)`` of :mod:`agilesight.datasets.augment`, or None when it is absent."""
-    try:
-        from agilesight.datasets import augment as mod
-    except ImportError:
-        return None
-    fn, cfg_cls = getattr(mod, "augment", None), getattr(mod, "AugmentConfig", None)
+    """``(augment, config)`` of :mod:`agilesight.datasets.augment`, or None when it lacks them."""
+    fn = getattr(external_augment, "augment", None)
+    cfg_cls = getattr(external_augment, "AugmentConfig", None)
     if fn is None or cfg_cls is None:
         return None
     return fn, cfg_cls(scale=0.2, translate=0.08, degrees=5.0, border_value=0)
@@ -215,8 +212,6 @@ def _external_augment():
 
 def load_split(data: str | Path, split: str):
     """The :class:`agilesight.datasets.labels.LabelledImage` list of one split; DatasetError if empty."""
-    from agilesight.datasets.yolo import read_yolo
-
     ds = read_yolo(data, splits=[split], read_meta=False)
     ims = ds.split(split)
     if not ims:

@@ -21,6 +21,8 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from agilesight.errors import VisionError
+
 __all__ = [
     "SCALES",
     "ModelConfig",
@@ -295,8 +297,6 @@ def decode_outputs(
 
 def build_model(cfg: ModelConfig) -> PoseModel:
     """A freshly initialised network for ``cfg`` (validated)."""
-    from agilesight.errors import VisionError
-
     if cfg.scale not in SCALES:
         raise VisionError(f"unknown model scale {cfg.scale!r} (choose from {', '.join(SCALES)})")
     if cfg.in_channels not in (1, 3):

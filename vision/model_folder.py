@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from agilesight.errors import VisionError
+from agilesight.fileio import atomic_write_text
 
 __all__ = [
     "MODEL_YAML",
@@ -165,8 +166,6 @@ def write_model_yaml(root: str | Path, stages: dict[str, dict], card: str | None
     """Write ``root/model.yaml`` naming ``stages`` (role → {file, checkpoint, input}), then read
     it back through :func:`read_model_folder` (so a folder written is a folder that loads)."""
     import yaml
-
-    from agilesight.fileio import atomic_write_text
 
     root = Path(root)
     d: dict = {"kind": KIND}

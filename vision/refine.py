@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from agilesight.detection import KeypointObject
+from agilesight.vision.data import grey_of
 
 __all__ = ["refine_corners", "refine_gate_corners"]
 
@@ -48,9 +49,6 @@ def refine_corners(
 
 def refine_gate_corners(image: np.ndarray, obj: KeypointObject, max_shift: float = 1.5) -> KeypointObject:
     """A copy of a gate detection with its labelled corners refined on ``image`` (mono or BGR)."""
-
-    from agilesight.vision.data import grey_of
-
     gray = grey_of(image)
     kp = obj.keypoints.copy()
     h = obj.box_xyxy[3] - obj.box_xyxy[1]
