@@ -13,15 +13,25 @@ small and were not run here (no GPU).
 from __future__ import annotations
 
 import copy
+import csv
+import io
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from agilesight.errors import VisionError
+from agilesight.fileio import atomic_write_bytes, atomic_write_text
+from agilesight.objects import NUM_KEYPOINTS
+from agilesight.vision.checkpoint import load_checkpoint, save_checkpoint
+from agilesight.vision.data import PoseDataset, check_kpt_shape, collate, load_split
+from agilesight.vision.detect import Detector
+from agilesight.vision.val import validate
 
 __all__ = ["ModelEMA", "TrainArgs", "train"]
 
@@ -103,11 +113,6 @@ def _param_groups(model, wd: float):
 
 
 def _write_history(out: Path, history: list[dict]) -> None:
-    import csv
-    import io
-
-    from agilesight.fileio import atomic_write_bytes, atomic_write_text
-
     if not history:
         return
     keys = list(history[0].keys())
@@ -151,15 +156,70 @@ def train(a: TrainArgs) -> dict:
     """Train; returns the final validation metrics (of the best weights) and the paths written."""
     import torch
 
-    from agilesight.cliutil import progress
-    from agilesight.vision.checkpoint import load_checkpoint, save_checkpoint
-    from agilesight.vision.data import PoseDataset, check_kpt_shape, collate, load_split
-    from agilesight.vision.loss import PoseLoss
-    from agilesight.vision.model import ModelConfig, build_model
-
     torch.set_num_threads(max(1, a.threads))
     torch.set_flush_denormal(True)
     out = Path(a.out)
+    proc = _start_process(a)
+    resume_ck = _resume_checkpoint(a, out)
+    torch.manual_seed(a.seed)
+    ds_tr, ims_tr, ims_va = _split_images(a)
+    f = _set_up(a, proc, out, resume_ck, ds_tr, ims_tr, ims_va)
+    start_epoch, history, best = 0, [], -1.0
+    spent0 = 0.0  # wall seconds of the epoch loop before this process (a resumed run's)
+    if resume_ck is not None:
+        spent0 = float(resume_ck.get("elapsed_s", 0.0))
+        start_epoch = int(resume_ck["epoch"]) + 1
+        history = list(resume_ck.get("history", []))
+        best = float(resume_ck.get("best_fitness", -1.0))
+
+    def spent_now() -> float:
+        """Wall seconds of the epoch loop so far (validation and checkpoints included): the budget's."""
+        return spent0 + time.perf_counter() - t_loop
+
+    out.mkdir(parents=True, exist_ok=True)
+    metrics: dict = {}
+    n_imgs, t_train = 0, 0.0
+    t_loop = time.perf_counter()
+    for epoch in range(start_epoch, a.epochs):
+        if a.max_seconds > 0 and spent_now() >= a.max_seconds:
+            break
+        sums, n, dt = _train_epoch(f, epoch, spent_now)
+        n_imgs += n
+        t_train += dt
+        if proc.rank != 0:
+            continue
+        m, best = _end_epoch(f, epoch, sums, t_train, history, best, spent_now)
+        metrics = m if m is not None else metrics
+    if proc.ddp:
+        import torch.distributed as dist
+
+        dist.destroy_process_group()
+    return {
+        "metrics": metrics,
+        "best": str(out / "best.pt"),
+        "last": str(out / "last.pt"),
+        "train_images_per_s": n_imgs * proc.world / t_train if t_train > 0 else float("nan"),  # all processes
+        "epochs": a.epochs,
+        "rank": proc.rank,
+    }
+
+
+@dataclass(frozen=True)
+class _Process:
+    """This training process: ``world`` processes in all (``ddp`` when more than one), its
+    ``rank``, and the torch device it trains on."""
+
+    world: int
+    ddp: bool
+    rank: int
+    device: Any
+
+
+def _start_process(a: TrainArgs) -> _Process:
+    """The process group (under torchrun) and device of this process; VisionError when ``--device``
+    asks for CUDA on a machine without it."""
+    import torch
+
     world = int(os.environ.get("WORLD_SIZE", "1"))
     ddp = world > 1
     rank = int(os.environ.get("RANK", "0"))
@@ -182,21 +242,29 @@ def train(a: TrainArgs) -> dict:
         if a.device.startswith("cuda") and not torch.cuda.is_available():
             raise VisionError(f"--device {a.device}: CUDA is not available on this machine")
         device = torch.device(a.device)
-    amp = device.type == "cuda"
+    return _Process(world, ddp, rank, device)
 
-    resume_ck = None
-    if a.resume:
-        last = out / "last.pt"
-        if not last.is_file():
-            raise VisionError(f"{last}: nothing to resume (no last.pt in --out)")
-        resume_ck = load_checkpoint(last)
-        saved = resume_ck.get("train_args", {})
-        for k in ("scale", "channels", "imgsz", "reg_max", "head_width", "optimizer", "seed"):
-            if k in saved:
-                setattr(a, k, tuple(saved[k]) if k == "imgsz" else saved[k])
-        a.epochs = max(a.epochs, int(saved.get("epochs", a.epochs)))
-    torch.manual_seed(a.seed)
 
+def _resume_checkpoint(a: TrainArgs, out: Path) -> dict | None:
+    """With ``--resume``, ``out/last.pt`` (its run's architecture, optimizer and seed set on ``a``,
+    and at least its epochs); else None."""
+    if not a.resume:
+        return None
+    last = out / "last.pt"
+    if not last.is_file():
+        raise VisionError(f"{last}: nothing to resume (no last.pt in --out)")
+    resume_ck = load_checkpoint(last)
+    saved = resume_ck.get("train_args", {})
+    for k in ("scale", "channels", "imgsz", "reg_max", "head_width", "optimizer", "seed"):
+        if k in saved:
+            setattr(a, k, tuple(saved[k]) if k == "imgsz" else saved[k])
+    a.epochs = max(a.epochs, int(saved.get("epochs", a.epochs)))
+    return resume_ck
+
+
+def _split_images(a: TrainArgs):
+    """(the training dataset, its training images, the validation images): at most
+    ``max_train_images`` of the first, ``val_max_images`` evenly spaced of the last."""
     ds_tr, ims_tr = load_split(a.data, "train")
     ds_va, ims_va = load_split(a.data, "val")
     if a.max_train_images:
@@ -204,10 +272,17 @@ def train(a: TrainArgs) -> dict:
     if a.val_max_images and len(ims_va) > a.val_max_images:  # evenly spaced over the split
         keep = np.unique(np.linspace(0, len(ims_va) - 1, a.val_max_images).round().astype(int))
         ims_va = [ims_va[i] for i in keep]
+    return ds_tr, ims_tr, ims_va
+
+
+def _model_config(a: TrainArgs, ds_tr, resume_ck: dict | None):
+    """The network's :class:`ModelConfig`: from the options and the dataset, or the resumed /
+    ``--init`` checkpoint's (at the options' ``imgsz`` when given, for ``--init``)."""
+    # vision.model imports torch at its top
+    from agilesight.vision.model import ModelConfig
+
     names = dict(ds_tr.names)
     nk = ds_tr.kpt_shape[0]
-    from agilesight.objects import NUM_KEYPOINTS
-
     class_kpts = tuple(NUM_KEYPOINTS.get(names[c], nk) for c in sorted(names))
     cfg = ModelConfig(
         scale=a.scale,
@@ -227,8 +302,15 @@ def train(a: TrainArgs) -> dict:
         cfg = saved_cfg
         if a.imgsz is not None and resume_ck is None:
             cfg = replace(cfg, imgsz=tuple(a.imgsz))
-    a.imgsz = tuple(cfg.imgsz)
-    model = build_model(cfg).to(device)
+    return cfg
+
+
+def _loader(a: TrainArgs, cfg, nk: int, ims_tr: list, ims_va: list, ddp: bool):
+    """(training dataset, its DataLoader, its DistributedSampler or None); the validation images
+    are checked to fit the model's input too."""
+    import torch
+    from torch.utils.data import DataLoader, DistributedSampler
+
     one_size = not a.mixed_sizes
     train_ds = PoseDataset(
         ims_tr,
@@ -242,8 +324,6 @@ def train(a: TrainArgs) -> dict:
     )
     PoseDataset(ims_va, cfg.imgsz, cfg.in_channels, nk, one_size=one_size)  # validates sizes
 
-    from torch.utils.data import DataLoader, DistributedSampler
-
     sampler = DistributedSampler(train_ds, seed=a.seed) if ddp else None
     g = torch.Generator().manual_seed(a.seed)
     loader = DataLoader(
@@ -256,8 +336,13 @@ def train(a: TrainArgs) -> dict:
         drop_last=len(train_ds) > a.batch,
         generator=g,
     )
-    nb = len(loader)
-    crit = PoseLoss(cfg, a.sigmas).to(device)
+    return train_ds, loader, sampler
+
+
+def _optimizer(a: TrainArgs, model):
+    """(optimizer, its base learning rate): AdamW or SGD, no weight decay on biases and norms."""
+    import torch
+
     lr0 = a.lr or (0.002 if a.optimizer == "adamw" else 0.01)
     groups = _param_groups(model, a.weight_decay)
     if a.optimizer == "adamw":
@@ -266,32 +351,12 @@ def train(a: TrainArgs) -> dict:
         opt = torch.optim.SGD(groups, lr=lr0, momentum=0.937, nesterov=True)
     else:
         raise VisionError(f"--optimizer {a.optimizer!r}: choose adamw or sgd")
-    total_iters = max(1, a.epochs * nb)
-    ema = ModelEMA(model, tau=float(max(20, min(2000, total_iters // 8))))
-    warm = max(1, int(a.warmup_epochs * nb)) if a.warmup_epochs > 0 else 0
-    scaler = torch.amp.GradScaler("cuda", enabled=amp)
-    start_epoch, history, best = 0, [], -1.0
-    spent0 = 0.0  # wall seconds of the epoch loop before this process (a resumed run's)
-    if resume_ck is not None:
-        spent0 = float(resume_ck.get("elapsed_s", 0.0))
-        model.load_state_dict(resume_ck["raw_model"])
-        ema.ema.load_state_dict(resume_ck["model"])
-        ema.updates = int(resume_ck.get("ema_updates", 0))
-        opt.load_state_dict(resume_ck["optimizer"])
-        start_epoch = int(resume_ck["epoch"]) + 1
-        history = list(resume_ck.get("history", []))
-        best = float(resume_ck.get("best_fitness", -1.0))
-    elif a.init:
-        init_ck = load_checkpoint(a.init)
-        model.load_state_dict(init_ck["model"])
-        ema = ModelEMA(model, tau=ema.tau)
-    train_model = model
-    if ddp:
-        from torch.nn.parallel import DistributedDataParallel
+    return opt, lr0
 
-        train_model = DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None
-        )
+
+def _lr_schedule(a: TrainArgs, lr0: float, warm: int, total_iters: int):
+    """``lr_at(iteration, seconds spent)``: linear warm-up over ``warm`` iterations, then a cosine
+    to ``lrf`` of ``lr0`` over the iterations (or over the time budget)."""
 
     def lr_at(it: int, spent: float = 0.0) -> float:
         if it < warm:
@@ -302,95 +367,186 @@ def train(a: TrainArgs) -> dict:
             t = (it - warm) / max(1, total_iters - warm)
         return lr0 * (a.lrf + (1 - a.lrf) * 0.5 * (1 + math.cos(math.pi * t)))
 
-    def spent_now() -> float:
-        """Wall seconds of the epoch loop so far (validation and checkpoints included): the budget's."""
-        return spent0 + time.perf_counter() - t_loop
+    return lr_at
 
-    out.mkdir(parents=True, exist_ok=True)
-    metrics: dict = {}
-    n_imgs, t_train = 0, 0.0
-    t_loop = time.perf_counter()
-    for epoch in range(start_epoch, a.epochs):
-        if a.max_seconds > 0 and spent_now() >= a.max_seconds:
+
+@dataclass(frozen=True)
+class _Fit:
+    """What every epoch of one :func:`train` run works on."""
+
+    a: TrainArgs
+    proc: _Process
+    out: Path
+    cfg: Any
+    model: Any
+    #: ``model``, or its DistributedDataParallel wrapper
+    train_model: Any
+    ema: ModelEMA
+    opt: Any
+    scaler: Any
+    crit: Any
+    train_ds: PoseDataset
+    loader: Any
+    sampler: Any
+    ims_va: list
+    lr_at: Callable[..., float]
+
+    @property
+    def nb(self) -> int:
+        """Batches per epoch (per process)."""
+        return len(self.loader)
+
+
+def _set_up(a: TrainArgs, proc: _Process, out: Path, resume_ck, ds_tr, ims_tr, ims_va) -> _Fit:
+    """The network (its weights from the resumed run or ``--init``), data, loss, optimizer, EMA
+    and schedule of a run."""
+    import torch
+
+    # vision.loss and vision.model import torch at their top
+    from agilesight.vision.loss import PoseLoss
+    from agilesight.vision.model import build_model
+
+    device = proc.device
+    amp = device.type == "cuda"
+    cfg = _model_config(a, ds_tr, resume_ck)
+    a.imgsz = tuple(cfg.imgsz)
+    model = build_model(cfg).to(device)
+    train_ds, loader, sampler = _loader(a, cfg, ds_tr.kpt_shape[0], ims_tr, ims_va, proc.ddp)
+    nb = len(loader)
+    crit = PoseLoss(cfg, a.sigmas).to(device)
+    opt, lr0 = _optimizer(a, model)
+    total_iters = max(1, a.epochs * nb)
+    ema = ModelEMA(model, tau=float(max(20, min(2000, total_iters // 8))))
+    warm = max(1, int(a.warmup_epochs * nb)) if a.warmup_epochs > 0 else 0
+    scaler = torch.amp.GradScaler("cuda", enabled=amp)
+    if resume_ck is not None:
+        model.load_state_dict(resume_ck["raw_model"])
+        ema.ema.load_state_dict(resume_ck["model"])
+        ema.updates = int(resume_ck.get("ema_updates", 0))
+        opt.load_state_dict(resume_ck["optimizer"])
+    elif a.init:
+        init_ck = load_checkpoint(a.init)
+        model.load_state_dict(init_ck["model"])
+        ema = ModelEMA(model, tau=ema.tau)
+    train_model = model
+    if proc.ddp:
+        from torch.nn.parallel import DistributedDataParallel
+
+        train_model = DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
+    lr_at = _lr_schedule(a, lr0, warm, total_iters)
+    return _Fit(
+        a=a,
+        proc=proc,
+        out=out,
+        cfg=cfg,
+        model=model,
+        train_model=train_model,
+        ema=ema,
+        opt=opt,
+        scaler=scaler,
+        crit=crit,
+        train_ds=train_ds,
+        loader=loader,
+        sampler=sampler,
+        ims_va=ims_va,
+        lr_at=lr_at,
+    )
+
+
+def _train_epoch(f: _Fit, epoch: int, spent_now: Callable[[], float]) -> tuple[np.ndarray, int, float]:
+    """One pass over the training batches (cut short when the time budget is spent): (the summed
+    loss items, images seen, seconds taken)."""
+    import torch
+
+    from agilesight.cliutil import progress
+
+    a, model, opt, nb, device = f.a, f.model, f.opt, f.nb, f.proc.device
+    amp = device.type == "cuda"
+    model.train()
+    f.train_ds.epoch = epoch
+    if f.sampler is not None:
+        f.sampler.set_epoch(epoch)
+    sums = np.zeros(5)
+    n_imgs = 0
+    t0 = time.perf_counter()
+    bar = progress(f.loader, f"epoch {epoch + 1}/{a.epochs}", total=nb, disable=True if f.proc.rank else None)
+    for i, (imgs, targets, _) in enumerate(bar):
+        it = epoch * nb + i
+        if a.max_seconds > 0 and i > 0 and spent_now() >= a.max_seconds:
             break
-        model.train()
-        train_ds.epoch = epoch
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        sums = np.zeros(5)
-        t0 = time.perf_counter()
-        bar = progress(loader, f"epoch {epoch + 1}/{a.epochs}", total=nb, disable=True if rank else None)
-        for i, (imgs, targets, _) in enumerate(bar):
-            it = epoch * nb + i
-            if a.max_seconds > 0 and i > 0 and spent_now() >= a.max_seconds:
-                break
-            for gr in opt.param_groups:
-                gr["lr"] = lr_at(it, spent_now())
-            imgs = imgs.to(device, non_blocking=True)
-            with torch.autocast(device.type, enabled=amp):
-                feats = train_model(imgs)
-            loss, items = crit([f.float() for f in feats], targets)
-            opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.unscale_(opt)
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            scaler.step(opt)
-            scaler.update()
-            ema.update(model)
-            sums += items.cpu().numpy()
-            n_imgs += imgs.shape[0]
-            if hasattr(bar, "set_postfix"):
-                bar.set_postfix(loss=f"{float(loss) / imgs.shape[0]:.3f}")
-        t_train += time.perf_counter() - t0
-        if rank != 0:
-            continue
-        row: dict = {"epoch": epoch + 1, "lr": lr_at((epoch + 1) * nb - 1, spent_now())}
-        loss_names = ("box_loss", "pose_loss", "kobj_loss", "cls_loss", "dfl_loss")
-        for k, v in zip(loss_names, sums / max(nb, 1), strict=True):
-            row[k] = float(v)
-        do_val = (epoch + 1) % max(1, a.val_every) == 0 or epoch + 1 == a.epochs
-        if do_val:
-            metrics = _validate_model(ema.ema, ims_va)
-            row.update({k: metrics[k] for k in _HIST_KEYS})
-            fit = _fitness(metrics)
-        else:
-            fit = -1.0
-        row["time_s"] = round(t_train, 1)
-        row["batches"] = nb  # per process: the dataset split over ``world`` processes
-        history.append(row)
-        ck = {
-            "config": cfg.to_dict(),
-            "model": ema.ema.state_dict(),
-            "raw_model": model.state_dict(),
-            "ema_updates": ema.updates,
-            "optimizer": opt.state_dict(),
-            "epoch": epoch,
-            "history": history,
-            "best_fitness": max(best, fit),
-            "elapsed_s": spent_now(),
-            "train_args": {**asdict(a), "imgsz": list(a.imgsz), "world_size": world},
-            "sigmas": list(crit.sigmas.tolist()),
-        }
-        save_checkpoint(out / "last.pt", ck)
-        weights = {k: ck[k] for k in ("config", "model", "epoch", "history", "sigmas", "train_args")}
-        if fit > best or not (out / "best.pt").is_file():
-            best = max(best, fit)
-            save_checkpoint(out / "best.pt", weights)
-        if a.save_period > 0 and (epoch + 1) % a.save_period == 0:
-            save_checkpoint(out / f"epoch{epoch + 1}.pt", weights)
-        _write_history(out, history)
-    if ddp:
-        import torch.distributed as dist
+        for gr in opt.param_groups:
+            gr["lr"] = f.lr_at(it, spent_now())
+        imgs = imgs.to(device, non_blocking=True)
+        with torch.autocast(device.type, enabled=amp):
+            feats = f.train_model(imgs)
+        loss, items = f.crit([x.float() for x in feats], targets)
+        opt.zero_grad(set_to_none=True)
+        f.scaler.scale(loss).backward()
+        f.scaler.unscale_(opt)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        f.scaler.step(opt)
+        f.scaler.update()
+        f.ema.update(model)
+        sums += items.cpu().numpy()
+        n_imgs += imgs.shape[0]
+        if hasattr(bar, "set_postfix"):
+            bar.set_postfix(loss=f"{float(loss) / imgs.shape[0]:.3f}")
+    return sums, n_imgs, time.perf_counter() - t0
 
-        dist.destroy_process_group()
-    return {
-        "metrics": metrics,
-        "best": str(out / "best.pt"),
-        "last": str(out / "last.pt"),
-        "train_images_per_s": n_imgs * world / t_train if t_train > 0 else float("nan"),  # all processes
-        "epochs": a.epochs,
-        "rank": rank,
+
+def _end_epoch(
+    f: _Fit,
+    epoch: int,
+    sums: np.ndarray,
+    t_train: float,
+    history: list[dict],
+    best: float,
+    spent_now: Callable[[], float],
+) -> tuple[dict | None, float]:
+    """Rank 0 after an epoch: validate (every ``val_every`` epochs and at the last), append the
+    epoch's row to ``history``, write ``last.pt``, ``best.pt`` when the fitness improved,
+    ``epochN.pt`` every ``save_period`` epochs and the history files. Returns (the validation
+    metrics, None when not validated; the best fitness so far)."""
+    a, nb, out = f.a, f.nb, f.out
+    row: dict = {"epoch": epoch + 1, "lr": f.lr_at((epoch + 1) * nb - 1, spent_now())}
+    loss_names = ("box_loss", "pose_loss", "kobj_loss", "cls_loss", "dfl_loss")
+    for k, v in zip(loss_names, sums / max(nb, 1), strict=True):
+        row[k] = float(v)
+    metrics = None
+    do_val = (epoch + 1) % max(1, a.val_every) == 0 or epoch + 1 == a.epochs
+    if do_val:
+        metrics = _validate_model(f.ema.ema, f.ims_va)
+        row.update({k: metrics[k] for k in _HIST_KEYS})
+        fit = _fitness(metrics)
+    else:
+        fit = -1.0
+    row["time_s"] = round(t_train, 1)
+    row["batches"] = nb  # per process: the dataset split over ``world`` processes
+    history.append(row)
+    ck = {
+        "config": f.cfg.to_dict(),
+        "model": f.ema.ema.state_dict(),
+        "raw_model": f.model.state_dict(),
+        "ema_updates": f.ema.updates,
+        "optimizer": f.opt.state_dict(),
+        "epoch": epoch,
+        "history": history,
+        "best_fitness": max(best, fit),
+        "elapsed_s": spent_now(),
+        "train_args": {**asdict(a), "imgsz": list(a.imgsz), "world_size": f.proc.world},
+        "sigmas": list(f.crit.sigmas.tolist()),
     }
+    save_checkpoint(out / "last.pt", ck)
+    weights = {k: ck[k] for k in ("config", "model", "epoch", "history", "sigmas", "train_args")}
+    if fit > best or not (out / "best.pt").is_file():
+        best = max(best, fit)
+        save_checkpoint(out / "best.pt", weights)
+    if a.save_period > 0 and (epoch + 1) % a.save_period == 0:
+        save_checkpoint(out / f"epoch{epoch + 1}.pt", weights)
+    _write_history(out, history)
+    return metrics, best
 
 
 def ignored_classes(images: list, unlabelled: dict[str, list[int]] | None) -> list[tuple[int, ...]] | None:
@@ -416,9 +572,6 @@ _HIST_KEYS = (
 
 def _validate_model(model, images: list) -> dict:
     import torch
-
-    from agilesight.vision.detect import Detector
-    from agilesight.vision.val import validate
 
     model.eval()
 
