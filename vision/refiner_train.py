@@ -22,10 +22,14 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from agilesight.errors import VisionError
+from agilesight.vision.checkpoint import load_checkpoint, save_checkpoint
+from agilesight.vision.data import load_split, read_image
+from agilesight.vision.detect import Detector
 from agilesight.vision.nms import box_iou_matrix
 from agilesight.vision.refiner import (
     CHANNEL_FLIP,
@@ -43,6 +47,7 @@ from agilesight.vision.refiner import (
     window_square,
     zoom_keypoints,
 )
+from agilesight.vision.train import ignored_classes
 
 __all__ = ["RefinerTrainArgs", "train_refiner", "box_iou_matrix"]
 
@@ -122,8 +127,6 @@ class _Samples:
     def __init__(
         self, images, candidates: list[np.ndarray], ignore: list[tuple[int, ...]] | None = None
     ) -> None:
-        from agilesight.vision.data import read_image
-
         self.ignore = ignore or [()] * len(images)  # per image: classes its labels leave out
         self.pyr = [pyramid(read_image(im.image_path, 1)) for im in images]
         self.objs = [list(im.objects) for im in images]
@@ -320,7 +323,6 @@ def candidates_for(
 ) -> list[np.ndarray]:
     """The detector's candidate boxes (conf ≥ 0.01, NMS'd, best first) on each image."""
     from agilesight.cliutil import progress
-    from agilesight.vision.data import read_image
 
     old = detector.operating_point
     detector.set_operating_point(conf=0.01)
@@ -355,18 +357,8 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     """Train; writes ``last.pt`` each epoch, ``refiner.pt`` at the end, ``results.csv``."""
     import torch
 
-    from agilesight.cliutil import progress
-    from agilesight.vision.checkpoint import save_checkpoint
-    from agilesight.vision.data import load_split
-    from agilesight.vision.detect import Detector
-
     t_fn = time.time()  # the time budget counts the set-up (images, candidates) too
-    if a.final_box and a.role != "object":
-        raise VisionError("--final-box: object refiners only (a corner model has no box)")
-    if a.head_only and not a.final_box:
-        raise VisionError("--head-only trains the final box head: needs --final-box")
-    if a.head_only and not (a.init or a.resume):
-        raise VisionError("--head-only needs --init: the refiner whose other weights it keeps")
+    _check_args(a)
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
     out = Path(a.out)
@@ -374,77 +366,13 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     if a.max_images:
         ims = ims[: a.max_images]
     det = Detector.load(a.detector, threads=a.threads, refiner=None)  # candidates: one stage only
-    cfg = RefinerConfig(
-        crop=a.crop,
-        width=a.width,
-        nc=det.config.nc,
-        class_kpts=tuple(det.config.class_kpts),
-        hm_stride=a.hm_stride,
-        quality=a.role == "object",
-        role=a.role,
-        final_box=a.final_box,
-    )
-    if a.init and a.init_config and not a.resume:
-        from agilesight.vision.checkpoint import load_checkpoint
-
-        try:
-            cfg = RefinerConfig.from_dict(load_checkpoint(a.init)["config"])
-        except (KeyError, TypeError, ValueError) as e:
-            raise VisionError(f"{a.init}: field config is invalid ({e})") from None
-        if cfg.role != a.role:
-            raise VisionError(f"{a.init}: a {cfg.role!r} model, not a {a.role!r} one")
-    resumed = None
-    if a.resume:
-        from agilesight.vision.checkpoint import load_checkpoint
-
-        resumed = load_checkpoint(out / "last.pt")
-        cfg = RefinerConfig.from_dict(resumed["config"])  # the run's own widths, not the options'
-    model = build_refiner(cfg)
-    if a.init:
-        from agilesight.vision.checkpoint import load_checkpoint
-
-        sd = load_checkpoint(a.init)["model"]
-        if cfg.final_box and "box_final.weight" not in sd:  # the final box head starts as the first
-            sd = {**sd, "box_final.weight": sd["box.weight"], "box_final.bias": sd["box.bias"]}
-        try:
-            model.load_state_dict(sd)
-        except RuntimeError as e:
-            raise VisionError(
-                f"{a.init}: weights do not fit the options' refiner ({str(e).splitlines()[0][:120]})"
-            ) from None
+    model, cfg, resumed = _start_model(a, det, out)
     # the options and --init are checked: now write into OUT
     out.mkdir(parents=True, exist_ok=True)
-    cache = out / "candidates.npz"
-    if a.role == "corners":  # keypoint crops only: no candidates
-        cands = [np.zeros((0, 4)) for _ in ims]
-    else:
-        cands = _cached_candidates(cache, ims, str(a.detector or "shipped"), a.max_candidates)
-        if cands is None:
-            cands = candidates_for(det, ims, a.max_candidates, "candidates")
-            key = {
-                "paths": np.array([str(im.image_path) for im in ims]),
-                "detector": np.array(str(a.detector or "shipped")),
-            }
-            np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})
-    from agilesight.vision.train import ignored_classes
-
-    samples = _Samples(ims, cands, ignored_classes(ims, a.unlabelled_classes))
-    params = model.parameters()
-    if a.head_only:
-        for q in model.parameters():
-            q.requires_grad_(False)
-        params = list(model.box_final.parameters())
-        for q in params:
-            q.requires_grad_(True)
-    opt = torch.optim.AdamW(params, lr=a.lr, weight_decay=a.weight_decay)
-
-    def epoch_items(rng):  # the final box head learns from object crops only
-        items = samples.epoch(rng, a, cfg)
-        return [it for it in items if it[3] < 0] if a.head_only else items
-
-    n_per_epoch = len(epoch_items(np.random.default_rng(0)))
-    per_epoch = math.ceil(n_per_epoch / a.batch)
-    steps = a.epochs * per_epoch
+    samples = _Samples(ims, _train_candidates(a, det, ims, out), ignored_classes(ims, a.unlabelled_classes))
+    opt = _optimizer(model, a)
+    run = _Run(a, cfg, model, opt, samples)
+    per_epoch = math.ceil(len(run.epoch_items(np.random.default_rng(0))) / a.batch)
     history: list[dict] = []
     start = 0
     if resumed is not None:
@@ -457,6 +385,109 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     step = start * per_epoch
     spent = float(resumed.get("elapsed_s", 0.0)) if resumed is not None else 0.0
     spent += time.time() - t_fn
+    lr_at = _lr_schedule(a, a.epochs * per_epoch, per_epoch)
+    ck = {"kind": "refiner", "config": cfg.to_dict(), "model": model.state_dict(), "epoch": start}
+    for ep in range(start, a.epochs):
+        if a.max_seconds > 0 and spent >= a.max_seconds:
+            break
+        row, step, spent = _epoch(run, ep, step, spent, lr_at)
+        history.append(row)
+        print(
+            " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+            flush=True,
+        )
+        ck = {"kind": "refiner", "config": cfg.to_dict(), "model": model.state_dict(), "epoch": ep + 1}
+        save_checkpoint(out / "last.pt", {**ck, "optimizer": opt.state_dict(), "elapsed_s": spent})
+        _write_history(out / "results.csv", history)
+    save_checkpoint(out / "refiner.pt", ck)
+    return history[-1] if history else {"epoch": start}
+
+
+def _check_args(a: RefinerTrainArgs) -> None:
+    """VisionError for the option combinations :func:`train_refiner` does not take."""
+    if a.final_box and a.role != "object":
+        raise VisionError("--final-box: object refiners only (a corner model has no box)")
+    if a.head_only and not a.final_box:
+        raise VisionError("--head-only trains the final box head: needs --final-box")
+    if a.head_only and not (a.init or a.resume):
+        raise VisionError("--head-only needs --init: the refiner whose other weights it keeps")
+
+
+def _start_model(a: RefinerTrainArgs, det, out: Path):
+    """(model, config, the ``last.pt`` checkpoint when resuming else None): the config from the
+    options and ``det``'s classes (or from ``--init`` with ``init_config``, or from the run resumed),
+    the weights from ``--init`` when given."""
+    cfg = RefinerConfig(
+        crop=a.crop,
+        width=a.width,
+        nc=det.config.nc,
+        class_kpts=tuple(det.config.class_kpts),
+        hm_stride=a.hm_stride,
+        quality=a.role == "object",
+        role=a.role,
+        final_box=a.final_box,
+    )
+    if a.init and a.init_config and not a.resume:
+        try:
+            cfg = RefinerConfig.from_dict(load_checkpoint(a.init)["config"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise VisionError(f"{a.init}: field config is invalid ({e})") from None
+        if cfg.role != a.role:
+            raise VisionError(f"{a.init}: a {cfg.role!r} model, not a {a.role!r} one")
+    resumed = None
+    if a.resume:
+        resumed = load_checkpoint(out / "last.pt")
+        cfg = RefinerConfig.from_dict(resumed["config"])  # the run's own widths, not the options'
+    model = build_refiner(cfg)
+    if a.init:
+        sd = load_checkpoint(a.init)["model"]
+        if cfg.final_box and "box_final.weight" not in sd:  # the final box head starts as the first
+            sd = {**sd, "box_final.weight": sd["box.weight"], "box_final.bias": sd["box.bias"]}
+        try:
+            model.load_state_dict(sd)
+        except RuntimeError as e:
+            raise VisionError(
+                f"{a.init}: weights do not fit the options' refiner ({str(e).splitlines()[0][:120]})"
+            ) from None
+    return model, cfg, resumed
+
+
+def _train_candidates(a: RefinerTrainArgs, det, ims, out: Path) -> list[np.ndarray]:
+    """The candidate boxes of each training image: none for a corner model; else ``det``'s, from
+    ``out/candidates.npz`` when it holds them for these images and this detector (else computed
+    and written there)."""
+    if a.role == "corners":  # keypoint crops only: no candidates
+        return [np.zeros((0, 4)) for _ in ims]
+    cache = out / "candidates.npz"
+    cands = _cached_candidates(cache, ims, str(a.detector or "shipped"), a.max_candidates)
+    if cands is None:
+        cands = candidates_for(det, ims, a.max_candidates, "candidates")
+        key = {
+            "paths": np.array([str(im.image_path) for im in ims]),
+            "detector": np.array(str(a.detector or "shipped")),
+        }
+        np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})
+    return cands
+
+
+def _optimizer(model, a: RefinerTrainArgs):
+    """AdamW over the weights trained: all, or with ``head_only`` the final box head's (the rest
+    frozen)."""
+    import torch
+
+    params = model.parameters()
+    if a.head_only:
+        for q in model.parameters():
+            q.requires_grad_(False)
+        params = list(model.box_final.parameters())
+        for q in params:
+            q.requires_grad_(True)
+    return torch.optim.AdamW(params, lr=a.lr, weight_decay=a.weight_decay)
+
+
+def _lr_schedule(a: RefinerTrainArgs, steps: int, per_epoch: int):
+    """``lr_at(step, seconds spent)``: a linear warm-up (5 % of the steps; with a time budget, one
+    epoch's steps, at most 20), then a cosine to 1 % over the steps or over the time budget."""
 
     def lr_at(i: int, spent: float = 0.0) -> float:  # 5 % linear warm-up, cosine to 1 %
         w = max(1, int(0.05 * steps)) if a.max_seconds <= 0 else max(1, min(20, per_epoch))
@@ -465,55 +496,71 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
         t = spent / a.max_seconds if a.max_seconds > 0 else (i - w) / max(1, steps - w)
         return a.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
 
-    ck = {"kind": "refiner", "config": cfg.to_dict(), "model": model.state_dict(), "epoch": start}
-    for ep in range(start, a.epochs):
-        if a.max_seconds > 0 and spent >= a.max_seconds:
+    return lr_at
+
+
+@dataclass(frozen=True)
+class _Run:
+    """What every epoch of one :func:`train_refiner` run works on."""
+
+    a: RefinerTrainArgs
+    cfg: RefinerConfig
+    model: Any
+    opt: Any
+    samples: _Samples
+
+    def epoch_items(self, rng: np.random.Generator) -> list[tuple]:
+        """One epoch's samples (the final box head learns from object crops only)."""
+        items = self.samples.epoch(rng, self.a, self.cfg)
+        return [it for it in items if it[3] < 0] if self.a.head_only else items
+
+
+def _epoch(run: _Run, ep: int, step: int, spent: float, lr_at) -> tuple[dict, int, float]:
+    """Train epoch ``ep`` (stopping early when the time budget is spent): (its results row, the
+    step count and the seconds spent after it)."""
+    from agilesight.cliutil import progress
+
+    a, model, opt = run.a, run.model, run.opt
+    model.train(not a.head_only)  # head only: the frozen network's batch norm as at inference
+    rng = np.random.default_rng([a.seed, ep])
+    items = run.epoch_items(rng)
+    sums: dict[str, float] = {}
+    nb = 0
+    t0 = time.time()
+    bar = progress(
+        range(0, len(items), a.batch),
+        f"refiner {ep + 1}/{a.epochs}",
+        total=math.ceil(len(items) / a.batch),
+    )
+    for s in bar:
+        now = spent + time.time() - t0
+        if a.max_seconds > 0 and nb > 0 and now >= a.max_seconds:
             break
-        model.train(not a.head_only)  # head only: the frozen network's batch norm as at inference
-        rng = np.random.default_rng([a.seed, ep])
-        items = epoch_items(rng)
-        sums: dict[str, float] = {}
-        nb = 0
-        t0 = time.time()
-        bar = progress(
-            range(0, len(items), a.batch),
-            f"refiner {ep + 1}/{a.epochs}",
-            total=math.ceil(len(items) / a.batch),
-        )
-        for s in bar:
-            now = spent + time.time() - t0
-            if a.max_seconds > 0 and nb > 0 and now >= a.max_seconds:
-                break
-            batch = _make_batch(samples, items[s : s + a.batch], a, cfg, rng)
-            loss, parts = _loss(model, batch, cfg)
-            for gr in opt.param_groups:
-                gr["lr"] = lr_at(step, now)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            step += 1
-            for k, v in parts.items():
-                sums[k] = sums.get(k, 0.0) + v
-            nb += 1
-        spent += time.time() - t0
-        row = {
-            "epoch": ep + 1,
-            **{k: v / nb for k, v in sums.items()},
-            "crops_per_s": min(len(items), nb * a.batch) / (time.time() - t0),
-        }
-        history.append(row)
-        print(
-            " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
-            flush=True,
-        )
-        ck = {"kind": "refiner", "config": cfg.to_dict(), "model": model.state_dict(), "epoch": ep + 1}
-        save_checkpoint(out / "last.pt", {**ck, "optimizer": opt.state_dict(), "elapsed_s": spent})
-        with open(out / "results.csv", "w", newline="") as f:
-            wr = csv.DictWriter(f, fieldnames=list(history[0]))
-            wr.writeheader()
-            wr.writerows(history)
-    save_checkpoint(out / "refiner.pt", ck)
-    return history[-1] if history else {"epoch": start}
+        batch = _make_batch(run.samples, items[s : s + a.batch], a, run.cfg, rng)
+        loss, parts = _loss(model, batch, run.cfg)
+        for gr in opt.param_groups:
+            gr["lr"] = lr_at(step, now)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step += 1
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + v
+        nb += 1
+    spent += time.time() - t0
+    row = {
+        "epoch": ep + 1,
+        **{k: v / nb for k, v in sums.items()},
+        "crops_per_s": min(len(items), nb * a.batch) / (time.time() - t0),
+    }
+    return row, step, spent
+
+
+def _write_history(path: Path, history: list[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(history[0]))
+        wr.writeheader()
+        wr.writerows(history)
 
 
 def _read_history(path: Path) -> list[dict]:
