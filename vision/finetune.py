@@ -27,12 +27,29 @@ import json
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from agilesight.datasets.labels import make_object
+from agilesight.datasets.synth.dataset_writer import RenderJob, default_camera, render_dataset
+from agilesight.datasets.synth.sampler import SamplerConfig
+from agilesight.datasets.yolo import YoloWriter, find_data_yaml, read_data_yaml, read_yolo
+from agilesight.detection import box_from_keypoints
 from agilesight.errors import DatasetError, UsageError, VisionError
+from agilesight.fileio import atomic_write_bytes, atomic_write_text
+from agilesight.objects import FLIP_IDX, KPT_SHAPE
+from agilesight.vision.checkpoint import load_checkpoint, load_model
+from agilesight.vision.detect import Detector, shipped_model_dir
+from agilesight.vision.export import export_onnx_bytes
+from agilesight.vision.model_folder import read_model_folder, write_model_yaml
+from agilesight.vision.refiner import export_refiner_onnx_bytes, load_refiner_checkpoint
+from agilesight.vision.refiner_train import RefinerTrainArgs, train_refiner
+from agilesight.vision.train import TrainArgs, train
+from agilesight.vision.val import validate
 
 __all__ = ["FinetuneArgs", "STAGE_SHARE", "VAL_SELECT", "finetune", "normalise_objects", "unlabelled_classes"]
 
@@ -80,9 +97,6 @@ def _check_classes(ds, model_names: dict[int, str], where: str) -> dict[int, int
 def normalise_objects(objects: list, class_map: dict[int, int], width: int, height: int) -> list:
     """Labels as people make them → what training wants: the model's class ids; a box that is
     missing (degenerate) or does not hold the labelled keypoints is grown to hold them."""
-    from agilesight.datasets.labels import make_object
-    from agilesight.detection import box_from_keypoints
-
     out = []
     for o in objects:
         kp = np.array(o.keypoints, float)
@@ -110,8 +124,6 @@ def unlabelled_classes(images: list, class_map: dict[int, int], model_names: dic
 
 def _read(data: str, model_names: dict[int, str], need_val: bool = True):
     """(dataset, class map, train images, val images) of a YOLO dataset, checked."""
-    from agilesight.datasets.yolo import find_data_yaml, read_yolo
-
     yml = find_data_yaml(data)
     ds = read_yolo(yml, read_meta=False)
     cmap = _check_classes(ds, model_names, str(yml))
@@ -127,9 +139,6 @@ def _read(data: str, model_names: dict[int, str], need_val: bool = True):
 
 
 def _init_folder(init: str | None):
-    from agilesight.vision.detect import Detector, shipped_model_dir
-    from agilesight.vision.model_folder import read_model_folder
-
     root = Path(init) if init is not None else shipped_model_dir()
     folder = read_model_folder(root)
     for role in ("detector", "refiner", "corners"):
@@ -153,8 +162,6 @@ def _state(ck: Path) -> dict:
 
 
 def _save_state(ck: Path, state: dict) -> None:
-    from agilesight.fileio import atomic_write_text
-
     atomic_write_text(ck / STATE, json.dumps(state, indent=1) + "\n")
 
 
@@ -162,8 +169,6 @@ def _trainer_spent(last: Path) -> float:
     """Training seconds recorded in a trainer's ``last.pt`` (0 when there is none)."""
     if not last.is_file():
         return 0.0
-    from agilesight.vision.checkpoint import load_checkpoint
-
     return float(load_checkpoint(last).get("elapsed_s", 0.0))
 
 
@@ -184,16 +189,12 @@ def _end_stage(state: dict, role: str, seconds: float) -> None:
 
 
 def _figures(det, ims: list) -> dict:
-    from agilesight.vision.val import validate
-
     m = validate(det, ims, progress_desc=None)
     return {"corner_match": m["corner_match"], "kpt_px_error_mean": m["kpt_px_error_mean"]}
 
 
 def _render(ck: Path, n: int, seed: int, mono: bool, log) -> Path:
     from agilesight.cliutil import progress
-    from agilesight.datasets.synth.dataset_writer import RenderJob, default_camera, render_dataset
-    from agilesight.datasets.synth.sampler import SamplerConfig
 
     out = ck / "renders"
     job = RenderJob(
@@ -209,10 +210,6 @@ def _render(ck: Path, n: int, seed: int, mono: bool, log) -> Path:
 
 def _write_mix(ck: Path, data_yaml: Path, renders_yaml: Path, names: dict[int, str]) -> Path:
     import yaml
-
-    from agilesight.datasets.yolo import read_data_yaml
-    from agilesight.fileio import atomic_write_text
-    from agilesight.objects import FLIP_IDX, KPT_SHAPE
 
     mine, rend = read_data_yaml(data_yaml), read_data_yaml(renders_yaml)
     d = {
@@ -230,11 +227,6 @@ def _write_mix(ck: Path, data_yaml: Path, renders_yaml: Path, names: dict[int, s
 def _export(ck: Path, out: Path) -> dict:
     """Copy each stage's trained checkpoint into ``out``, export it to float ONNX beside it,
     write model.yaml; returns the stages (role → file, checkpoint, input)."""
-    from agilesight.fileio import atomic_write_bytes
-    from agilesight.vision.checkpoint import load_model
-    from agilesight.vision.export import export_onnx_bytes
-    from agilesight.vision.refiner import export_refiner_onnx_bytes, load_refiner_checkpoint
-
     stages: dict[str, dict] = {}
     src = ck / "detector" / "best.pt"
     model, _ = load_model(src)
@@ -332,9 +324,6 @@ distance of the found gates' corners, in the images' pixels and scaled to a 360 
 def finetune(a: FinetuneArgs, log=print) -> dict:
     """Run a fine-tune (see the module docstring); returns the before/after figures and paths."""
     from agilesight.cliutil import progress_bar
-    from agilesight.datasets.yolo import YoloWriter
-    from agilesight.fileio import atomic_write_text
-    from agilesight.vision.detect import Detector, shipped_model_dir
 
     t_start = time.perf_counter()
     if not a.minutes > 0:
@@ -344,20 +333,11 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
     out = Path(a.out)
     ck = out / "checkpoints"
     init_root, folder, det0 = _init_folder(a.init)
-    for protected in (init_root, shipped_model_dir()):
-        if out.resolve() == protected.resolve():
-            raise UsageError(f"--out {out}: is the model folder it starts from; choose another --out")
-    if a.resume:
-        if not (ck / STATE).is_file():
-            raise UsageError(f"{ck / STATE}: nothing to resume (no fine-tune run in --out)")
-    elif out.exists() and (not out.is_dir() or any(out.iterdir())):  # the CLI's prepare_out_dir says more
-        raise UsageError(f"--out {out}: folder is not empty (another --out, or --resume to go on)")
+    _check_out(a, out, ck, init_root)
     names = det0.config.names
     ds, cmap, tr, va = _read(a.data, names)
     renders_yaml = None
     if a.renders is not None:
-        from agilesight.datasets.yolo import find_data_yaml
-
         renders_yaml = find_data_yaml(a.renders)
         _read(str(renders_yaml), names, need_val=False)
     # everything read is checked: from here on, write into OUT
@@ -370,22 +350,97 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
     cur = state.get("current")
     if cur is not None:  # stopped inside a stage: its trainer's checkpoint knows the time it spent
         spent0 = max(spent0, float(state["current_started"]) + _trainer_spent(ck / cur / "last.pt"))
-
-    def elapsed() -> float:
-        return spent0 + time.perf_counter() - t_start
-
-    def checkpoint_state() -> None:
-        state["elapsed_s"] = elapsed()
-        _save_state(ck, state)
-
     total_s = a.minutes * 60.0
     bar = progress_bar(int(total_s), "finetune (s)", initial=int(min(spent0, total_s)))
+    r = _Run(a, out, ck, state, t_start, spent0, total_s, bar, log)
+    data_dir = _write_data(r, tr, va, cmap, names)
+    renders_yaml = _renders(r, renders_yaml, len(tr), det0.config.in_channels == 1)
+    absent = _warn_about_labels(tr, va, cmap, names, log)
+    mix = _write_mix(ck, data_dir / "data.yaml", renders_yaml, names)
+    r.tick()
+    val_ims = read_yolo(data_dir / "data.yaml", read_meta=False).split("val")
+    rval = read_yolo(renders_yaml, read_meta=False).split("val")
+    if "before" not in state:
+        _measure_before(r, det0, init_root, val_ims, rval)
+    r.tick()
+    unlabelled = {str(data_dir / "images" / "train"): absent} if absent else None
+    _train_detector(r, mix, folder, unlabelled)
+    r.tick()
+    _train_refiners(r, mix, folder, unlabelled)
+    stages = _export(ck, out)
+    if "after" not in state:
+        _measure_after(r, stages, val_ims, rval)
+    r.checkpoint_state()
+    write_model_yaml(out, stages)
+    atomic_write_text(out / "MODEL_CARD.md", _card(a, init_root, state, folder.card))
+    r.checkpoint_state()
+    r.tick()
+    bar.close()
+    return {
+        "out": str(out),
+        "init": str(init_root),
+        "before": state["before"],
+        "after": state["after"],
+        "stage_seconds": state["stage_seconds"],
+        "minutes": state["elapsed_s"] / 60.0,
+        "table": table(state),
+    }
 
-    def tick() -> None:
-        bar.n = int(min(elapsed(), total_s))
-        bar.refresh()
 
-    data_dir = ck / "data"
+def _check_out(a: FinetuneArgs, out: Path, ck: Path, init_root: Path) -> None:
+    """UsageError when ``--out`` is the folder it starts from (or the shipped one), holds no run to
+    ``--resume``, or (without ``--resume``) is not empty."""
+    for protected in (init_root, shipped_model_dir()):
+        if out.resolve() == protected.resolve():
+            raise UsageError(f"--out {out}: is the model folder it starts from; choose another --out")
+    if a.resume:
+        if not (ck / STATE).is_file():
+            raise UsageError(f"{ck / STATE}: nothing to resume (no fine-tune run in --out)")
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())):  # the CLI's prepare_out_dir says more
+        raise UsageError(f"--out {out}: folder is not empty (another --out, or --resume to go on)")
+
+
+@dataclass(frozen=True)
+class _Run:
+    """One fine-tune run: its options, folders, ``state`` (saved in ``ck/state.json``), clock and
+    progress bar."""
+
+    a: FinetuneArgs
+    out: Path
+    ck: Path
+    state: dict
+    t_start: float
+    #: seconds spent before this process (a resumed run's)
+    spent0: float
+    total_s: float
+    bar: Any
+    log: Callable[[str], Any]
+
+    def elapsed(self) -> float:
+        return self.spent0 + time.perf_counter() - self.t_start
+
+    def checkpoint_state(self) -> None:
+        self.state["elapsed_s"] = self.elapsed()
+        _save_state(self.ck, self.state)
+
+    def tick(self) -> None:
+        self.bar.n = int(min(self.elapsed(), self.total_s))
+        self.bar.refresh()
+
+    def budget(self, role: str) -> float:
+        """The stage's share of the time left (stages before it may have overrun theirs); a
+        resumed stage's own time so far is already spent."""
+        reserve = 1.5 * self.state["eval_s"] + 20.0  # the after figures and the export
+        left = [r for r in STAGE_SHARE if r not in self.state["done"]]
+        share = STAGE_SHARE[role] / sum(STAGE_SHARE[r] for r in left)
+        return max(share * (self.total_s - self.elapsed() - reserve), 1.0)
+
+
+def _write_data(r: _Run, tr: list, va: list, cmap: dict[int, int], names: dict[int, str]) -> Path:
+    """The user's frames with their labels normalised (:func:`normalise_objects`) as a YOLO dataset
+    in ``ck/data`` (once per run); returns that folder."""
+    data_dir = r.ck / "data"
+    state = r.state
     if "data" not in state["done"]:
         if data_dir.exists():
             shutil.rmtree(data_dir)
@@ -397,19 +452,29 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
         state["n_train_objects"] = sum(len(im.objects) for im in tr)
         state["n_val_objects"] = sum(len(im.objects) for im in va)
         state["done"].append("data")
-        checkpoint_state()
+        r.checkpoint_state()
+    return data_dir
+
+
+def _renders(r: _Run, renders_yaml: Path | None, n_train: int, mono: bool) -> Path:
+    """The data.yaml of the rendered frames mixed in: ``--renders``, else rendered (once per run;
+    ``--n-renders``, or as many as the user's train images, 16–200)."""
+    state = r.state
     if "renders" not in state["done"]:
         if renders_yaml is None:
-            n = a.n_renders or int(np.clip(len(tr), 16, 200))
-            renders_yaml = _render(ck, n, a.seed + 1000, det0.config.in_channels == 1, log)
+            n = r.a.n_renders or int(np.clip(n_train, 16, 200))
+            renders_yaml = _render(r.ck, n, r.a.seed + 1000, mono, r.log)
         state["renders"] = str(renders_yaml)
-        from agilesight.datasets.yolo import read_yolo
-
         rd = read_yolo(renders_yaml, read_meta=False)
         state["n_renders_train"] = len(rd.split("train"))
         state["done"].append("renders")
-        checkpoint_state()
-    renders_yaml = Path(state["renders"])
+        r.checkpoint_state()
+    return Path(state["renders"])
+
+
+def _warn_about_labels(tr: list, va: list, cmap: dict[int, int], names: dict[int, str], log) -> list[int]:
+    """Say when the val split has no labelled objects and which classes the labels leave out;
+    returns those classes (:func:`unlabelled_classes`)."""
     if not any(im.objects for im in va):
         log(
             "warning: the val split has no labelled objects, so the before/after table on it is empty "
@@ -422,78 +487,69 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
             + ", ".join(repr(names[c]) for c in absent)
             + ": the one-stage network is not taught that they are background on your frames"
         )
-    mix = _write_mix(ck, data_dir / "data.yaml", renders_yaml, names)
-    tick()
+    return absent
 
-    from agilesight.datasets.yolo import read_yolo
 
-    val_ims = read_yolo(data_dir / "data.yaml", read_meta=False).split("val")
-    rval = read_yolo(renders_yaml, read_meta=False).split("val")
-    if "before" not in state:
-        t0 = time.perf_counter()
-        log(
-            f"before: {init_root} on {len(val_ims)} val images"
-            + (f" and {len(rval)} renders" if rval else "")
-        )
-        state["before"] = {"val": _figures(det0, val_ims)}
-        if rval:
-            state["before"]["renders_val"] = _figures(det0, rval)
-        state["eval_s"] = time.perf_counter() - t0
-        checkpoint_state()
-    tick()
-    reserve = 1.5 * state["eval_s"] + 20.0  # the after figures and the export
+def _measure_before(r: _Run, det0, init_root: Path, val_ims: list, rval: list) -> None:
+    """The starting model's figures on the val images (and the renders'), and how long that took."""
+    t0 = time.perf_counter()
+    r.log(f"before: {init_root} on {len(val_ims)} val images" + (f" and {len(rval)} renders" if rval else ""))
+    r.state["before"] = {"val": _figures(det0, val_ims)}
+    if rval:
+        r.state["before"]["renders_val"] = _figures(det0, rval)
+    r.state["eval_s"] = time.perf_counter() - t0
+    r.checkpoint_state()
 
-    def budget(role: str) -> float:
-        """The stage's share of the time left (stages before it may have overrun theirs); a
-        resumed stage's own time so far is already spent."""
-        left = [r for r in STAGE_SHARE if r not in state["done"]]
-        share = STAGE_SHARE[role] / sum(STAGE_SHARE[r] for r in left)
-        return max(share * (total_s - elapsed() - reserve), 1.0)
 
-    from agilesight.vision.refiner_train import RefinerTrainArgs, train_refiner
-    from agilesight.vision.train import TrainArgs, train
+def _train_detector(r: _Run, mix: Path, folder, unlabelled: dict[str, list[int]] | None) -> None:
+    """Stage 1: the one-stage network trained on from the init's weights on ``mix``, in its share
+    of the time budget (resumed when its trainer has a ``last.pt``)."""
+    a, ck, state = r.a, r.ck, r.state
+    if "detector" in state["done"]:
+        return
+    resume, before = _start_stage(state, "detector", ck, r.elapsed())
+    r.checkpoint_state()
+    b = r.budget("detector")
+    r.log(f"detector: fine-tuning the one-stage network ({b:.0f} s)")
+    ta = TrainArgs(
+        data=str(mix),
+        out=str(ck / "detector"),
+        epochs=100000,
+        batch=a.batch,
+        lr=0.0005,
+        warmup_epochs=0.2,
+        init="" if resume else str(_ckpt(folder, "detector")),
+        resume=resume,
+        threads=a.threads,
+        seed=a.seed,
+        max_seconds=before + b,
+        mixed_sizes=True,
+        val_max_images=VAL_SELECT,
+        unlabelled_classes=unlabelled,
+    )
+    with contextlib.redirect_stdout(sys.stderr):  # stdout is for the table (or --json)
+        train(ta)
+    state.pop("after", None)
+    _end_stage(state, "detector", r.elapsed() - state["current_started"])
+    r.checkpoint_state()
 
-    stage1 = ck / "detector" / "best.pt"
-    if "detector" not in state["done"]:
-        resume, before = _start_stage(state, "detector", ck, elapsed())
-        checkpoint_state()
-        b = budget("detector")
-        log(f"detector: fine-tuning the one-stage network ({b:.0f} s)")
-        ta = TrainArgs(
-            data=str(mix),
-            out=str(ck / "detector"),
-            epochs=100000,
-            batch=a.batch,
-            lr=0.0005,
-            warmup_epochs=0.2,
-            init="" if resume else str(_ckpt(folder, "detector")),
-            resume=resume,
-            threads=a.threads,
-            seed=a.seed,
-            max_seconds=before + b,
-            mixed_sizes=True,
-            val_max_images=VAL_SELECT,
-            unlabelled_classes={str(data_dir / "images" / "train"): absent} if absent else None,
-        )
-        with contextlib.redirect_stdout(sys.stderr):  # stdout is for the table (or --json)
-            train(ta)
-        state.pop("after", None)
-        _end_stage(state, "detector", elapsed() - state["current_started"])
-        checkpoint_state()
-    tick()
+
+def _train_refiners(r: _Run, mix: Path, folder, unlabelled: dict[str, list[int]] | None) -> None:
+    """Stages 2 and 3: the refiner and the corner model trained on from the init's weights behind
+    the fine-tuned one-stage network, each in its share of the time budget."""
+    a, ck, state = r.a, r.ck, r.state
     for role, batch, lr in (("refiner", 64, 5e-4), ("corners", 64, 5e-4)):
         if role in state["done"]:
             continue
-        rout = ck / role
-        resume, before = _start_stage(state, role, ck, elapsed())
-        checkpoint_state()
+        resume, before = _start_stage(state, role, ck, r.elapsed())
+        r.checkpoint_state()
         what = "refiner" if role == "refiner" else "corner model"
-        b = budget(role)
-        log(f"{role}: fine-tuning the {what} ({b:.0f} s)")
+        b = r.budget(role)
+        r.log(f"{role}: fine-tuning the {what} ({b:.0f} s)")
         ra = RefinerTrainArgs(
             data=str(mix),
-            out=str(rout),
-            detector=str(stage1),
+            out=str(ck / role),
+            detector=str(ck / "detector" / "best.pt"),
             epochs=100000,
             batch=batch,
             lr=lr,
@@ -504,38 +560,24 @@ def finetune(a: FinetuneArgs, log=print) -> dict:
             init_config=True,
             resume=resume,
             max_seconds=before + b,
-            unlabelled_classes={str(data_dir / "images" / "train"): absent} if absent else None,
+            unlabelled_classes=unlabelled,
         )
         with contextlib.redirect_stdout(sys.stderr):
             train_refiner(ra)
         state.pop("after", None)  # measured anew on the model the stages now make
-        _end_stage(state, role, elapsed() - state["current_started"])
-        checkpoint_state()
-        tick()
-    stages = _export(ck, out)
-    from agilesight.vision.model_folder import write_model_yaml
+        _end_stage(state, role, r.elapsed() - state["current_started"])
+        r.checkpoint_state()
+        r.tick()
 
-    if "after" not in state:
-        # the card comes last; model.yaml names it, so a placeholder makes the folder loadable first
-        atomic_write_text(out / "MODEL_CARD.md", "# agilesight detector, fine-tuned (being measured)\n")
-        write_model_yaml(out, stages)
-        det1 = Detector.load(out, threads=1)
-        log(f"after: {out} on the same images")
-        state["after"] = {"val": _figures(det1, val_ims)}
-        if rval:
-            state["after"]["renders_val"] = _figures(det1, rval)
-    checkpoint_state()
+
+def _measure_after(r: _Run, stages: dict, val_ims: list, rval: list) -> None:
+    """The fine-tuned folder's figures on the same images; the folder is made loadable first."""
+    out = r.out
+    # the card comes last; model.yaml names it, so a placeholder makes the folder loadable first
+    atomic_write_text(out / "MODEL_CARD.md", "# agilesight detector, fine-tuned (being measured)\n")
     write_model_yaml(out, stages)
-    atomic_write_text(out / "MODEL_CARD.md", _card(a, init_root, state, folder.card))
-    checkpoint_state()
-    tick()
-    bar.close()
-    return {
-        "out": str(out),
-        "init": str(init_root),
-        "before": state["before"],
-        "after": state["after"],
-        "stage_seconds": state["stage_seconds"],
-        "minutes": state["elapsed_s"] / 60.0,
-        "table": table(state),
-    }
+    det1 = Detector.load(out, threads=1)
+    r.log(f"after: {out} on the same images")
+    r.state["after"] = {"val": _figures(det1, val_ims)}
+    if rval:
+        r.state["after"]["renders_val"] = _figures(det1, rval)
