@@ -20,11 +20,12 @@ Convention: errors in pixels of the source images (letterbox undone).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from agilesight.detection import KeypointObject
+from agilesight.vision.data import read_image
 from agilesight.vision.metrics import (
     STRICT_SIGMAS,
     ULTRALYTICS_SIGMAS,
@@ -153,54 +154,10 @@ def evaluate_detections(
     errs_24: list[float] = []
     per_class: dict[str, dict] = {}
     for c, name in sorted(names.items()):
-        tp = fp = n_gt = 0
-        cerr: list[float] = []
-        bands: list[list[float]] = [[] for _ in HEIGHT_BANDS]
-        band_gt = [0] * len(HEIGHT_BANDS)
-        band_found = [0] * len(HEIGHT_BANDS)
-        scored: list[tuple[float, int]] = []
-        for pl, gl in zip(preds, gts, strict=False):
-            g = [x for x in gl if x.class_id == c]
-            n_gt += len(g)
-            for x in g:
-                band_gt[_band_of(x)] += 1
-            pall = [x for x in pl if x.class_id == c]
-            matched = {pi for pi, _ in match_objects(pall, g)}
-            scored += [(pall[pi].score, 1) for pi in matched]
-            scored += [(x.score, 0) for i, x in enumerate(pall) if i not in matched]
-            p = [x for x in pl if x.class_id == c and x.score >= conf]
-            pairs = match_objects(p, g)
-            tp += len(pairs)
-            fp += len(p) - len(pairs)
-            for pi, gi in pairs:
-                gk, pk = g[gi].keypoints, p[pi].keypoints
-                vis = gk[:, 2] == 2
-                d = np.linalg.norm(pk[vis, :2] - gk[vis, :2], axis=1)
-                cerr += d.tolist()
-                errs_all += d.tolist()
-                if g[gi].box_xyxy[3] - g[gi].box_xyxy[1] >= GOAL_MIN_HEIGHT:
-                    errs_24 += d.tolist()
-                band = _band_of(g[gi])
-                bands[band] += d.tolist()
-                band_found[band] += 1
-        r_at_p97, thr_p97 = recall_at_precision(scored, n_gt, 0.97)
-        per_class[name] = {
-            "precision": tp / (tp + fp) if tp + fp else 0.0,
-            "recall": tp / n_gt if n_gt else 0.0,
-            "n_gt": n_gt,
-            "kpt_px_error_mean": float(np.mean(cerr)) if cerr else float("nan"),
-            "kpt_px_error_median": float(np.median(cerr)) if cerr else float("nan"),
-            "recall_at_p97": r_at_p97,
-            "conf_at_p97": thr_p97,
-            "box_map50_95": box["per_class"].get(c + 1, {}).get("AP", -1.0),
-            "kpt_map50_95": kpt["per_class"].get(c + 1, {}).get("AP", -1.0),
-            "by_height": [
-                {**_band(lo, hi, b), "n_objects": ng, "recall": nf / ng if ng else float("nan")}
-                for lo, hi, b, ng, nf in zip(
-                    HEIGHT_BANDS, (*HEIGHT_BANDS[1:], None), bands, band_gt, band_found, strict=True
-                )
-            ],
-        }
+        m = _match_class(c, preds, gts, conf)
+        errs_all += m.cerr
+        errs_24 += m.errs_24
+        per_class[name] = _class_row(m, c, box, kpt)
     e = np.array(errs_all)
     e24 = np.array(errs_24)
     return {
@@ -220,6 +177,79 @@ def evaluate_detections(
         "per_class": per_class,
         "corner_match": corner_match(preds, gts, names, heights, conf),
         "sigmas": {"ultralytics": list(ULTRALYTICS_SIGMAS[:nkpt]), "strict": list(STRICT_SIGMAS[:nkpt])},
+    }
+
+
+@dataclass
+class _ClassMatch:
+    """One class's detections matched to its labels over all images."""
+
+    #: matches and false positives at ``conf``, labelled objects
+    tp: int = 0
+    fp: int = 0
+    n_gt: int = 0
+    #: keypoint errors (px) of the matches, image by image; those of labels ≥ GOAL_MIN_HEIGHT tall
+    cerr: list[float] = field(default_factory=list)
+    errs_24: list[float] = field(default_factory=list)
+    #: per height band: keypoint errors, labelled objects, matched ones
+    bands: list[list[float]] = field(default_factory=lambda: [[] for _ in HEIGHT_BANDS])
+    band_gt: list[int] = field(default_factory=lambda: [0] * len(HEIGHT_BANDS))
+    band_found: list[int] = field(default_factory=lambda: [0] * len(HEIGHT_BANDS))
+    #: (score, matched?) of every detection at any conf
+    scored: list[tuple[float, int]] = field(default_factory=list)
+
+
+def _match_class(
+    c: int, preds: list[list[KeypointObject]], gts: list[list[KeypointObject]], conf: float
+) -> _ClassMatch:
+    """Class ``c``'s detections matched to its labels: at any score (for recall at precision) and
+    at ``conf`` (the rest of its figures)."""
+    m = _ClassMatch()
+    for pl, gl in zip(preds, gts, strict=False):
+        g = [x for x in gl if x.class_id == c]
+        m.n_gt += len(g)
+        for x in g:
+            m.band_gt[_band_of(x)] += 1
+        pall = [x for x in pl if x.class_id == c]
+        matched = {pi for pi, _ in match_objects(pall, g)}
+        m.scored += [(pall[pi].score, 1) for pi in matched]
+        m.scored += [(x.score, 0) for i, x in enumerate(pall) if i not in matched]
+        p = [x for x in pl if x.class_id == c and x.score >= conf]
+        pairs = match_objects(p, g)
+        m.tp += len(pairs)
+        m.fp += len(p) - len(pairs)
+        for pi, gi in pairs:
+            gk, pk = g[gi].keypoints, p[pi].keypoints
+            vis = gk[:, 2] == 2
+            d = np.linalg.norm(pk[vis, :2] - gk[vis, :2], axis=1)
+            m.cerr += d.tolist()
+            if g[gi].box_xyxy[3] - g[gi].box_xyxy[1] >= GOAL_MIN_HEIGHT:
+                m.errs_24 += d.tolist()
+            band = _band_of(g[gi])
+            m.bands[band] += d.tolist()
+            m.band_found[band] += 1
+    return m
+
+
+def _class_row(m: _ClassMatch, c: int, box: dict, kpt: dict) -> dict:
+    """The ``per_class`` figures of class ``c`` (``box``, ``kpt``: the COCO evaluations)."""
+    r_at_p97, thr_p97 = recall_at_precision(m.scored, m.n_gt, 0.97)
+    return {
+        "precision": m.tp / (m.tp + m.fp) if m.tp + m.fp else 0.0,
+        "recall": m.tp / m.n_gt if m.n_gt else 0.0,
+        "n_gt": m.n_gt,
+        "kpt_px_error_mean": float(np.mean(m.cerr)) if m.cerr else float("nan"),
+        "kpt_px_error_median": float(np.median(m.cerr)) if m.cerr else float("nan"),
+        "recall_at_p97": r_at_p97,
+        "conf_at_p97": thr_p97,
+        "box_map50_95": box["per_class"].get(c + 1, {}).get("AP", -1.0),
+        "kpt_map50_95": kpt["per_class"].get(c + 1, {}).get("AP", -1.0),
+        "by_height": [
+            {**_band(lo, hi, b), "n_objects": ng, "recall": nf / ng if ng else float("nan")}
+            for lo, hi, b, ng, nf in zip(
+                HEIGHT_BANDS, (*HEIGHT_BANDS[1:], None), m.bands, m.band_gt, m.band_found, strict=True
+            )
+        ],
     }
 
 
@@ -244,7 +274,6 @@ def _band(lo: float, hi: float | None, errs: list[float]) -> dict:
 def validate(detector, images: list, conf: float = 0.25, progress_desc: str | None = "val") -> dict:
     """Run ``detector`` (a :class:`Detector`, its conf lowered to 0.001) on LabelledImages."""
     from agilesight.cliutil import progress
-    from agilesight.vision.data import read_image
 
     old = detector.operating_point
     detector.set_operating_point(conf=0.001)
