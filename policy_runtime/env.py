@@ -50,19 +50,21 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agilesight.datasets.synth.dynamics import BatchDrone, DroneParams
+from agilesight.datasets.synth.dynamics import BatchDrone, DroneModel, DroneParams
 from agilesight.geometry import rot_z
-from agilesight.policy_runtime.action import MAX_VXY, MAX_VZ, SPEED_LIMIT
+from agilesight.policy_runtime.action import MAX_VXY, MAX_VZ, SPEED_LIMIT, action_to_command
 from agilesight.policy_runtime.actor import ACT_SIZE
 from agilesight.policy_runtime.observation import (
     OBS_CLIP,
     OBS_SIZE,
+    ObservationBuilder,
     ObsScales,
+    TargetSequencer,
     build_observations,
     cylinder_distances,
     sequence_gate,
 )
-from agilesight.policy_runtime.sim import CylinderArrays, GateArrays, SimConfig, judge_step
+from agilesight.policy_runtime.sim import CylinderArrays, Episode, GateArrays, SimConfig, judge_step
 from agilesight.policy_runtime.tasks import N_OBJECTS, Task, TaskWorld, move_objects, sample_task
 
 __all__ = [
@@ -440,10 +442,6 @@ class FlightEnv(gym.Env):
         self.episode: Any = None
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        from agilesight.datasets.synth.dynamics import DroneModel
-        from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
-        from agilesight.policy_runtime.sim import Episode, SimConfig
-
         super().reset(seed=seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -481,8 +479,6 @@ class FlightEnv(gym.Env):
         return float(np.linalg.norm(p - P[0]) + np.linalg.norm(P[0] - T))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        from agilesight.policy_runtime.action import action_to_command
-
         ep = self.episode
         was_passed = ep.passed is not None
         result = ep.advance(action_to_command(np.asarray(action, float), ep.drone.yaw))

@@ -14,9 +14,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from agilesight.datasets.synth.scenarios import SCENARIOS
 from agilesight.errors import PolicyError, UsageError
+from agilesight.flightlog import FlightLogWriter, ObjectInfo
+from agilesight.geometry import make_T
+from agilesight.policy_runtime.apf import ApfPlanner
+from agilesight.policy_runtime.loop import ControlLoop, PolicyPlanner
+from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
+from agilesight.policy_runtime.policy import load_policy
+from agilesight.policy_runtime.scenario_adapter import load_dynamics, load_world, make_perception
 from agilesight.policy_runtime.sim import CaseSummary, EpisodeResult, SimConfig, run_episode, summarise
+from agilesight.policy_runtime.sinks import FlightLogSink
+from agilesight.vision.detect import shipped_model_path
 
 __all__ = [
     "CASES",
@@ -46,8 +57,6 @@ SHIPPED_POLICY: Path = Path(__file__).resolve().parent / "models" / "policy.zip"
 
 def known_scenarios() -> tuple[str, ...]:
     """``datasets.synth.scenarios.SCENARIOS``: case1..case5, real1..real3, random."""
-    from agilesight.datasets.synth.scenarios import SCENARIOS
-
     return tuple(SCENARIOS)
 
 
@@ -107,10 +116,6 @@ class FlyResult:
 
 def make_planner(spec: str) -> Any:
     """``apf`` → :class:`ApfPlanner`; ``policy[:PATH]`` → :class:`PolicyPlanner` over ``load_policy``."""
-    from agilesight.policy_runtime.apf import ApfPlanner
-    from agilesight.policy_runtime.loop import PolicyPlanner
-    from agilesight.policy_runtime.policy import load_policy
-
     if spec == "apf":
         return ApfPlanner()
     if spec == "policy":
@@ -136,9 +141,6 @@ def _episode_rng(seed: int, case: str, k: int) -> np.random.Generator:
 def fly(opts: FlyOptions) -> FlyResult:
     """Run every case's episodes (see :mod:`agilesight.policy_runtime.sim` for the outcome rules)."""
     from agilesight.cliutil import progress
-    from agilesight.policy_runtime.loop import ControlLoop
-    from agilesight.policy_runtime.observation import ObservationBuilder, TargetSequencer
-    from agilesight.policy_runtime.scenario_adapter import load_dynamics, load_world, make_perception
 
     if opts.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {opts.episodes}")
@@ -152,8 +154,6 @@ def fly(opts: FlyOptions) -> FlyResult:
         if v not in ("auto", None) and not Path(v).is_file():
             raise UsageError(f"{opt} {v}: file not found")
     if opts.perception == "detector" and opts.model is None:
-        from agilesight.vision.detect import shipped_model_path
-
         shipped_model_path()  # one line (VisionError) when no detector ships and no --model is given
     if opts.log_path is not None:
         lp = Path(opts.log_path)
@@ -180,8 +180,6 @@ def fly(opts: FlyOptions) -> FlyResult:
             writer = None
             if opts.log_path and not res.episodes and k == 0:
                 writer = stack.enter_context(_open_log(opts.log_path, case, opts.seed, world))
-                from agilesight.policy_runtime.sinks import FlightLogSink
-
                 sinks.append(FlightLogSink(writer, t0_s=LOG_T0_S))
                 if perception is not None:  # the tracks the planner flew on, as `agilesight track` logs them
                     perception.log_writer, perception.log_t0 = writer, LOG_T0_S
@@ -196,8 +194,6 @@ def fly(opts: FlyOptions) -> FlyResult:
 
 
 def _open_log(path: str, case: str, seed: int, world: Any) -> Any:
-    from agilesight.flightlog import FlightLogWriter, ObjectInfo
-
     w = FlightLogWriter(path)
     objs = [
         ObjectInfo(
@@ -215,10 +211,6 @@ def _open_log(path: str, case: str, seed: int, world: Any) -> Any:
 
 def _log_truth(writer: Any, world: Any, r: EpisodeResult) -> None:
     """Drone and object truth poses at the control ticks of a recorded episode."""
-    from scipy.spatial.transform import Rotation
-
-    from agilesight.geometry import make_T
-
     for t, p, q in zip(r.times, r.positions, r.quats_xyzw, strict=True):
         stamp = int(round((t + LOG_T0_S) * 1e9))
         R = Rotation.from_quat(q).as_matrix() if np.all(np.isfinite(q)) else np.eye(3)

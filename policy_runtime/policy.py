@@ -19,6 +19,7 @@ mismatch raises :class:`~agilesight.errors.PolicyError` naming the file's layout
 
 from __future__ import annotations
 
+import io
 import json
 import zipfile
 from pathlib import Path
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from agilesight.errors import PolicyError
+from agilesight.fileio import atomic_write_bytes
 from agilesight.policy_runtime.actor import ACT_SIZE, HIDDEN_SIZES, ActorWeights
 from agilesight.policy_runtime.observation import OBS_LAYOUT, OBS_LAYOUT_VERSION, OBS_SIZE, layout_string
 
@@ -185,8 +187,6 @@ def _load_sb3(p: Path) -> Policy:
                 )
             data = json.loads(z.read("data").decode("utf-8"))
             with z.open("policy.pth") as f:
-                import io
-
                 sd = torch.load(io.BytesIO(f.read()), map_location="cpu", weights_only=True)
     except zipfile.BadZipFile:
         raise PolicyError(f"{src}: not a zip file (expected a Stable-Baselines3 PPO .zip)") from None
@@ -243,8 +243,6 @@ def _load_sb3(p: Path) -> Policy:
 
 def save_torch_policy(path: str | Path, weights: ActorWeights) -> None:
     """Write our torch file: the state dict of :func:`build_torch_actor` plus the obs layout."""
-    import io
-
     import torch
 
     sd = {}
@@ -259,8 +257,6 @@ def save_torch_policy(path: str | Path, weights: ActorWeights) -> None:
     }
     buf = io.BytesIO()
     torch.save(blob, buf)
-    from agilesight.fileio import atomic_write_bytes
-
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -333,8 +329,6 @@ def export_onnx(weights: ActorWeights, path: str | Path, opset: int = 17) -> Non
     model.ir_version = min(model.ir_version, 9)
     add_onnx_layout_metadata(model)
     onnx.checker.check_model(model)
-    from agilesight.fileio import atomic_write_bytes
-
     atomic_write_bytes(path, model.SerializeToString())
 
 

@@ -14,12 +14,22 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+import agilesight.vision.pose as pose
+from agilesight.calib.camera import FisheyeCamera
+from agilesight.datasets.synth import flight, render, scene
+from agilesight.datasets.synth.dynamics import DroneModel
+from agilesight.datasets.synth.scenarios import make_scenario
 from agilesight.errors import AgilesightError, PolicyError, UsageError
-from agilesight.geometry import R_B_C_FORWARD, invert_T, make_T
-from agilesight.objects import GateSpec
+from agilesight.geometry import R_B_C_FORWARD, T_from_pose7, invert_T, make_T
+from agilesight.objects import GateSpec, cylinder_keypoints, gate_keypoints_seen_from
 from agilesight.policy_runtime.observation import DroneKinematics, ObjectEstimate
 from agilesight.policy_runtime.sim import SimObject
+from agilesight.policy_runtime.tracks import estimates_from_tracks
+from agilesight.tracking import MultiObjectTracker
+from agilesight.tracking.pipeline import object_sigma_px, track_hints
+from agilesight.vision.detect import Detector
 
 __all__ = [
     "DetectorPerception",
@@ -48,8 +58,6 @@ def _as_T(x: Any) -> np.ndarray:
     if a.shape == (3,):
         return make_T(np.eye(3), a)
     if a.shape == (7,):
-        from agilesight.geometry import T_from_pose7
-
         return T_from_pose7(a)
     raise PolicyError(f"scenario pose of shape {a.shape}: expected 4×4, (3,) or a 7-number pose")
 
@@ -127,15 +135,11 @@ class ScenarioWorld:
 
 
 def _model() -> Any:
-    from agilesight.datasets.synth.dynamics import DroneModel
-
     return DroneModel()
 
 
 def load_world(name: str, rng: np.random.Generator) -> ScenarioWorld:
     """``make_scenario(name, rng)`` of ``datasets.synth.scenarios`` as a World (with its drone model)."""
-    from agilesight.datasets.synth.scenarios import make_scenario
-
     try:
         scn = make_scenario(name, rng)
     except AgilesightError as e:
@@ -171,9 +175,6 @@ class _TrackedPerception:
     """
 
     def __init__(self, world: ScenarioWorld, rng: np.random.Generator, rate_hz: float) -> None:
-        import agilesight.vision.pose as pose
-        from agilesight.tracking import MultiObjectTracker
-
         self.pose = pose
         self.world = world
         self.rng = rng
@@ -193,8 +194,6 @@ class _TrackedPerception:
     ) -> tuple[list[ObjectEstimate], float | None]:
         if t + 1e-9 >= self._next:
             self._next += self.period
-            from scipy.spatial.transform import Rotation
-
             T_W_B = make_T(Rotation.from_quat(drone.quat_xyzw).as_matrix(), drone.position)
             T_W_C = T_W_B @ self.T_B_C
             ms = self._measurements(t, T_W_C, poses)
@@ -229,8 +228,6 @@ class _TrackedPerception:
         return self.pose.to_world(r, T_W_C, stamp_ns=int(round(t * 1e9)), source=src)
 
     def _track(self, t: float, ms: list[Any]) -> None:
-        from agilesight.policy_runtime.tracks import estimates_from_tracks
-
         tracks = self.tracker.update(t, ms)
         self._stamp = t
         if self.log_writer is not None:
@@ -285,15 +282,11 @@ class OraclePerception(_TrackedPerception):
         rate_hz: float = 30.0,
         camera: Any = None,
     ) -> None:
-        from agilesight.calib.camera import FisheyeCamera
-
         super().__init__(world, rng, rate_hz)
         self.noise_px = float(noise_px)
         self.camera = camera or FisheyeCamera.t265()
 
     def _measurements(self, t: float, T_W_C: np.ndarray, poses: Mapping[str, np.ndarray]) -> list[Any]:
-        from agilesight.objects import cylinder_keypoints, gate_keypoints_seen_from
-
         T_C_W = invert_T(T_W_C)
         ms = []
         for o in self.world.objects:
@@ -356,12 +349,7 @@ class DetectorPerception(_TrackedPerception):
         corners: str | None = "auto",
         track_hints: bool = False,
     ) -> None:
-        from agilesight.calib.camera import FisheyeCamera
-
         super().__init__(world, rng, rate_hz)
-        from agilesight.datasets.synth import flight, render, scene
-        from agilesight.vision.detect import Detector
-
         self.detector = Detector.load(model, refiner=refiner, corners=corners)
         self.camera = FisheyeCamera.t265()
         self._flight_scene = flight.flight_scene
@@ -394,8 +382,6 @@ class DetectorPerception(_TrackedPerception):
         # detections per class, best score first (a pole next to the gate, taken for a second gate,
         # would otherwise become a gate track the sequencer may pick).
         left = {c: sum(o.cls == c for o in self.world.objects) for c in sizes}
-        from agilesight.tracking.pipeline import object_sigma_px, track_hints
-
         hints = []
         if self.track_hints:
             g, c = sizes.get("gate"), sizes.get("cylinder")

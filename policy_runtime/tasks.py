@@ -28,9 +28,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agilesight.datasets.synth.dynamics import DroneModel
+from agilesight.datasets.synth.scenarios import Bounce, Static, make_scenario
 from agilesight.errors import PolicyError
 from agilesight.geometry import make_T, rot_z
 from agilesight.objects import GateSpec
+from agilesight.policy_runtime.sim import SimObject
 
 __all__ = [
     "DEFAULT_MIX",
@@ -168,8 +171,6 @@ def task_from_scenario(scn: object, kind: str, time_limit: float) -> Task:
     Raises:
         PolicyError: a motion law other than Static/Bounce, more than two cylinders, or no gate.
     """
-    from agilesight.datasets.synth.scenarios import Bounce, Static
-
     objs = list(scn.objects)  # type: ignore[attr-defined]
     gates = [o for o in objs if o.cls == "gate"]
     cyls = [o for o in objs if o.cls == "cylinder"]
@@ -259,8 +260,6 @@ def sample_task(
     kind = kinds[int(rng.choice(len(kinds), p=np.array([mix[k] for k in kinds], float)))]
     if kind == "paper":
         return _paper_task(rng, time_limit)
-    from agilesight.datasets.synth.scenarios import make_scenario
-
     return task_from_scenario(make_scenario(kind, rng), kind, time_limit)
 
 
@@ -272,11 +271,7 @@ class TaskWorld:
     """
 
     def __init__(self, task: Task, sim_dt: float = 1.0 / 240.0, rate_hz: float = 40.0, model: object = None):
-        from agilesight.policy_runtime.sim import SimObject
-
         if model is None:
-            from agilesight.datasets.synth.dynamics import DroneModel
-
             model = DroneModel()
         self.task = task
         self.model = model

@@ -34,7 +34,10 @@ import numpy as np
 
 from agilesight.errors import PolicyError, UsageError
 from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
-from agilesight.policy_runtime.env import EnvConfig
+from agilesight.policy_runtime.env import BatchFlightEnv, EnvConfig
+from agilesight.policy_runtime.policy import SB3_LAYOUT_ATTR, layout_metadata
+from agilesight.policy_runtime.tasks import DEFAULT_MIX
+from agilesight.policy_runtime.teacher import teacher_actions
 
 __all__ = ["TrainOptions", "TrainResult", "plot_curves", "slim_policy_zip", "train"]
 
@@ -111,9 +114,6 @@ def _check(opts: TrainOptions) -> None:
 
 
 def _config_json(opts: TrainOptions) -> dict[str, Any]:
-    from agilesight.policy_runtime.policy import layout_metadata
-    from agilesight.policy_runtime.tasks import DEFAULT_MIX
-
     d = asdict(opts)
     d["mix"] = opts.mix or DEFAULT_MIX
     d["obs_layout"] = layout_metadata()
@@ -206,9 +206,6 @@ def behaviour_clone(model: Any, opts: TrainOptions) -> dict[str, float]:
     the teacher flying with the policy's initial action noise (``exp(log_std_init)``) in the batched
     environment. Returns the final losses and the teacher's outcome counts."""
     import torch
-
-    from agilesight.policy_runtime.env import BatchFlightEnv
-    from agilesight.policy_runtime.teacher import teacher_actions
 
     n_env = 32
     env = BatchFlightEnv(n_env, seed=opts.seed + 10_000, config=opts.env, mix=opts.mix)
@@ -350,9 +347,6 @@ def train(opts: TrainOptions) -> TrainResult:
     _check(opts)
     import torch
     from stable_baselines3 import PPO
-
-    from agilesight.policy_runtime.env import BatchFlightEnv
-    from agilesight.policy_runtime.policy import SB3_LAYOUT_ATTR, layout_metadata
 
     out = Path(opts.out)
     last = out / "last.zip"
