@@ -24,6 +24,9 @@ LAYERS = ["core", "calib", "log", "datasets", "vision", "tracking", "policy_runt
 FOLDERS = ["calib", "datasets", "vision", "tracking", "policy_runtime", "app"]
 #: the modules of ``agilesight/`` in the ``log`` layer
 LOG = {"flightlog", "flightlog_msgs", "flightlog_read", "profile"}
+#: our modules that import torch at their top: a torch-free module may import them inside the function
+#: that needs them, so that detecting with ONNX Runtime, or loading an ONNX policy, never imports torch
+TORCH_MODULES = {"agilesight.vision.model", "agilesight.vision.loss"}
 
 
 def module_name(path: Path) -> str:

@@ -9,14 +9,8 @@ Import-light: nothing heavy (torch, onnxruntime) is imported until used. The pub
 
 from __future__ import annotations
 
-from typing import Any
+from agilesight.lazy import lazy_exports
 
 __all__ = ["Detector"]
 
-
-def __getattr__(name: str) -> Any:
-    if name == "Detector":
-        from agilesight.vision.detect import Detector
-
-        return Detector
-    raise AttributeError(f"module 'agilesight.vision' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, {"Detector": "detect"})

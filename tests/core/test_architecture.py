@@ -1,10 +1,9 @@
 """The layer order of docs/ARCHITECTURE.md holds: no module imports one of a higher layer, no import cycle
-between modules, and the page's map names every layer the import graph (docs/import_graph.py) puts modules in."""
+between modules, and the page names every layer the import graph (docs/import_graph.py) puts modules in."""
 
 from __future__ import annotations
 
 import importlib.util
-import re
 from pathlib import Path
 
 import pytest
@@ -78,12 +77,13 @@ def test_the_page_names_every_layer_in_order() -> None:
 
 
 def test_imports_of_our_modules_sit_at_the_top_below_the_app_layer() -> None:
-    # the command modules import the domains when a command runs, so that the parser stays cheap;
-    # everywhere else the top of a module shows all it depends on
+    # the command modules import the domains when a command runs, so that the parser stays cheap, and
+    # the modules that import torch are imported where torch is needed; everywhere else the top of a
+    # module shows all it depends on
     g = _graph()
     inside = [
         f"{e['file']}: {e['from']} imports {e['to']} inside a function"
         for e in g.edges()
-        if e["deferred"] and g.layer(e["from"]) != "app"
+        if e["deferred"] and g.layer(e["from"]) != "app" and e["to"] not in g.TORCH_MODULES
     ]
     assert not inside, "\n".join(inside)
