@@ -54,9 +54,18 @@ runs/bench/yolo26n-pose.onnx: $(BENCH_VENV)/.installed
 demo: setup
 	$(BIN)/agilesight demo --out runs/demo --overwrite
 
+# mypy reads the package as installed (calib/ → agilesight.calib, …, see pyproject's [tool.mypy]) from a tree of
+# links that this target rebuilds: agilesight/'s entries and the domain folders in build/typecheck/agilesight.
+TYPECHECK := build/typecheck/agilesight
+DOMAINS := calib datasets vision tracking policy_runtime
+
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	rm -rf $(TYPECHECK) && mkdir -p $(TYPECHECK)
+	ln -s $(CURDIR)/agilesight/* $(TYPECHECK)/
+	for d in $(DOMAINS); do ln -s $(CURDIR)/$$d $(TYPECHECK)/$$d; done
+	$(BIN)/mypy
 
 test: setup lint labelstudio datumaro
 	$(BIN)/python -m pytest -q
