@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from agilesight.fileio import json_default
 from agilesight.flightlog_msgs import (
@@ -303,7 +304,7 @@ class FlightLogWriter:
         )
 
     def twist(
-        self, stamp_ns: int, name: str, v_xyz: np.ndarray, w_xyz: np.ndarray, frame_id: str = "world"
+        self, stamp_ns: int, name: str, v_xyz: ArrayLike, w_xyz: ArrayLike, frame_id: str = "world"
     ) -> None:
         """Body velocity on ``/mocap/<name>/twist`` (``geometry_msgs/msg/TwistStamped``)."""
         self._write(

@@ -437,6 +437,7 @@ class FlightLog:
         ps, cov = clean_pose_series(np.array(ser.stamps), np.array(ser.T), name, np.array(ser.cov), where)
         if len(ps) == 0:
             raise FlightLogError(f"{where}: no valid poses")
+        assert cov is not None  # clean_pose_series keeps the rows of the covariances it is given
         return ps, cov
 
     def _tf_chain(self, topic: str, parent: str, child: str, name: str) -> PoseSeries:
@@ -523,12 +524,12 @@ class FlightLog:
         if prof and prof.objects:
             pose_specs += [(o.name, spec, o.T_M_O, f"objects ({o.name})") for o, spec in prof.objects]
         if not pose_specs:
-            T_M_O = {o.name: o.T_M_O for o in self.objects}
+            T_M_O_of = {o.name: o.T_M_O for o in self.objects}
             for topic, typ in self.topics.items():
                 m = _MOCAP_RE.match(topic)
                 if m and typ in POSE_TYPES and typ != "tf2_msgs/msg/TFMessage":
                     name = m.group(1)
-                    pose_specs.append((name, TopicSpec(topic), T_M_O.get(name, np.eye(4)), topic))
+                    pose_specs.append((name, TopicSpec(topic), T_M_O_of.get(name, np.eye(4)), topic))
         for name, spec, T_M_O, fld in pose_specs:
             ps, _ = self._series_for(spec, fld, name)
             if not np.allclose(T_M_O, np.eye(4)):
@@ -560,13 +561,15 @@ class FlightLog:
 
             self.camera = Camera.load(prof.camera)
         else:
-            topic = prof.camera_info_topic if prof and prof.camera_info_topic else None
-            if topic is not None and topic not in cam_infos:
-                raise self._missing(topic, "camera_info_topic")
-            if topic is None and cam_infos:
-                topic = "/camera/camera_info" if "/camera/camera_info" in cam_infos else sorted(cam_infos)[0]
-            if topic is not None:
-                self.camera = _camera_from_info(cam_infos[topic], f"{self.path}:{topic}")
+            info_topic = prof.camera_info_topic if prof and prof.camera_info_topic else None
+            if info_topic is not None and info_topic not in cam_infos:
+                raise self._missing(info_topic, "camera_info_topic")
+            if info_topic is None and cam_infos:
+                info_topic = (
+                    "/camera/camera_info" if "/camera/camera_info" in cam_infos else sorted(cam_infos)[0]
+                )
+            if info_topic is not None:
+                self.camera = _camera_from_info(cam_infos[info_topic], f"{self.path}:{info_topic}")
         # --- extrinsics
         self.T_B_C = _static_chain(static, ("body", "base_link", self.drone), "camera")
         if self.T_B_C is None and prof is not None and prof.T_B_C is not None:
@@ -745,7 +748,7 @@ def _raw_image(msg: Any, where: str) -> np.ndarray:
         raise FlightLogError(
             f"{where}: image data of {buf.size} bytes too short for {w}×{h} {enc} (step {step})"
         )
-    img = buf[: step * h].reshape(h, step)[:, : w * chans]
+    img: np.ndarray = buf[: step * h].reshape(h, step)[:, : w * chans]
     img = img.reshape(h, w) if chans == 1 else img.reshape(h, w, chans)
     if enc == "rgb8":
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)

@@ -8,7 +8,10 @@ used in files and profiles is ``[x, y, z, qx, qy, qz, qw]``. Frames: world W (mo
 
 from __future__ import annotations
 
+from typing import overload
+
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation, Slerp
 
 __all__ = [
@@ -30,7 +33,7 @@ __all__ = [
 R_B_C_FORWARD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
-def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def make_T(R: ArrayLike, t: ArrayLike) -> np.ndarray:
     """4×4 pose from a 3×3 rotation and a translation (3,)."""
     T = np.eye(4)
     T[:3, :3] = R
@@ -86,11 +89,19 @@ def yaw_from_R(R: np.ndarray) -> float:
     return float(np.arctan2(R[1, 0], R[0, 0]))
 
 
+@overload
+def wrap_angle(a: float) -> float: ...
+@overload
+def wrap_angle(a: np.ndarray) -> np.ndarray: ...
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap an angle (or array) to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+@overload
+def wrap_angle_pi(a: float) -> float: ...
+@overload
+def wrap_angle_pi(a: np.ndarray) -> np.ndarray: ...
 def wrap_angle_pi(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap an angle to [-pi/2, pi/2): for gate yaw, which is observable only modulo pi."""
     return (np.asarray(a) + np.pi / 2) % np.pi - np.pi / 2

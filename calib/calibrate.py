@@ -61,7 +61,8 @@ class ViewObservation:
 
     name: str
     corners: np.ndarray
-    ids: np.ndarray | None = None
+    # None at construction means all corners; __post_init__ always stores an array
+    ids: np.ndarray = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         self.corners = np.asarray(self.corners, dtype=np.float64).reshape(-1, 2)
@@ -239,8 +240,8 @@ def _fisheye_once(views: list[ViewObservation], board: CheckerBoard, size, idx, 
             )
         obj = [obj_all[views[i].ids].reshape(1, -1, 3) for i in active]
         img = [views[i].corners.reshape(1, -1, 2) for i in active]
-        K = np.array(K0, dtype=np.float64)
-        D = np.zeros((4, 1)) if D0 is None else np.array(D0, dtype=np.float64).reshape(4, 1)
+        K: np.ndarray = np.array(K0, dtype=np.float64)
+        D: np.ndarray = np.zeros((4, 1)) if D0 is None else np.array(D0, dtype=np.float64).reshape(4, 1)
         try:
             _, K, D, rvecs, tvecs = cv2.fisheye.calibrate(
                 obj, img, size, K, D, flags=flags, criteria=criteria

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -25,7 +26,7 @@ from agilesight.calib import kb4
 __all__ = ["Camera", "FisheyeCamera", "PinholeCamera"]
 
 # T265 fisheye 1 factory calibration at 848×800 (librealsense #3621).
-_T265_FULL = dict(
+_T265_FULL: dict[str, Any] = dict(
     fx=286.22,
     fy=287.48,
     cx=419.47,
@@ -45,17 +46,49 @@ def _as_points(P: np.ndarray, dim: int, name: str) -> np.ndarray:
     return P
 
 
-class Camera:
-    """Shared interface of the camera models (duck-typed; see the two concrete classes)."""
+class Camera(Protocol):
+    """What the solvers, renderer labels, trackers and datasets use of a camera model.
+
+    :class:`FisheyeCamera` and :class:`PinholeCamera` derive from it and inherit :meth:`in_image`,
+    :meth:`save` and :meth:`load`; any other class with these members is a ``Camera`` too. Pixel and
+    frame conventions: see the module docstring.
+    """
 
     width: int
     height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
 
-    def project(self, P_C: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
-        raise NotImplementedError
+    @property
+    def K(self) -> np.ndarray:
+        """3×3 intrinsic matrix."""
+        ...
 
-    def unproject(self, uv: np.ndarray) -> np.ndarray:  # pragma: no cover - interface
-        raise NotImplementedError
+    def scaled(self, s: float) -> Camera:
+        """The same camera for an image resized by ``s`` (pixel-centre convention)."""
+        ...
+
+    def project(self, P_C: np.ndarray) -> np.ndarray:
+        """Pixels (N×2) of camera-frame points (N×3); NaN where the model has no projection."""
+        ...
+
+    def unproject(self, uv: np.ndarray) -> np.ndarray:
+        """Unit rays (N×3) in the camera frame for pixels (N×2); NaN where the model has none."""
+        ...
+
+    def valid(self, P_C: np.ndarray) -> np.ndarray:
+        """Boolean (N,) mask of the camera-frame points the model can project."""
+        ...
+
+    def visible(self, P_C: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Boolean (N,) mask of the valid points whose projection lands inside the image."""
+        ...
+
+    def project_jacobian(self, P_C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N×2) and the Jacobian d(u, v)/d(x, y, z) (N×2×3) of the projection."""
+        ...
 
     def in_image(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """Boolean (N,) mask of pixel coordinates inside the image (pixel-centre convention)."""

@@ -123,19 +123,19 @@ def camera_from_dict(d: dict, source: str = "<dict>") -> Camera:
             raise CameraFileError(f"{source}: field '{name}' is not a number: {d[name]!r}") from None
 
     try:
-        common = dict(fx=num("fx"), fy=num("fy"), cx=num("cx"), cy=num("cy"))
-        size = dict(width=int(num("width")), height=int(num("height")))
+        fx, fy, cx, cy = num("fx"), num("fy"), num("cx"), num("cy")
+        width, height = int(num("width")), int(num("height"))
         if model == "kb4":
             k = d.get("k")
             if not isinstance(k, list | tuple) or len(k) != 4:
                 raise CameraFileError(f"{source}: field 'k' must be a list of 4 numbers")
             try:
-                kk = tuple(float(v) for v in k)
+                k1, k2, k3, k4 = (float(v) for v in k)
             except (TypeError, ValueError):
                 raise CameraFileError(f"{source}: field 'k' must be a list of 4 numbers") from None
-            return FisheyeCamera(k=kk, **common, **size)
+            return FisheyeCamera(fx, fy, cx, cy, (k1, k2, k3, k4), width, height)
         if model == "pinhole":
-            return PinholeCamera(**common, **size)
+            return PinholeCamera(fx, fy, cx, cy, width, height)
     except ValueError as e:
         raise CameraFileError(f"{source}: {e}") from None
     raise CameraFileError(f"{source}: field 'model' must be 'kb4' or 'pinhole', got {model!r}")
@@ -281,7 +281,7 @@ def _to_kalibr(cam: Camera) -> str:
     block = {
         "camera_model": "pinhole",
         "distortion_model": "equidistant" if fisheye else "radtan",
-        "distortion_coeffs": list(cam.k) if fisheye else [0.0, 0.0, 0.0, 0.0],
+        "distortion_coeffs": list(cam.k) if isinstance(cam, FisheyeCamera) else [0.0, 0.0, 0.0, 0.0],
         "intrinsics": [cam.fx, cam.fy, cam.cx, cam.cy],
         "resolution": [cam.width, cam.height],
         "rostopic": "/cam0/image_raw",
@@ -360,7 +360,7 @@ def _fmt_matrix(name: str, rows: int, cols: int, data: list[float]) -> str:
 def _to_opencv(cam: Camera) -> str:
     fisheye = isinstance(cam, FisheyeCamera)
     K = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
-    D = list(cam.k) if fisheye else [0.0] * 5
+    D = list(cam.k) if isinstance(cam, FisheyeCamera) else [0.0] * 5
     return (
         "%YAML:1.0\n---\n"
         f"image_width: {cam.width}\n"
@@ -419,7 +419,7 @@ def camera_info_fields(cam: Camera) -> dict:
         "height": int(cam.height),
         "width": int(cam.width),
         "distortion_model": "equidistant" if fisheye else "plumb_bob",
-        "d": [float(v) for v in cam.k] if fisheye else [0.0] * 5,
+        "d": [float(v) for v in cam.k] if isinstance(cam, FisheyeCamera) else [0.0] * 5,
         "k": [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
         "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         "p": [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],

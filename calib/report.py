@@ -13,14 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from agilesight.calib.board import CheckerBoard
-from agilesight.calib.calibrate import CalibrationResult
-from agilesight.calib.camera import FisheyeCamera
+from agilesight.calib.calibrate import CalibrationResult, ViewResult
+from agilesight.calib.camera import Camera, FisheyeCamera
 from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
 
 __all__ = ["coverage", "coverage_image", "report_markdown", "write_report"]
 
 
-def _outline_px(view, board: CheckerBoard, cam) -> np.ndarray:
+def _outline_px(view: ViewResult, board: CheckerBoard, cam: Camera) -> np.ndarray:
     """Outline of the corner grid of a view in pixels (projected, so curved), (M, 2) int32."""
     c, r = board.cols - 1, board.rows - 1
     t = np.linspace(0, 1, 20)
@@ -63,7 +63,7 @@ def coverage_image(result: CalibrationResult, board: CheckerBoard) -> np.ndarray
     n = max(len(result.views), 1)
     for i, v in enumerate(result.views):
         hue = int(180 * i / n)
-        colour = cv2.cvtColor(np.uint8([[[hue, 220, 255]]]), cv2.COLOR_HSV2BGR)[0, 0].tolist()
+        colour = cv2.cvtColor(np.array([[[hue, 220, 255]]], dtype=np.uint8), cv2.COLOR_HSV2BGR)[0, 0].tolist()
         poly = _outline_px(v, board, cam)
         cv2.polylines(img, [poly.reshape(-1, 1, 2)], True, [c // 3 for c in colour], 1, cv2.LINE_AA)
         uv = board.object_points()[v.ids] @ v.T_C_B[:3, :3].T + v.T_C_B[:3, 3]

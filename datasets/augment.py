@@ -380,7 +380,7 @@ def augment(
         # OpenCV's generator, seeded from rng (reproducible), is ~8× faster than numpy's normal
         cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
         noise = np.empty(img.shape, np.int8)
-        cv2.randn(noise, 0.0, std)
+        cv2.randn(noise, 0.0, std)  # type: ignore[call-overload]  # OpenCV takes scalar mean and std
         img = cv2.add(img, noise, dtype=cv2.CV_8U)
     if config.cutout > 0 and rng.random() < config.cutout:
         img = np.ascontiguousarray(img)

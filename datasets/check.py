@@ -318,9 +318,9 @@ def check_dataset(path: str | Path, fix: bool = False, progress: Callable | None
                     "(split it with 'agilesight data split DIR --val 0.2')"
                 )
                 rep.issues.append(Issue(dy.file, 0, "error", msg))
-        for e in entries:
-            if e.is_dir():
-                label_dirs.add(label_path_for(e / "x.png").parent)
+        for entry in entries:
+            if entry.is_dir():
+                label_dirs.add(label_path_for(entry / "x.png").parent)
         stems: dict[str, Path] = {}
         for img in images if progress is None else progress(images, f"check {split}", total=len(images)):
             rep.images += 1
@@ -445,6 +445,7 @@ def _check_label_file(
                 j
                 for j, other in kept
                 if other.cls == chk.cls
+                and other.row is not None
                 and np.array_equal(
                     other.row[5:].reshape(nk, 3)[:, 2] > 0, chk.row[5:].reshape(nk, 3)[:, 2] > 0
                 )

@@ -187,7 +187,7 @@ def read_coco(
                 raise DatasetError(f"{where}.bbox: expected [x, y, w, h], got {b!r}")
             x, y, bw, bh = (_num(v, f"{where}.bbox[{j}]") for j, v in enumerate(b))
             box = np.array([x, y, x + bw, y + bh]) - FILE_OFFSET
-        attrs = a.get("attributes") if isinstance(a.get("attributes"), dict) else {}
+        attrs = a["attributes"] if isinstance(a.get("attributes"), dict) else {}
         obj = make_object(
             cls,
             kp,
@@ -227,7 +227,8 @@ def coco_dict(images: list[LabelledImage], keypoint_names: dict[int, list[str]] 
         {"id": c + 1, "name": n, "supercategory": "object", "keypoints": kn[c], "skeleton": SKELETON[c]}
         for c, n in sorted(CLASS_NAMES.items())
     ]
-    out_images, anns = [], []
+    out_images: list[dict] = []
+    anns: list[dict] = []
     for i, im in enumerate(images, 1):
         entry = {
             "id": i,
@@ -385,7 +386,7 @@ def read_label_studio(
                 xy = np.array([_num(v.get("x"), f"{rw}.value.x"), _num(v.get("y"), f"{rw}.value.y")])
                 points.append((str(r.get("id")), r.get("parentID"), lab, xy, rw))
         found = _find_image(img_name, dirs)
-        if w is None:
+        if w is None or h is None:
             if found is None:
                 raise DatasetError(f"{where}: no original_width/height and image {img_name!r} not found")
             from agilesight.datasets.yolo import image_size

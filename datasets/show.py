@@ -16,11 +16,15 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agilesight.detection import KeypointObject
 from agilesight.fileio import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from rerun import RecordingStream
 
 __all__ = ["draw_overlay", "iter_source", "show"]
 
@@ -63,7 +67,7 @@ def draw_overlay(image: np.ndarray, objects: list[KeypointObject]) -> np.ndarray
     img = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     s = 16  # 4 fractional bits
 
-    def p(xy: np.ndarray) -> tuple[int, int]:
+    def p(xy: tuple[float, float]) -> tuple[int, int]:
         return int(round(xy[0] * s)), int(round(xy[1] * s))
 
     for o in objects:
@@ -190,7 +194,8 @@ def show(
         total = min(total, max_images)
     if progress is not None:
         it = progress(it, "show", total=total)
-    rr = rec = tmp = None
+    rec: RecordingStream | None = None
+    tmp: str | None = None
     files: list[str] = []
     if rrd is not None:
         import rerun as rr
@@ -224,7 +229,7 @@ def show(
                 n_obj += len(objs)
             if rec is not None:
                 rec.flush()
-        if rec is not None:
+        if rec is not None and tmp is not None:
             rec.disconnect()
             os.replace(tmp, out)
             files.append(str(out))

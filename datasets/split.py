@@ -95,6 +95,7 @@ def split_dataset(
     ds = read_yolo(path)
     if not ds.images:
         raise DatasetError(f"{path}: no images to split")
+    assert ds.root is not None  # read_yolo records the folder it read
     root = Path(ds.root)
     groups: dict[str, list[LabelledImage]] = {}
     for im in ds.images:
@@ -133,7 +134,7 @@ def split_dataset(
                 w.add(s, stem, im.image_path, im.objects, meta, size=(im.width, im.height))
         data_yaml = out / "data.yaml"
     else:
-        lists = {"train": [], "val": []}
+        lists: dict[str, list[str]] = {"train": [], "val": []}
         for im in ds.images:
             try:
                 rel = im.image_path.resolve().relative_to(root.resolve())

@@ -139,8 +139,8 @@ def read_data_yaml(path: str | Path) -> DataYaml:
             continue
         entries = v if isinstance(v, list) else [v]
         out = []
-        for e in entries:
-            ep = Path(str(e))
+        for entry in entries:
+            ep = Path(str(entry))
             out.append(ep if ep.is_absolute() else root / ep)
         splits[s] = out
     if "train" not in splits and "val" not in splits:

@@ -152,7 +152,7 @@ except ModuleNotFoundError:  # pragma: no cover
     _VecEnvBase = object  # type: ignore[misc,assignment]
 
 
-class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
+class BatchFlightEnv(_VecEnvBase):
     """``num_envs`` episodes of the task stepped together (a Stable-Baselines3 ``VecEnv``).
 
     Args:
@@ -276,7 +276,7 @@ class BatchFlightEnv(_VecEnvBase):  # type: ignore[misc,valid-type]
                 "episode": {"r": float(self.ep_return[i]), "l": int(self.k[i]), "t": 0.0},
                 "is_success": bool(outcome[i] == 1),
                 "outcome": names.get(int(outcome[i]), "timeout"),
-                "kind": self.tasks[i].kind if self.tasks[i] is not None else "",
+                "kind": task.kind if (task := self.tasks[i]) is not None else "",
                 "TimeLimit.truncated": bool(truncated[i]),
             }
         if len(done_idx):

@@ -22,6 +22,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -54,19 +55,25 @@ class Planner:
         raise NotImplementedError
 
 
+class Actor(Protocol):
+    """A trained policy: an action (4,) in [-1, 1] for an observation (see :mod:`.env`)."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
 class PolicyPlanner(Planner):
     """The DRL actor: ``policy.act(obs)`` → :func:`action_to_command` (speed limit in m/s)."""
 
     name = "policy"
 
-    def __init__(self, policy: object, speed_limit: float = 3.0) -> None:
+    def __init__(self, policy: Actor, speed_limit: float = 3.0) -> None:
         self.policy = policy
         self.speed_limit = speed_limit
 
     def command(
         self, observed: Observed, drone: DroneKinematics, estimates: Sequence[ObjectEstimate]
     ) -> VelocityCommand:
-        a = np.asarray(self.policy.act(observed.obs), dtype=float)  # type: ignore[attr-defined]
+        a = np.asarray(self.policy.act(observed.obs), dtype=np.float64)
         if not np.all(np.isfinite(a)):
             return hover_command(drone.yaw, "NaN in action")
         cmd = action_to_command(a, drone.yaw, self.speed_limit)

@@ -260,7 +260,9 @@ def passage_headings(gate_yaw: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 def passage_heading(gate_yaw: float, reference: float) -> float:
     """:func:`passage_headings` of one gate (rad)."""
-    return float(passage_headings(np.float64(gate_yaw), np.float64(reference)))
+    return float(
+        passage_headings(np.asarray(gate_yaw, dtype=np.float64), np.asarray(reference, dtype=np.float64))
+    )
 
 
 class Crossings(NamedTuple):
@@ -366,7 +368,11 @@ def cylinder_distance(p: np.ndarray, cyl: ObjectEstimate) -> float:
 
 
 def gate_frame_hits(
-    p_G: np.ndarray, size: np.ndarray, bar_width: np.ndarray, depth: np.ndarray, radius: float
+    p_G: np.ndarray,
+    size: np.ndarray | float,
+    bar_width: np.ndarray | float,
+    depth: np.ndarray | float,
+    radius: float,
 ) -> np.ndarray:
     """Do spheres of ``radius`` at ``p_G`` (..., 3), each in its gate's frame, touch the frame bars?
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,6 +20,9 @@ from agilesight.geometry import R_B_C_FORWARD, invert_T, make_T
 from agilesight.objects import GateSpec
 from agilesight.policy_runtime.observation import DroneKinematics, ObjectEstimate
 from agilesight.policy_runtime.sim import SimObject
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = [
     "DetectorPerception",
@@ -170,6 +173,8 @@ class _TrackedPerception:
     them (then the watchdog reports a lost target).
     """
 
+    camera: Camera  # each subclass sets its own
+
     def __init__(self, world: ScenarioWorld, rng: np.random.Generator, rate_hz: float) -> None:
         import agilesight.vision.pose as pose
         from agilesight.tracking import MultiObjectTracker
@@ -283,7 +288,7 @@ class OraclePerception(_TrackedPerception):
         rng: np.random.Generator,
         noise_px: float = 1.0,
         rate_hz: float = 30.0,
-        camera: Any = None,
+        camera: Camera | None = None,
     ) -> None:
         from agilesight.calib.camera import FisheyeCamera
 

@@ -80,9 +80,13 @@ class World(Protocol):
     """What an episode needs of a scenario (see :mod:`agilesight.policy_runtime.scenario_adapter`)."""
 
     name: str
-    objects: Sequence[SimObject]
     gate_name: str
     time_limit: float
+
+    @property
+    def objects(self) -> Sequence[SimObject]:
+        """The scene's objects."""
+        ...
 
     def poses(self, t: float) -> Mapping[str, np.ndarray]:
         """``{object name: T_W_O (4, 4)}`` at time ``t``."""
@@ -297,9 +301,10 @@ class Episode:
         self._gates = [o for o in world.objects if o.cls == "gate"]
         self._cylinders = [o for o in world.objects if o.cls == "cylinder"]
         self._passage = next(i for i, o in enumerate(self._gates) if o.name == world.gate_name)
-        self._gate_geometry = tuple(
+        g_size, g_bar_width, g_depth = (
             np.array([[float(getattr(o, a)) for o in self._gates]]) for a in ("size", "bar_width", "depth")
         )
+        self._gate_geometry = (g_size, g_bar_width, g_depth)
         k = len(self._cylinders)
         self._cylinder_geometry = (
             np.array([o.size for o in self._cylinders], float).reshape(1, k),

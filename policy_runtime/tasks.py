@@ -199,9 +199,9 @@ def task_from_scenario(scn: object, kind: str, time_limit: float) -> Task:
         size[j] = 0.1
     return Task(
         kind=kind,
-        start=np.asarray(scn.drone_start, float).copy(),  # type: ignore[attr-defined]
+        start=np.asarray(scn.drone_start, np.float64).copy(),  # type: ignore[attr-defined]
         yaw0=float(scn.drone_yaw),  # type: ignore[attr-defined]
-        target=np.asarray(scn.target, float).copy(),  # type: ignore[attr-defined]
+        target=np.asarray(scn.target, np.float64).copy(),  # type: ignore[attr-defined]
         present=present,
         size=size,
         length=length,
@@ -239,11 +239,11 @@ def parse_mix(text: str | Mapping[str, float] | None) -> dict[str, float]:
             except ValueError:
                 raise PolicyError(f"--mix: weight {w!r} of {k.strip()!r} is not a number") from None
     known = ("paper", *_SCENARIO_KINDS)
-    for k, w in items:
+    for k, weight in items:
         if k not in known:
             raise PolicyError(f"--mix: unknown task kind {k!r} (expected {', '.join(known)})")
-        if not np.isfinite(w) or w < 0:
-            raise PolicyError(f"--mix: weight of {k!r} must be >= 0, got {w}")
+        if not np.isfinite(weight) or weight < 0:
+            raise PolicyError(f"--mix: weight of {k!r} must be >= 0, got {weight}")
     total = sum(w for _, w in items)
     if total <= 0:
         raise PolicyError("--mix: all weights are zero")

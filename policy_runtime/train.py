@@ -200,7 +200,7 @@ def plot_curves(
     atomic_write_bytes(out, buf.getvalue())
 
 
-def behaviour_clone(model: Any, opts: TrainOptions) -> dict[str, float]:
+def behaviour_clone(model: Any, opts: TrainOptions) -> dict[str, Any]:
     """Warm start: fit the actor's mean action to :func:`~agilesight.policy_runtime.teacher.
     teacher_actions` and the critic to the discounted returns, on ``opts.bc_steps`` transitions of
     the teacher flying with the policy's initial action noise (``exp(log_std_init)``) in the batched
@@ -215,7 +215,7 @@ def behaviour_clone(model: Any, opts: TrainOptions) -> dict[str, float]:
     rng = np.random.default_rng(opts.seed + 10_000)
     sigma = float(np.exp(opts.log_std_init))
     steps = max(1, opts.bc_steps // n_env)
-    O = np.empty((steps, n_env, env.observation_space.shape[0]), np.float32)
+    O = np.empty((steps, n_env, env.observation_space.shape[0]), np.float32)  # type: ignore[index]  # a Box
     A = np.empty((steps, n_env, 4), np.float32)
     R = np.empty((steps, n_env), np.float32)
     D = np.empty((steps, n_env), bool)
@@ -224,7 +224,7 @@ def behaviour_clone(model: Any, opts: TrainOptions) -> dict[str, float]:
     for k in range(steps):
         a = teacher_actions(obs)
         O[k], A[k] = obs, a
-        obs, r, d, infos = env.step(np.clip(a + rng.normal(0.0, sigma, a.shape), -1, 1))
+        obs, r, d, infos = env.step(np.clip(a + rng.normal(0.0, sigma, a.shape), -1, 1))  # type: ignore[assignment]  # Box obs
         R[k], D[k] = r, d
         for i in np.flatnonzero(d):
             key = infos[i]["outcome"]
@@ -405,7 +405,8 @@ def train(opts: TrainOptions) -> TrainResult:
     remaining = opts.steps - start_steps
     if remaining > 0:
         cb = _make_callback(out, opts, rows, t_offset)
-        model.learn(remaining, callback=cb, reset_num_timesteps=False, log_interval=None)
+        # SB3 reads log_interval=None as no logging; its annotation says int
+        model.learn(remaining, callback=cb, reset_num_timesteps=False, log_interval=None)  # type: ignore[arg-type]
     wall = time.perf_counter() - t0
     _save_model(model, last)
     size = slim_policy_zip(last, out / "policy.zip")

@@ -28,7 +28,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -37,6 +37,9 @@ from agilesight.errors import FlightLogError, TrackingError, VisionError
 from agilesight.geometry import invert_T
 from agilesight.tracking.tracker import MultiObjectTracker, TrackerConfig
 from agilesight.tracking.types import Track
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = [
     "FrameResult",
@@ -183,7 +186,7 @@ def _detector(
 
 def track_hints(
     tracks: Iterable[Track],
-    camera: Any,
+    camera: Camera,
     T_C_W: np.ndarray,
     gate_size: float = 1.5,
     cylinder_length: float = 1.0,
@@ -589,7 +592,7 @@ def object_sigma_px(o: KeypointObject, floor: float) -> float:
 
 
 def _prior_for(
-    o: KeypointObject, camera: Any, T_C_W: np.ndarray, live: list[Track], radius: float
+    o: KeypointObject, camera: Camera, T_C_W: np.ndarray, live: list[Track], radius: float
 ) -> np.ndarray | None:
     """Predicted ``T_C_G`` of the confirmed gate track projecting nearest the keypoints' centroid."""
     vis = o.keypoints[:, 2] > 0
@@ -613,7 +616,7 @@ def _prior_for(
 
 def _measure(
     o: KeypointObject,
-    camera: Any,
+    camera: Camera,
     T_W_C: np.ndarray,
     T_C_W: np.ndarray,
     live: list[Track],

@@ -9,11 +9,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agilesight.geometry import wrap_angle_pi
 from agilesight.tracking.types import Measurement
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = [
     "LinearObject",
@@ -122,7 +126,7 @@ def truth_keypoints(
     objects: Sequence[LinearObject],
     t: float,
     T_W_C: np.ndarray,
-    camera: object,
+    camera: Camera,
     gate_size: float = 1.5,
     cylinder_length: float = 1.0,
 ) -> list:

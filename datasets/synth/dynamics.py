@@ -187,7 +187,7 @@ class BatchDrone:
         yaw = np.array(yaw, float).reshape(n)
         return cls(p, z.copy(), z.copy(), yaw, np.zeros(n), params or DroneParams())
 
-    def set(self, i: np.ndarray, p: np.ndarray, yaw: np.ndarray) -> None:
+    def set(self, i: np.ndarray | int, p: np.ndarray, yaw: np.ndarray | float) -> None:
         """Put drones ``i`` (indices) hovering at ``p`` with heading ``yaw``."""
         self.p[i] = p
         self.v[i] = 0.0

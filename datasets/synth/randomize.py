@@ -146,6 +146,7 @@ def _color(rng: np.random.Generator) -> tuple[int, int, int]:
 def _appearance(
     rng: np.random.Generator, p_texture: float = 0.5, cfg: RandomizationConfig | None = None
 ) -> Appearance:
+    tex: TextureSpec | None
     if cfg is not None and cfg.textures and rng.random() < cfg.p_photo:
         tex = TextureSpec(
             kind="photo",
@@ -350,8 +351,8 @@ def apply_effects(
     if fx.noise_sigma > 0:
         # OpenCV's generator (fast), seeded from ``rng`` so the noise replays from the seed.
         cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
-        noise = np.empty(img.shape[:2], np.float32)
-        cv2.randn(noise, 0.0, float(fx.noise_sigma))
+        noise: np.ndarray = np.empty(img.shape[:2], np.float32)
+        cv2.randn(noise, 0.0, float(fx.noise_sigma))  # type: ignore[call-overload]  # OpenCV takes scalar mean and std
         if img.ndim == 3:
             noise = cv2.merge([noise] * img.shape[2])
         img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating, rounded

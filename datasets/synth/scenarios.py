@@ -280,7 +280,7 @@ def _make(name: str, rng: np.random.Generator) -> Scenario:
             "gate",
             Bounce((gx, gy, _GATE_Z), (v, 0.0, 0.0), (gx - 0.8, gy, _GATE_Z), (gx + 0.8, gy, _GATE_Z)),
         )
-        objs = (
+        objs: tuple[ScenarioObject, ...] = (
             gate,
             _cyl("cylinder_1", *(mid + 0.3 * n)),
             _cyl("cylinder_2", *(mid - 0.3 * n)),
@@ -327,14 +327,14 @@ def _make(name: str, rng: np.random.Generator) -> Scenario:
             _cyl("cylinder_1", gx - 1.6, rng.uniform(0.8, 1.3) * _sign(rng)),
         )
     else:  # random
-        vmax, dt, n = 0.5, 0.1, 1200
+        vmax, dt, n_steps = 0.5, 0.1, 1200
         objs_l = []
         for nm, cls, p0 in (
             ("gate_1", "gate", (gx, gy, _GATE_Z)),
             ("cylinder_1", "cylinder", (gx - 1.6, rng.uniform(0.8, 1.5) * _sign(rng), _OBST_Z)),
             ("cylinder_2", "cylinder", (gx + 2.0, rng.uniform(0.8, 1.5) * _sign(rng), _OBST_Z)),
         ):
-            steps = rng.uniform(-vmax * dt, vmax * dt, (n, 3)) * [1.0, 1.0, 0.0]
+            steps = rng.uniform(-vmax * dt, vmax * dt, (n_steps, 3)) * [1.0, 1.0, 0.0]
             off = np.vstack([np.zeros(3), np.cumsum(steps, 0)])
             # Keep objects near their start (reflect the walk into ±1.5 m).
             off = 1.5 - np.abs(np.mod(off + 1.5, 6.0) - 3.0)

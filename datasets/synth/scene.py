@@ -144,7 +144,7 @@ def make_texture(spec: TextureSpec) -> np.ndarray:
     yy, xx = np.mgrid[0:n, 0:n]
     s = max(int(spec.scale), 1)
     if spec.kind == "plain":
-        t = np.zeros((n, n))
+        t: np.ndarray = np.zeros((n, n))
     elif spec.kind == "checker":
         t = ((xx // s + yy // s) % 2).astype(float)
     elif spec.kind == "stripes":

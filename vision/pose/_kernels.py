@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from agilesight.calib import kb4
-from agilesight.calib.camera import FisheyeCamera, PinholeCamera
+from agilesight.calib.camera import Camera, FisheyeCamera, PinholeCamera
 
 __all__ = ["pixel_scale", "project", "project_jacobian", "rays_near_circle", "unproject"]
 
@@ -28,7 +28,7 @@ Vec3 = tuple[float, float, float]
 Row8 = list[float]
 
 
-def unproject(camera: object, uv: Sequence[tuple[float, float]]) -> list[Vec3 | None]:
+def unproject(camera: Camera, uv: Sequence[tuple[float, float]]) -> list[Vec3 | None]:
     """Unit rays (camera frame) for pixels; ``None`` for a pixel outside the image circle.
 
     Args:
@@ -54,7 +54,7 @@ def unproject(camera: object, uv: Sequence[tuple[float, float]]) -> list[Vec3 | 
     return [tuple(map(float, r)) if np.isfinite(r).all() else None for r in rays]  # type: ignore[misc]
 
 
-def project(camera: object, P: Sequence[Vec3]) -> list[tuple[float, float]]:
+def project(camera: Camera, P: Sequence[Vec3]) -> list[tuple[float, float]]:
     """Pixels of camera-frame points (NaN where the model has none)."""
     if type(camera) is FisheyeCamera:
         return kb4.project(camera.kb4_params, np.array(P, dtype=float).reshape(-1, 3)).tolist()
@@ -65,7 +65,7 @@ def project(camera: object, P: Sequence[Vec3]) -> list[tuple[float, float]]:
     return [(float(a), float(b)) for a, b in uv]
 
 
-def project_jacobian(camera: object, P: Sequence[Vec3]) -> list[Row8]:
+def project_jacobian(camera: Camera, P: Sequence[Vec3]) -> list[Row8]:
     """Pixels and Jacobians d(u, v)/d(x, y, z) of camera-frame points.
 
     Returns:
@@ -95,7 +95,7 @@ def project_jacobian(camera: object, P: Sequence[Vec3]) -> list[Row8]:
     return np.concatenate([np.reshape(uv, (-1, 2)), np.reshape(J, (-1, 6))], axis=1).tolist()
 
 
-def pixel_scale(camera: object, ray: Vec3) -> float:
+def pixel_scale(camera: Camera, ray: Vec3) -> float:
     """Pixels per radian of view angle around a unit ray: the geometric mean of the radial
     (``f·θd'(θ)``) and tangential (``f·θd(θ)/sin θ``) magnifications; ``f = √(fx·fy)``."""
     if type(camera) is PinholeCamera:
@@ -117,7 +117,7 @@ def pixel_scale(camera: object, ray: Vec3) -> float:
 
 
 def rays_near_circle(
-    camera: object, uv: Sequence[tuple[float, float]], margin_px: float
+    camera: Camera, uv: Sequence[tuple[float, float]], margin_px: float
 ) -> list[Vec3 | None]:
     """Like :func:`unproject`, but a pixel at most ``margin_px`` outside a fisheye's image circle
     (keypoint noise at the rim) gets the ray of the nearest point on the circle.

@@ -23,7 +23,7 @@ import numpy as np
 from scipy.linalg.lapack import dposv
 
 from agilesight.calib import kb4
-from agilesight.calib.camera import FisheyeCamera
+from agilesight.calib.camera import Camera, FisheyeCamera
 from agilesight.vision.pose import _kernels
 
 __all__ = ["LMOutcome", "exp_so3", "lm_pose", "matmul3", "pixel_residuals", "spd_inverse", "upright_R"]
@@ -91,7 +91,7 @@ def _points(R: Mat3, t: Sequence[float], obj: Sequence[Sequence[float]]) -> list
 
 
 def pixel_residuals(
-    camera: object,
+    camera: Camera,
     R: Mat3,
     t: Sequence[float],
     obj: Sequence[Sequence[float]] | np.ndarray,
@@ -121,7 +121,7 @@ _NO_AXIS = np.zeros(3)
 
 
 def _eval(
-    camera: object,
+    camera: Camera,
     R: Mat3,
     t: Sequence[float],
     obj: np.ndarray,
@@ -172,7 +172,7 @@ class LMOutcome(NamedTuple):
 
 
 def lm_pose(
-    camera: object,
+    camera: Camera,
     obj: Sequence[Sequence[float]],
     obs: Sequence[tuple[float, float]],
     R: Mat3,

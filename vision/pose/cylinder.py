@@ -33,7 +33,7 @@ from functools import cache
 import numpy as np
 
 from agilesight.calib import kb4
-from agilesight.calib.camera import FisheyeCamera
+from agilesight.calib.camera import Camera, FisheyeCamera
 from agilesight.vision.pose import _kernels
 from agilesight.vision.pose.gate import check_inputs
 
@@ -103,7 +103,7 @@ def _inv3(a: float, b: float, c: float, d: float, e: float, f: float) -> list[fl
 
 
 def _vertical(
-    camera: object,
+    camera: Camera,
     rays: list[tuple[float, float, float]],
     s: list[float],
     obs: list[tuple[float, float]],
@@ -185,7 +185,7 @@ def _tangent_basis(ax: Sequence[float]) -> tuple[tuple[float, float, float], tup
 
 
 def _collinear_eval(
-    camera: object,
+    camera: Camera,
     base: Sequence[float],
     axis: Sequence[float],
     s: np.ndarray,
@@ -304,7 +304,7 @@ def _chol5_inverse(L: Sequence[float], scale: float) -> tuple[float, ...]:
 
 
 def _collinear_solve(
-    camera: object,
+    camera: Camera,
     rays: list[tuple[float, float, float]],
     length: float,
     obs: list[tuple[float, float]],
@@ -566,7 +566,7 @@ _ALL3 = (0, 1, 2)
 
 def solve_cylinder(
     keypoints_px: np.ndarray,
-    camera: object,
+    camera: Camera,
     length: float = 1.0,
     R_W_C: np.ndarray | None = None,
     sigma_px: float = 1.0,

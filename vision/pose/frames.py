@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from agilesight.geometry import invert_T, wrap_angle_pi
 from agilesight.trajectory import PoseSeries
 from agilesight.vision.pose.cylinder import CylinderResult, solve_cylinder
 from agilesight.vision.pose.gate import GateResult, solve_gate
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = [
     "WorldMeasurement",
@@ -231,7 +235,7 @@ def _rotation_z_to(a: np.ndarray) -> np.ndarray:
 
 def measure_object(
     obj: KeypointObject,
-    camera: object,
+    camera: Camera,
     T_W_C: np.ndarray,
     *,
     stamp_ns: int,

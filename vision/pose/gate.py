@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -44,6 +45,9 @@ from agilesight.vision.pose._lm import (
     spd_inverse,
     upright_R,
 )
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = ["CORNER_NAMES", "GateAlternative", "GateResult", "solve_gate"]
 
@@ -338,7 +342,7 @@ def _T(R: np.ndarray | list, t: np.ndarray | list) -> np.ndarray:
 
 def solve_gate(
     keypoints_px: np.ndarray,
-    camera: object,
+    camera: Camera,
     size: float = 1.5,
     R_W_C: np.ndarray | None = None,
     prior_T_C_G: np.ndarray | None = None,

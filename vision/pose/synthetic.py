@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from agilesight.geometry import R_B_C_FORWARD, make_T, rot_z
 from agilesight.objects import cylinder_keypoints, gate_corners
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = [
     "CylinderView",
@@ -63,7 +67,7 @@ def _ray(rng: np.random.Generator, max_off_axis: float) -> np.ndarray:
 
 def random_gate_view(
     rng: np.random.Generator,
-    camera: object,
+    camera: Camera,
     distance: tuple[float, float] = (1.0, 8.0),
     max_facing: float = math.radians(60.0),
     max_off_axis: float = math.radians(60.0),
@@ -90,7 +94,7 @@ def random_gate_view(
 
 def random_cylinder_view(
     rng: np.random.Generator,
-    camera: object,
+    camera: Camera,
     distance: tuple[float, float] = (1.0, 8.0),
     max_off_axis: float = math.radians(60.0),
     length: float = 1.0,
