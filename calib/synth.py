@@ -169,7 +169,8 @@ def sample_board_poses(
     """
     if n < 1:
         raise RenderError(f"--views must be ≥ 1, got {n}")
-    fov = float(getattr(camera, "theta_max", np.arctan2(camera.width / 2, camera.fx)))
+    pinhole_fov: float = np.arctan2(camera.width / 2, camera.fx)
+    fov = float(getattr(camera, "theta_max", pinhole_fov))
     theta_lim = min(fov * 0.97, np.deg2rad(88.0))
     size = np.hypot(board.cols + 1, board.rows + 1) * board.square
     f = 0.5 * (camera.fx + camera.fy)

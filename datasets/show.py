@@ -210,7 +210,7 @@ def show(
     try:
         # One context for the whole recording: leaving it finalises the file sink.
         with rec if rec is not None else contextlib.nullcontext():
-            if rec is not None:
+            if rec is not None and tmp is not None:
                 rec.save(tmp)
             for k, (name, stamp, img, objs) in enumerate(it):
                 if max_images > 0 and k >= max_images:

@@ -23,6 +23,7 @@ from agilesight.policy_runtime.sim import SimObject
 
 if TYPE_CHECKING:
     from agilesight.calib.camera import Camera
+    from agilesight.vision.pose import CylinderResult, GateResult
 
 __all__ = [
     "DetectorPerception",
@@ -224,6 +225,7 @@ class _TrackedPerception:
         sigma_px: float,
     ) -> Any:
         R_W_C = T_W_C[:3, :3]
+        r: GateResult | CylinderResult
         if cls == "gate":
             # upright: the gate's 4 DoF (x, y, z, yaw) with the camera attitude, as `agilesight track`
             r = self.pose.solve_gate(uv, self.camera, size=size, R_W_C=R_W_C, sigma_px=sigma_px, upright=True)

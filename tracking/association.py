@@ -72,8 +72,8 @@ class MahalanobisHypothesiser:
         for m in np.unique(dims):
             cols = np.flatnonzero(dims == m)
             H = model.H(int(m))
-            Z = np.stack([zs[j][:m] for j in cols])  # (Mc, m)
-            R = np.stack([Rs[j][:m, :m] for j in cols])  # (Mc, m, m)
+            Z = np.stack([zs[j][:m] for j in cols.tolist()])  # (Mc, m)
+            R = np.stack([Rs[j][:m, :m] for j in cols.tolist()])  # (Mc, m, m)
             HX = model.h(xs, int(m))  # (T, m)
             HPH = H @ Ps @ H.T  # (T, m, m)
             Y = model.residual(Z[None, :, :], HX[:, None, :])  # (T, Mc, m)

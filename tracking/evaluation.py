@@ -218,7 +218,7 @@ def ape(
     return APEResult(stats, err, est.stamps_ns[i_est], i_ref, i_est, T, c, p_est, p_ref)
 
 
-def _span(s: PoseSeries) -> str:
+def _span(s: PoseSeries | Trajectory) -> str:
     if len(s) == 0:
         return "empty"
     return f"{s.stamps_ns[0] * 1e-9:.3f}–{s.stamps_ns[-1] * 1e-9:.3f} s"
@@ -599,7 +599,7 @@ def evaluate_flight(
     # --- per object
     out: dict[str, ObjectEvaluation] = {}
     for oname, ocls in objects:
-        names = tuple(matched[oname])
+        names = matched[oname]
         if names:
             st = np.concatenate([samples[n][0] for n in names])
             Te = np.concatenate([samples[n][1] for n in names])
@@ -633,7 +633,7 @@ def evaluate_flight(
         out[oname] = ObjectEvaluation(
             name=oname,
             cls=ocls,
-            tracks=names,
+            tracks=tuple(names),
             stamps_ns=st,
             position_errors=perr,
             error_axes="xy" if ocls == "cylinder" else "xyz",

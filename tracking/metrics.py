@@ -140,6 +140,7 @@ def identity_metrics(
     assigned: dict[str, list[str]] = {}
     idsw = frag = matches = misses = fps = n_truth = 0
     dist_sum = 0.0
+    h: str | None
     for truth, tracks in frames:
         n_truth += len(truth)
         pairs: dict[str, str] = {}
@@ -164,7 +165,7 @@ def identity_metrics(
         for g in truth:
             h = pairs.get(g)
             tracked = h is not None
-            if tracked:
+            if h is not None:
                 if g in last_match and last_match[g] != h:
                     idsw += 1
                 last_match[g] = h

@@ -25,7 +25,7 @@ Convention: estimates are stamped with the image exposure time they refer to (no
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -168,7 +168,7 @@ def _detector(
     refiner: str | None = "auto",
     corners: str | None = "auto",
     operating_point: dict | None = None,
-) -> Callable[[np.ndarray], list[KeypointObject]]:
+) -> Callable[[np.ndarray, Sequence[KeypointObject]], list[KeypointObject]]:
     from agilesight.vision.detect import Detector
 
     for f, what in ((model, "detector model"), (refiner, "refiner"), (corners, "corner model")):
@@ -425,6 +425,7 @@ def run_tracking(
             stamp = fr.stamp_ns
             if n_frames == 0:
                 w.camera_info(stamp, log.camera)
+                assert log.T_B_C is not None  # _check_log
                 w.tf_static(stamp, "body", "camera", log.T_B_C)
             w.keypoints(stamp, fr.keypoints, topic="/detections")
             n_frames += 1
@@ -537,7 +538,7 @@ def score_against_truth(
         T, valid = log.poses[o.name].interpolate(stamps)
         truth_pos[o.name] = (T[:, :3, 3], valid)
     out: dict[str, Any] = {}
-    gospas = []
+    gospas: list[float] = []
     for cls in ("gate", "cylinder"):
         names = [o.name for o in objs if o.cls == cls]
         frames = []

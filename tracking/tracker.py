@@ -276,7 +276,9 @@ class MultiObjectTracker:
             self._scans[k].measurements.extend(ms)
         else:
             self._scans.insert(k, _Scan(stamp_ns, list(ms), self._scans[k].snapshot))
-        self._restore(self._scans[k].snapshot)
+        snap = self._scans[k].snapshot
+        assert snap is not None  # each scan is stored with the snapshot taken before it
+        self._restore(snap)
         for sc in self._scans[k:]:
             sc.snapshot = self._snapshot()
             self._process(sc)
@@ -288,6 +290,7 @@ class MultiObjectTracker:
         return snap is not None and all(row[5] <= stamp_ns * 1e-9 for row in snap[0])
 
     def _prune(self) -> None:
+        assert self._last_ns is not None  # called after a scan is taken
         horizon = self._last_ns - int(self.config.history * 1e9)
         while len(self._scans) > 1 and self._scans[0].stamp_ns < horizon:
             self._scans.pop(0)

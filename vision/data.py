@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -190,7 +191,7 @@ def basic_augment(
         if bw < 3 or bh < 3 or bw * bh < 0.3 * area0:
             continue
         out.append(KeypointObject(o.class_id, bc, kp, o.score, o.name, o.meta))
-    img = image.astype(np.float32)
+    img: np.ndarray = image.astype(np.float32)
     img = (img - 128.0) * (1 + rng.uniform(-cfg.contrast, cfg.contrast)) + 128.0
     img += rng.uniform(-cfg.brightness, cfg.brightness) * 128.0
     if cfg.noise > 0:
@@ -327,7 +328,7 @@ def collate(items: list[tuple]):
         rows.append(it[1])
     r = np.concatenate(rows) if rows else np.zeros((0, 5))
     nk = (r.shape[1] - 5) // 3 if r.size else (items[0][1].shape[1] - 5) // 3
-    t = {
+    t: dict[str, Any] = {
         "batch_idx": torch.from_numpy(np.concatenate(bi)).long(),
         "cls": torch.from_numpy(r[:, 0]).float(),
         "bboxes": torch.from_numpy(r[:, 1:5]).float(),

@@ -19,12 +19,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from agilesight.detection import KeypointObject
 from agilesight.errors import VisionError
 from agilesight.vision.operating_point import OperatingPoint
+
+if TYPE_CHECKING:
+    from agilesight.vision.model_folder import ModelFolder
 
 __all__ = ["Detector", "OperatingPoint", "shipped_model_dir", "shipped_model_path", "shipped_refiner_path"]
 
@@ -64,7 +68,7 @@ class Detector:
         self.refiner = refiner
         self.operating_point = point if point is not None else OperatingPoint()
         #: the model folder it was loaded from (None for a single file)
-        self.folder = None
+        self.folder: ModelFolder | None = None
 
     @property
     def operating_point(self) -> OperatingPoint:
@@ -162,7 +166,7 @@ class Detector:
             ("candidate_conf", candidate_conf),
             ("second_pass_min", second_pass_min),
         )
-        given = {k: v for k, v in named if v is not None}
+        given: dict[str, Any] = {k: v for k, v in named if v is not None}
         if given and self.refiner is None:
             raise VisionError(f"{next(iter(given))}: only with a refiner (this detector runs one stage)")
         if conf is not None:
@@ -256,9 +260,9 @@ class Detector:
         first_conf = point.candidate_conf if self.refiner is not None else point.conf
         rows = postprocess(out, self.config.nc, nk, first_conf, point.iou)
         if self.refiner is not None:
-            cls = rows[:, 5].astype(int)
-            rank = np.array([(cls[:i] == c).sum() for i, c in enumerate(cls)], dtype=int)
-            rows = rows[rank < np.array(point.caps(self.config.nc))[cls]]
+            row_cls = rows[:, 5].astype(int)
+            rank = np.array([(row_cls[:i] == c).sum() for i, c in enumerate(row_cls)], dtype=int)
+            rows = rows[rank < np.array(point.caps(self.config.nc))[row_cls]]
         objs = []
         for r in rows:
             cls = int(r[5])

@@ -56,6 +56,11 @@ def keypoint_oks_loss(
 class PoseLoss(nn.Module):
     """Callable ``loss(feats, targets) -> (total, items)``; ``items`` = (box, kpt, kobj, cls, dfl)."""
 
+    # buffers (register_buffer)
+    sigmas: torch.Tensor
+    class_kpt_mask: torch.Tensor
+    proj: torch.Tensor
+
     def __init__(
         self, cfg: ModelConfig, sigmas: tuple[float, ...] | None = None, gains: LossGains | None = None
     ) -> None:

@@ -18,6 +18,7 @@ import json
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -222,16 +223,16 @@ def coco_evaluate(
     for c in cat_ids:
         evals = []
         for im in img_ids:
-            g, d = gts[im, c], dd[im, c]
-            dsort = np.argsort([-x["score"] for x in d], kind="mergesort")
-            d = [d[i] for i in dsort[:max_det]]
+            g, dt = gts[im, c], dd[im, c]
+            dsort = np.argsort([-x["score"] for x in dt], kind="mergesort")
+            dt = [dt[i] for i in dsort[:max_det]]
             if kind == "keypoints":
                 sig = sigmas.get(c) if isinstance(sigmas, Mapping) else sigmas
                 sig = np.asarray(sig if sig is not None else ULTRALYTICS_SIGMAS, dtype=float)
-                ious = oks_matrix(d, g, sig)
+                ious = oks_matrix(dt, g, sig)
             else:
-                ious = box_iou_matrix(d, g)
-            evals.append(_evaluate_img(g, d, ious, max_det, area_rng, kind))
+                ious = box_iou_matrix(dt, g)
+            evals.append(_evaluate_img(g, dt, ious, max_det, area_rng, kind))
         prec, _ = _accumulate(evals)
         all_prec.append(prec)
         per_class[c] = {"AP": _mean_valid(prec), "AP50": _mean_valid(prec[0]), "AP75": _mean_valid(prec[5])}
@@ -298,7 +299,11 @@ def _sigmas_per_category(
     """Each category's sigmas: the given vector of its keypoint count, or 1/K each when none is given."""
     if sigmas is None:
         return {c: [1.0 / k] * k for c, (_, k) in cats.items()}
-    vectors = [list(map(float, sigmas))] if sigmas and np.isscalar(sigmas[0]) else [list(v) for v in sigmas]
+    vectors = (
+        [[float(x) for x in cast("Sequence[float]", sigmas)]]
+        if sigmas and np.isscalar(sigmas[0])
+        else [list(v) for v in cast("Sequence[Sequence[float]]", sigmas)]
+    )
     by_len: dict[int, list[float]] = {}
     for v in vectors:
         if len(v) in by_len:
@@ -340,9 +345,9 @@ def eval_keypoints_json(
     if not isinstance(pr, list):
         raise VisionError(f"{pred_path}: expected a list of detections")
     for i, d in enumerate(pr):
-        for k in ("image_id", "category_id", "keypoints", "score"):
-            if not isinstance(d, dict) or k not in d:
-                raise VisionError(f"{pred_path}: detection {i} lacks field {k!r}")
+        for key in ("image_id", "category_id", "keypoints", "score"):
+            if not isinstance(d, dict) or key not in d:
+                raise VisionError(f"{pred_path}: detection {i} lacks field {key!r}")
     cats = _category_keypoints(gt, gt_path)
     for i, d in enumerate(pr):
         if d["category_id"] in cats:

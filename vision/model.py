@@ -16,6 +16,7 @@ H and W multiples of 32. Raw output of :meth:`PoseModel.forward` in training mod
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 
 import torch
@@ -80,10 +81,10 @@ class ModelConfig:
         return ModelConfig(
             scale=str(d["scale"]),
             nc=int(d["nc"]),
-            kpt_shape=tuple(int(x) for x in d["kpt_shape"]),
+            kpt_shape=int_pair(d["kpt_shape"]),
             class_kpts=tuple(int(x) for x in d["class_kpts"]),
             in_channels=int(d["in_channels"]),
-            imgsz=tuple(int(x) for x in d["imgsz"]),
+            imgsz=int_pair(d["imgsz"]),
             reg_max=int(d["reg_max"]),
             names={int(k): str(v) for k, v in d["names"].items()},
             head_width=int(d.get("head_width", 0)),
@@ -97,6 +98,12 @@ def yolov8n_pose_anchor_config(in_channels: int = 3) -> ModelConfig:
 
 def _autopad(k: int) -> int:
     return k // 2
+
+
+def int_pair(v: Iterable[int | float | str]) -> tuple[int, int]:
+    """Two whole numbers: ``imgsz`` (height, width) or ``kpt_shape`` (K, 3) as files or parsers give them."""
+    a, b = (int(x) for x in v)
+    return a, b
 
 
 class Conv(nn.Module):
@@ -159,6 +166,8 @@ class SPPF(nn.Module):
 class DFL(nn.Module):
     """Expected value of a softmax distribution over ``reg_max`` bins (fixed 1×1 conv)."""
 
+    proj: torch.Tensor  # buffer
+
     def __init__(self, reg_max: int) -> None:
         super().__init__()
         self.reg_max = reg_max
@@ -207,8 +216,8 @@ class PoseHead(nn.Module):
     def init_bias(self, imgsz: tuple[int, int]) -> None:
         """Ultralytics' prior: box bins 1.0, class logits for ~5 objects per 640² image."""
         for a, b, s in zip(self.cv2, self.cv3, STRIDES, strict=False):
-            a[-1].bias.data[:] = 1.0
-            b[-1].bias.data[: self.nc] = math.log(5 / self.nc / (imgsz[0] * imgsz[1] / s**2))
+            a[-1].bias.data[:] = 1.0  # type: ignore[index]  # nn.ModuleList yields Module (a Sequential)
+            b[-1].bias.data[: self.nc] = math.log(5 / self.nc / (imgsz[0] * imgsz[1] / s**2))  # type: ignore[index]
 
     def forward(self, feats: list[torch.Tensor]) -> list[torch.Tensor]:
         return [torch.cat((self.cv2[i](x), self.cv3[i](x), self.cv4[i](x)), 1) for i, x in enumerate(feats)]

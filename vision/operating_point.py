@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass, fields
+from typing import TypeGuard
 
 import numpy as np
 
@@ -100,9 +101,9 @@ def _as_tuple(value: object) -> tuple:
     return tuple(a.ravel().tolist()) if a.ndim <= 1 else ()
 
 
-def _real(v: object) -> bool:
+def _real(v: object) -> TypeGuard[numbers.Real]:
     return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(float(v))
 
 
 def _whole(v: object) -> bool:
-    return _real(v) and float(v).is_integer()  # type: ignore[arg-type]
+    return _real(v) and float(v).is_integer()

@@ -56,14 +56,14 @@ def prelabel(
     with staged_output(out) as tmp:
         with YoloWriter(tmp) as w:
             for stem, f in it:
-                img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+                img: np.ndarray | None = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
                 if img is None:
                     raise DatasetError(f"{f}: unreadable image")
                 if img.dtype == np.uint16:
                     img = (img >> 8).astype(np.uint8)
                 objs = []
                 for o in det.detect(img):
-                    m = {"score": round(float(o.score), 5)}
+                    m: dict[str, float | list[float]] = {"score": round(float(o.score), 5)}
                     if o.kpt_conf is not None:
                         m["kpt_conf"] = [round(float(c), 5) for c in o.kpt_conf]
                     obj = make_object(o.class_id, o.keypoints, o.box_xyxy, meta=m, score=o.score)

@@ -303,6 +303,8 @@ def build_refiner(cfg: RefinerConfig):
         IoU of the crop's box with its object's,] box offsets, keypoint u v (crop pixels) and
         visibility probability per channel, heatmap spreads, [final box offsets]."""
 
+        grid: torch.Tensor  # buffer
+
         def __init__(self) -> None:
             super().__init__()
             self.s1 = Conv(1, c1, 3, 2)

@@ -207,7 +207,7 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
     # rows of classes a background sample may really be (0 = background; none set: plain background)
     alt = np.zeros((B, 1 + cfg.nc), np.float32)
     for n, (i, box, win, zoom) in enumerate(items):
-        img = crop_image(samples.pyr[i], win, S).astype(np.float32)
+        img: np.ndarray = crop_image(samples.pyr[i], win, S).astype(np.float32)
         if zoom >= 0:  # keypoint heatmaps only
             c, o = 0, samples.objs[i][zoom]
             cls_w[n] = 0.0
@@ -415,6 +415,7 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
     # the options and --init are checked: now write into OUT
     out.mkdir(parents=True, exist_ok=True)
     cache = out / "candidates.npz"
+    cands: list[np.ndarray] | None
     if a.role == "corners":  # keypoint crops only: no candidates
         cands = [np.zeros((0, 4)) for _ in ims]
     else:
@@ -425,7 +426,8 @@ def train_refiner(a: RefinerTrainArgs) -> dict:
                 "paths": np.array([str(im.image_path) for im in ims]),
                 "detector": np.array(str(a.detector or "shipped")),
             }
-            np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})
+            # numpy's stubs match ** of a dict against savez's allow_pickle too
+            np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})  # type: ignore[arg-type]
     from agilesight.vision.train import ignored_classes
 
     samples = _Samples(ims, cands, ignored_classes(ims, a.unlabelled_classes))

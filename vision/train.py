@@ -155,7 +155,7 @@ def train(a: TrainArgs) -> dict:
     from agilesight.vision.checkpoint import load_checkpoint, save_checkpoint
     from agilesight.vision.data import PoseDataset, check_kpt_shape, collate, load_split
     from agilesight.vision.loss import PoseLoss
-    from agilesight.vision.model import ModelConfig, build_model
+    from agilesight.vision.model import ModelConfig, build_model, int_pair
 
     torch.set_num_threads(max(1, a.threads))
     torch.set_flush_denormal(True)
@@ -215,7 +215,7 @@ def train(a: TrainArgs) -> dict:
         kpt_shape=tuple(ds_tr.kpt_shape),
         class_kpts=class_kpts,
         in_channels=a.channels,
-        imgsz=tuple(a.imgsz or (416, 448)),
+        imgsz=int_pair(a.imgsz or (416, 448)),
         reg_max=a.reg_max,
         names=names,
         head_width=a.head_width,
@@ -226,8 +226,8 @@ def train(a: TrainArgs) -> dict:
         check_kpt_shape(ds_tr, saved_cfg.kpt_shape, str(a.data))
         cfg = saved_cfg
         if a.imgsz is not None and resume_ck is None:
-            cfg = replace(cfg, imgsz=tuple(a.imgsz))
-    a.imgsz = tuple(cfg.imgsz)
+            cfg = replace(cfg, imgsz=int_pair(a.imgsz))
+    a.imgsz = cfg.imgsz
     model = build_model(cfg).to(device)
     one_size = not a.mixed_sizes
     train_ds = PoseDataset(
@@ -244,9 +244,12 @@ def train(a: TrainArgs) -> dict:
 
     from torch.utils.data import DataLoader, DistributedSampler
 
-    sampler = DistributedSampler(train_ds, seed=a.seed) if ddp else None
+    # PoseDataset is a map-style dataset by its __getitem__ and __len__, not a torch Dataset subclass
+    sampler: DistributedSampler | None = (
+        DistributedSampler(train_ds, seed=a.seed) if ddp else None  # type: ignore[arg-type]
+    )
     g = torch.Generator().manual_seed(a.seed)
-    loader = DataLoader(
+    loader: DataLoader = DataLoader(
         train_ds,  # type: ignore[arg-type]
         batch_size=a.batch,
         shuffle=sampler is None,
@@ -260,6 +263,7 @@ def train(a: TrainArgs) -> dict:
     crit = PoseLoss(cfg, a.sigmas).to(device)
     lr0 = a.lr or (0.002 if a.optimizer == "adamw" else 0.01)
     groups = _param_groups(model, a.weight_decay)
+    opt: torch.optim.Optimizer
     if a.optimizer == "adamw":
         opt = torch.optim.AdamW(groups, lr=lr0, betas=(0.937, 0.999))
     elif a.optimizer == "sgd":
@@ -285,7 +289,7 @@ def train(a: TrainArgs) -> dict:
         init_ck = load_checkpoint(a.init)
         model.load_state_dict(init_ck["model"])
         ema = ModelEMA(model, tau=ema.tau)
-    train_model = model
+    train_model: torch.nn.Module = model
     if ddp:
         from torch.nn.parallel import DistributedDataParallel
 
@@ -368,7 +372,7 @@ def train(a: TrainArgs) -> dict:
             "history": history,
             "best_fitness": max(best, fit),
             "elapsed_s": spent_now(),
-            "train_args": {**asdict(a), "imgsz": list(a.imgsz), "world_size": world},
+            "train_args": {**asdict(a), "imgsz": list(cfg.imgsz), "world_size": world},
             "sigmas": list(crit.sigmas.tolist()),
         }
         save_checkpoint(out / "last.pt", ck)

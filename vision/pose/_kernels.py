@@ -40,7 +40,7 @@ def unproject(camera: Camera, uv: Sequence[tuple[float, float]]) -> list[Vec3 | 
     """
     if type(camera) is FisheyeCamera:
         rays = kb4.unproject(camera.kb4_params, camera.theta_max, np.array(uv, dtype=float).reshape(-1, 2))
-        return [tuple(r) if r[2] == r[2] else None for r in rays.tolist()]  # type: ignore[misc]
+        return [tuple(r) if r[2] == r[2] else None for r in rays.tolist()]
     if type(camera) is PinholeCamera:
         fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
         out: list[Vec3 | None] = []
@@ -50,7 +50,7 @@ def unproject(camera: Camera, uv: Sequence[tuple[float, float]]) -> list[Vec3 | 
             n = math.sqrt(x * x + y * y + 1.0)
             out.append((x / n, y / n, 1.0 / n) if math.isfinite(n) else None)
         return out
-    rays = np.asarray(camera.unproject(np.asarray(uv, dtype=float).reshape(-1, 2)), dtype=float)  # type: ignore[attr-defined]
+    rays = np.asarray(camera.unproject(np.asarray(uv, dtype=float).reshape(-1, 2)), dtype=float)
     return [tuple(map(float, r)) if np.isfinite(r).all() else None for r in rays]  # type: ignore[misc]
 
 
@@ -61,7 +61,7 @@ def project(camera: Camera, P: Sequence[Vec3]) -> list[tuple[float, float]]:
     if type(camera) is PinholeCamera:
         fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
         return [(fx * x / z + cx, fy * y / z + cy) if z > 0 else (math.nan, math.nan) for x, y, z in P]
-    uv = np.asarray(camera.project(np.asarray(P, dtype=float).reshape(-1, 3)), dtype=float)  # type: ignore[attr-defined]
+    uv = np.asarray(camera.project(np.asarray(P, dtype=float).reshape(-1, 3)), dtype=float)
     return [(float(a), float(b)) for a, b in uv]
 
 
@@ -91,7 +91,7 @@ def project_jacobian(camera: Camera, P: Sequence[Vec3]) -> list[Row8]:
                 ]
             )
         return out
-    uv, J = camera.project_jacobian(np.asarray(P, dtype=float).reshape(-1, 3))  # type: ignore[attr-defined]
+    uv, J = camera.project_jacobian(np.asarray(P, dtype=float).reshape(-1, 3))
     return np.concatenate([np.reshape(uv, (-1, 2)), np.reshape(J, (-1, 6))], axis=1).tolist()
 
 
@@ -106,7 +106,7 @@ def pixel_scale(camera: Camera, ray: Vec3) -> float:
         e1 = np.cross(r, [1.0, 0.0, 0.0] if abs(r[0]) < 0.9 else [0.0, 1.0, 0.0])
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(r, e1)
-        _, J = camera.project_jacobian(r[None])  # type: ignore[attr-defined]
+        _, J = camera.project_jacobian(r[None])
         det = float(np.linalg.det(np.column_stack([J[0] @ e1, J[0] @ e2])))
         return math.sqrt(abs(det)) if math.isfinite(det) and det != 0 else 1.0
     f = math.sqrt(camera.fx * camera.fy)

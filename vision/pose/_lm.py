@@ -77,7 +77,9 @@ def upright_R(frame_C_W: Sequence[Sequence[float]], psi: float) -> Mat3:
     return [[c * ex[i] + s * ey[i], -s * ex[i] + c * ey[i], up[i]] for i in range(3)]
 
 
-def _points(R: Mat3, t: Sequence[float], obj: Sequence[Sequence[float]]) -> list[tuple[float, float, float]]:
+def _points(
+    R: Mat3, t: Sequence[float], obj: Sequence[Sequence[float]] | np.ndarray
+) -> list[tuple[float, float, float]]:
     r0, r1, r2 = R
     tx, ty, tz = t
     return [
@@ -212,9 +214,9 @@ def lm_pose(
     if up is not None:
         R = upright_R(frame_C_W, psi)  # type: ignore[arg-type]
     t = list(t)
-    obj = _rows(obj, 3)
-    obs = _rows(obs, 2)
-    M, res, cost = _eval(camera, R, t, obj, obs, up)
+    obj_a = _rows(obj, 3)
+    obs_a = _rows(obs, 2)
+    M, res, cost = _eval(camera, R, t, obj_a, obs_a, up)
     cost0 = cost
     n = M.shape[0] - 1
     # Right-hand sides [Jᵀr | I]: one Cholesky solve gives the step and (JᵀJ)⁻¹ for the covariance.
@@ -249,13 +251,13 @@ def lm_pose(
             psi_new = psi - dl[3]
             R_new = upright_R(frame_C_W, psi_new)  # type: ignore[arg-type]
         if lam == 0.0 and dec < last_step_tol:
-            res_new, cost_new = pixel_residuals(camera, R_new, t_new, obj, obs)
+            res_new, cost_new = pixel_residuals(camera, R_new, t_new, obj_a, obs_a)
             if cost_new < cost:
                 R, t, psi, res, cost = R_new, t_new, psi_new, res_new, cost_new
                 break
             lam = 1e-4
             continue
-        M_new, res_new, cost_new = _eval(camera, R_new, t_new, obj, obs, up)
+        M_new, res_new, cost_new = _eval(camera, R_new, t_new, obj_a, obs_a, up)
         if cost_new < cost:
             R, t, psi, M, res, cost = R_new, t_new, psi_new, M_new, res_new, cost_new
             inv = None

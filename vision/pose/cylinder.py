@@ -602,6 +602,7 @@ def solve_cylinder(
     pts, vis, R_wc, err = check_inputs(keypoints_px, visible, 3, "length", length, sigma_px, R_W_C)
     if err:
         return _fail(err, vis)
+    idx: Sequence[int]
     if None not in pts:  # the usual case: all three
         idx, n, obs = _ALL3, 3, pts
     else:
@@ -609,7 +610,7 @@ def solve_cylinder(
         n = len(idx)
         if n < (2 if R_wc is not None else 3):
             return _fail(f"only {n} cylinder keypoints visible (need 3, or 2 with R_W_C)", vis)
-        obs = [pts[i] for i in idx]  # type: ignore[misc]
+        obs = [pts[i] for i in idx]
     if n == 3:  # unrolled: all pairs far enough apart (squared distances), else the loop names them
         (u0, v0), (u1, v1), (u2, v2) = obs
         s2 = min_separation_px * min_separation_px
@@ -642,13 +643,13 @@ def solve_cylinder(
         up = tuple(R_wc[2].tolist())
         out = _vertical(
             camera,
-            rays,
+            rays,  # type: ignore[arg-type]  # no None left after the check above
             [s_all[i] for i in idx],
             obs,
             up,
             refine,
             max_iterations,
-            step_tol,  # type: ignore[arg-type]
+            step_tol,
         )
         if isinstance(out, str):
             return _fail(out, vis)
@@ -660,7 +661,7 @@ def solve_cylinder(
         if not math.isfinite(cost + i0 + i1 + i2 + i3 + i4 + i5):
             return _fail("solution is not finite", vis)
         covs = [i0, i1, i2, i1, i3, i4, i2, i4, i5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        ax_l = up
+        ax_l: Sequence[float] = up
         method, dof = "vertical", 3
     else:
         outc = _collinear_solve(camera, rays, length, obs, refine, max_iterations, step_tol)  # type: ignore[arg-type]

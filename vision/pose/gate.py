@@ -29,6 +29,7 @@ applied on the left (``R_true = exp([θ]×) · R_est``), radians.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -276,7 +277,7 @@ def _ippe_object(size: float) -> np.ndarray:
 
 
 def _upright_linear(
-    rays: list[tuple[float, float, float]], obj: list[tuple[float, float, float]], frame_C_W: np.ndarray
+    rays: list[tuple[float, float, float]], obj: Sequence[tuple[float, float, float]], frame_C_W: np.ndarray
 ) -> tuple[float, np.ndarray] | None:
     """Yaw and position of an upright gate from ≥ 3 corner rays (algebraic least squares).
 
@@ -401,6 +402,7 @@ def solve_gate(
         R_prior, err = check_rotation(Tp[:3, :3], "prior_T_C_G rotation")
         if err:
             return _fail(err, vis)
+        assert R_prior is not None  # check_rotation gives a matrix or a reason
         if float(R_prior[:, 0] @ Tp[:3, 3]) > 0:  # make its +x face the camera (yaw modulo π)
             R_prior = R_prior * np.array([-1.0, -1.0, 1.0])
     if n < 3:
@@ -411,7 +413,7 @@ def solve_gate(
     if upright and R_wc is None:
         return _fail("upright=True needs R_W_C", vis)
 
-    obs: list[tuple[float, float]] = pts if n == 4 else [pts[i] for i in idx]  # type: ignore[assignment]
+    obs: list[tuple[float, float]] = pts if n == 4 else [pts[i] for i in idx]
     sep2 = min_separation_px * min_separation_px
     for a in range(n):
         ua, va = obs[a]
@@ -561,7 +563,7 @@ def _finish(
     criterion: str,
     ambiguity: float,
     rays: list,
-    obj: list,
+    obj: Sequence,
     max_reprojection_error: float,
 ) -> GateResult:
     R = out.R

@@ -87,8 +87,8 @@ def random_gate_view(
         # The angle between the gate normal and the line of sight, measured in 3-D.
         if float(R_C_G[:, 0] @ (-t)) / np.linalg.norm(t) < math.cos(max_facing):
             continue
-        if camera.visible(P, margin=margin_px).all():  # type: ignore[attr-defined]
-            return GateView(R_W_C, make_T(R_C_G, t), camera.project(P))  # type: ignore[attr-defined]
+        if camera.visible(P, margin=margin_px).all():
+            return GateView(R_W_C, make_T(R_C_G, t), camera.project(P))
     raise RuntimeError("no visible gate pose found")  # pragma: no cover
 
 
@@ -107,8 +107,8 @@ def random_cylinder_view(
         up = R_W_C[2]  # world up in the camera frame
         base = mid - 0.5 * length * up
         P = base + cylinder_keypoints(length)[:, 2:3] * up
-        if camera.visible(P, margin=margin_px).all():  # type: ignore[attr-defined]
-            return CylinderView(R_W_C, base, camera.project(P))  # type: ignore[attr-defined]
+        if camera.visible(P, margin=margin_px).all():
+            return CylinderView(R_W_C, base, camera.project(P))
     raise RuntimeError("no visible cylinder pose found")  # pragma: no cover
 
 
