@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -46,12 +46,13 @@ def _as_points(P: np.ndarray, dim: int, name: str) -> np.ndarray:
     return P
 
 
+@runtime_checkable
 class Camera(Protocol):
     """What the solvers, renderer labels, trackers and datasets use of a camera model.
 
     :class:`FisheyeCamera` and :class:`PinholeCamera` derive from it and inherit :meth:`in_image`,
-    :meth:`save` and :meth:`load`; any other class with these members is a ``Camera`` too. Pixel and
-    frame conventions: see the module docstring.
+    :meth:`save` and :meth:`load`; any other class with these members is a ``Camera`` too (also for
+    ``isinstance``). Pixel and frame conventions: see the module docstring.
     """
 
     width: int

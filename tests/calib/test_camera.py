@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from agilesight.calib import FisheyeCamera, PinholeCamera
+from agilesight.calib import Camera, FisheyeCamera, PinholeCamera
 
 
 def _rays(rng: np.random.Generator, n: int, theta_max: float) -> np.ndarray:
@@ -109,3 +109,11 @@ def test_bad_parameters_are_refused(kwargs, match) -> None:
 def test_project_refuses_wrong_shapes() -> None:
     with pytest.raises(ValueError, match="N×3"):
         FisheyeCamera.t265().project(np.zeros((3, 2)))
+
+
+def test_both_models_are_cameras_and_an_unrelated_object_is_not() -> None:
+    fish, pin = FisheyeCamera.t265(), PinholeCamera.from_fov(640, 480, 1.2)
+    assert isinstance(fish, Camera) and isinstance(pin, Camera)
+    assert not isinstance(object(), Camera)
+    # the shared members come from the protocol
+    assert fish.in_image(np.array([[0.0, 0.0]])).all() and pin.in_image(np.array([[-1.0, 0.0]])).sum() == 0
