@@ -440,6 +440,7 @@ class FlightLog:
         ps, cov = clean_pose_series(np.array(ser.stamps), np.array(ser.T), name, np.array(ser.cov), where)
         if len(ps) == 0:
             raise FlightLogError(f"{where}: no valid poses")
+        assert cov is not None  # clean_pose_series keeps the rows of the covariances it is given
         return ps, cov
 
     def _tf_chain(self, topic: str, parent: str, child: str, name: str) -> PoseSeries:
@@ -548,12 +549,12 @@ class FlightLog:
         if prof and prof.objects:
             pose_specs += [(o.name, spec, o.T_M_O, f"objects ({o.name})") for o, spec in prof.objects]
         if not pose_specs:
-            T_M_O = {o.name: o.T_M_O for o in self.objects}
+            T_M_O_of = {o.name: o.T_M_O for o in self.objects}
             for topic, typ in self.topics.items():
                 m = _MOCAP_RE.match(topic)
                 if m and typ in POSE_TYPES and typ != "tf2_msgs/msg/TFMessage":
                     name = m.group(1)
-                    pose_specs.append((name, TopicSpec(topic), T_M_O.get(name, np.eye(4)), topic))
+                    pose_specs.append((name, TopicSpec(topic), T_M_O_of.get(name, np.eye(4)), topic))
         return pose_specs
 
     def _assemble_poses(self, gap_s: float | None) -> None:
@@ -763,7 +764,7 @@ def _raw_image(msg: Any, where: str) -> np.ndarray:
         raise FlightLogError(
             f"{where}: image data of {buf.size} bytes too short for {w}×{h} {enc} (step {step})"
         )
-    img = buf[: step * h].reshape(h, step)[:, : w * chans]
+    img: np.ndarray = buf[: step * h].reshape(h, step)[:, : w * chans]
     img = img.reshape(h, w) if chans == 1 else img.reshape(h, w, chans)
     if enc == "rgb8":
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)

@@ -249,7 +249,8 @@ def coco_dict(images: list[LabelledImage], keypoint_names: dict[int, list[str]] 
         {"id": c + 1, "name": n, "supercategory": "object", "keypoints": kn[c], "skeleton": SKELETON[c]}
         for c, n in sorted(CLASS_NAMES.items())
     ]
-    out_images, anns = [], []
+    out_images: list[dict] = []
+    anns: list[dict] = []
     for i, im in enumerate(images, 1):
         entry = {
             "id": i,

@@ -19,6 +19,7 @@ import os
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from agilesight.datasets.formats import read_dataset
 from agilesight.detection import KeypointObject
 from agilesight.fileio import atomic_write_bytes
 from agilesight.flightlog import FlightLog, LogProfile
+
+if TYPE_CHECKING:
+    from rerun import RecordingStream
 
 __all__ = ["draw_overlay", "iter_source", "show"]
 
@@ -69,7 +73,7 @@ def draw_overlay(image: np.ndarray, objects: list[KeypointObject]) -> np.ndarray
     img = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     s = 16  # 4 fractional bits
 
-    def p(xy: np.ndarray) -> tuple[int, int]:
+    def p(xy: tuple[float, float]) -> tuple[int, int]:
         return int(round(xy[0] * s)), int(round(xy[1] * s))
 
     for o in objects:
@@ -185,7 +189,8 @@ def show(
         total = min(total, max_images)
     if progress is not None:
         it = progress(it, "show", total=total)
-    rr = rec = tmp = None
+    rec: RecordingStream | None = None
+    tmp: str | None = None
     files: list[str] = []
     if rrd is not None:
         import rerun as rr
@@ -200,7 +205,7 @@ def show(
     try:
         # One context for the whole recording: leaving it finalises the file sink.
         with rec if rec is not None else contextlib.nullcontext():
-            if rec is not None:
+            if rec is not None and tmp is not None:
                 rec.save(tmp)
             for k, (name, stamp, img, objs) in enumerate(it):
                 if max_images > 0 and k >= max_images:
@@ -219,7 +224,7 @@ def show(
                 n_obj += len(objs)
             if rec is not None:
                 rec.flush()
-        if rec is not None:
+        if rec is not None and tmp is not None:
             rec.disconnect()
             os.replace(tmp, out)
             files.append(str(out))

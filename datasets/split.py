@@ -92,6 +92,7 @@ def split_dataset(
     ds = read_yolo(path)
     if not ds.images:
         raise DatasetError(f"{path}: no images to split")
+    assert ds.root is not None  # read_yolo records the folder it read
     root = Path(ds.root)
     groups = _groups(ds.images, path, val, block, cut)
     chosen = assign_groups({k: len(v) for k, v in groups.items()}, val, seed)

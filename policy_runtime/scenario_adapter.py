@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -30,6 +30,10 @@ from agilesight.policy_runtime.tracks import estimates_from_tracks
 from agilesight.tracking import MultiObjectTracker
 from agilesight.tracking.pipeline import object_sigma_px, track_hints
 from agilesight.vision.detect import Detector
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
+    from agilesight.vision.pose import CylinderResult, GateResult
 
 __all__ = [
     "DetectorPerception",
@@ -174,6 +178,8 @@ class _TrackedPerception:
     them (then the watchdog reports a lost target).
     """
 
+    camera: Camera  # each subclass sets its own
+
     def __init__(self, world: ScenarioWorld, rng: np.random.Generator, rate_hz: float) -> None:
         self.pose = pose
         self.world = world
@@ -218,6 +224,7 @@ class _TrackedPerception:
         sigma_px: float,
     ) -> Any:
         R_W_C = T_W_C[:3, :3]
+        r: GateResult | CylinderResult
         if cls == "gate":
             # upright: the gate's 4 DoF (x, y, z, yaw) with the camera attitude, as `agilesight track`
             r = self.pose.solve_gate(uv, self.camera, size=size, R_W_C=R_W_C, sigma_px=sigma_px, upright=True)
@@ -280,7 +287,7 @@ class OraclePerception(_TrackedPerception):
         rng: np.random.Generator,
         noise_px: float = 1.0,
         rate_hz: float = 30.0,
-        camera: Any = None,
+        camera: Camera | None = None,
     ) -> None:
         super().__init__(world, rng, rate_hz)
         self.noise_px = float(noise_px)

@@ -219,7 +219,7 @@ def ape(
     return APEResult(stats, err, est.stamps_ns[i_est], i_ref, i_est, T, c, p_est, p_ref)
 
 
-def _span(s: PoseSeries) -> str:
+def _span(s: PoseSeries | Trajectory) -> str:
     if len(s) == 0:
         return "empty"
     return f"{s.stamps_ns[0] * 1e-9:.3f}–{s.stamps_ns[-1] * 1e-9:.3f} s"

@@ -28,7 +28,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -43,6 +43,9 @@ from agilesight.tracking.tracker import MultiObjectTracker, TrackerConfig
 from agilesight.tracking.types import Track
 from agilesight.vision.detect import Detector
 from agilesight.vision.pose import camera_poses_at, solve_cylinder, solve_gate, to_world
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = [
     "FrameResult",
@@ -187,7 +190,7 @@ def _detector(
 
 def track_hints(
     tracks: Iterable[Track],
-    camera: Any,
+    camera: Camera,
     T_C_W: np.ndarray,
     gate_size: float = 1.5,
     cylinder_length: float = 1.0,
@@ -404,6 +407,7 @@ def run_tracking(
             stamp = fr.stamp_ns
             if n_frames == 0:
                 w.camera_info(stamp, log.camera)
+                assert log.T_B_C is not None  # _check_log
                 w.tf_static(stamp, "body", "camera", log.T_B_C)
             w.keypoints(stamp, fr.keypoints, topic="/detections")
             n_frames += 1
@@ -542,7 +546,7 @@ def score_against_truth(
         T, valid = log.poses[o.name].interpolate(stamps)
         truth_pos[o.name] = (T[:, :3, 3], valid)
     out: dict[str, Any] = {}
-    gospas = []
+    gospas: list[float] = []
     for cls in ("gate", "cylinder"):
         names = [o.name for o in objs if o.cls == cls]
         frames = []
@@ -597,7 +601,7 @@ def object_sigma_px(o: KeypointObject, floor: float) -> float:
 
 
 def _prior_for(
-    o: KeypointObject, camera: Any, T_C_W: np.ndarray, live: list[Track], radius: float
+    o: KeypointObject, camera: Camera, T_C_W: np.ndarray, live: list[Track], radius: float
 ) -> np.ndarray | None:
     """Predicted ``T_C_G`` of the confirmed gate track projecting nearest the keypoints' centroid."""
     vis = o.keypoints[:, 2] > 0
@@ -621,7 +625,7 @@ def _prior_for(
 
 def _measure(
     o: KeypointObject,
-    camera: Any,
+    camera: Camera,
     T_W_C: np.ndarray,
     T_C_W: np.ndarray,
     live: list[Track],

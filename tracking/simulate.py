@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -19,6 +20,9 @@ from agilesight.flightlog import FlightLogWriter, ObjectInfo
 from agilesight.geometry import R_B_C_FORWARD, invert_T, make_T, rot_z, transform_points, wrap_angle_pi
 from agilesight.objects import CLASS_IDS, cylinder_keypoints, gate_keypoints_seen_from
 from agilesight.tracking.types import Measurement
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = [
     "LinearObject",
@@ -123,7 +127,7 @@ def truth_keypoints(
     objects: Sequence[LinearObject],
     t: float,
     T_W_C: np.ndarray,
-    camera: object,
+    camera: Camera,
     gate_size: float = 1.5,
     cylinder_length: float = 1.0,
 ) -> list:

@@ -211,7 +211,7 @@ def _make_batch(samples: _Samples, items, a: RefinerTrainArgs, cfg: RefinerConfi
     # rows of classes a background sample may really be (0 = background; none set: plain background)
     alt = np.zeros((B, 1 + cfg.nc), np.float32)
     for n, (i, box, win, zoom) in enumerate(items):
-        img = crop_image(samples.pyr[i], win, S).astype(np.float32)
+        img: np.ndarray = crop_image(samples.pyr[i], win, S).astype(np.float32)
         if zoom >= 0:  # keypoint heatmaps only
             c, o = 0, samples.objs[i][zoom]
             cls_w[n] = 0.0

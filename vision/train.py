@@ -33,7 +33,7 @@ from agilesight.vision.checkpoint import load_checkpoint, save_checkpoint
 from agilesight.vision.data import PoseDataset, check_kpt_shape, collate, load_split
 from agilesight.vision.detect import Detector
 from agilesight.vision.loss import PoseLoss
-from agilesight.vision.model import ModelConfig, build_model
+from agilesight.vision.model import ModelConfig, build_model, int_pair
 from agilesight.vision.val import validate
 
 __all__ = ["ModelEMA", "TrainArgs", "train"]
@@ -292,7 +292,7 @@ def _model_config(a: TrainArgs, ds_tr, resume_ck: dict | None):
         kpt_shape=tuple(ds_tr.kpt_shape),
         class_kpts=class_kpts,
         in_channels=a.channels,
-        imgsz=tuple(a.imgsz or (416, 448)),
+        imgsz=int_pair(a.imgsz or (416, 448)),
         reg_max=a.reg_max,
         names=names,
         head_width=a.head_width,
@@ -328,7 +328,7 @@ def _loader(a: TrainArgs, cfg, nk: int, ims_tr: list, ims_va: list, ddp: bool):
 
     sampler = DistributedSampler(train_ds, seed=a.seed) if ddp else None
     g = torch.Generator().manual_seed(a.seed)
-    loader = DataLoader(
+    loader: DataLoader = DataLoader(
         train_ds,  # type: ignore[arg-type]
         batch_size=a.batch,
         shuffle=sampler is None,
@@ -347,6 +347,7 @@ def _optimizer(a: TrainArgs, model):
 
     lr0 = a.lr or (0.002 if a.optimizer == "adamw" else 0.01)
     groups = _param_groups(model, a.weight_decay)
+    opt: torch.optim.Optimizer
     if a.optimizer == "adamw":
         opt = torch.optim.AdamW(groups, lr=lr0, betas=(0.937, 0.999))
     elif a.optimizer == "sgd":

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -45,6 +46,9 @@ from agilesight.vision.pose._lm import (
     spd_inverse,
     upright_R,
 )
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = ["CORNER_NAMES", "GateAlternative", "GateResult", "solve_gate"]
 
@@ -273,7 +277,7 @@ def _ippe_object(size: float) -> np.ndarray:
 
 
 def _upright_linear(
-    rays: list[tuple[float, float, float]], obj: list[tuple[float, float, float]], frame_C_W: np.ndarray
+    rays: list[tuple[float, float, float]], obj: Sequence[tuple[float, float, float]], frame_C_W: np.ndarray
 ) -> tuple[float, np.ndarray] | None:
     """Yaw and position of an upright gate from ≥ 3 corner rays (algebraic least squares).
 
@@ -339,7 +343,7 @@ def _T(R: np.ndarray | list, t: np.ndarray | list) -> np.ndarray:
 
 def solve_gate(
     keypoints_px: np.ndarray,
-    camera: object,
+    camera: Camera,
     size: float = 1.5,
     R_W_C: np.ndarray | None = None,
     prior_T_C_G: np.ndarray | None = None,
@@ -683,7 +687,7 @@ def _finish(
     criterion: str,
     ambiguity: float,
     rays: list,
-    obj: list,
+    obj: Sequence,
     max_reprojection_error: float,
 ) -> GateResult:
     R = out.R

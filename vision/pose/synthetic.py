@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from agilesight.geometry import R_B_C_FORWARD, make_T, rot_z
 from agilesight.objects import cylinder_keypoints, gate_corners
+
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera
 
 __all__ = [
     "CylinderView",
@@ -63,7 +67,7 @@ def _ray(rng: np.random.Generator, max_off_axis: float) -> np.ndarray:
 
 def random_gate_view(
     rng: np.random.Generator,
-    camera: object,
+    camera: Camera,
     distance: tuple[float, float] = (1.0, 8.0),
     max_facing: float = math.radians(60.0),
     max_off_axis: float = math.radians(60.0),
@@ -83,14 +87,14 @@ def random_gate_view(
         # The angle between the gate normal and the line of sight, measured in 3-D.
         if float(R_C_G[:, 0] @ (-t)) / np.linalg.norm(t) < math.cos(max_facing):
             continue
-        if camera.visible(P, margin=margin_px).all():  # type: ignore[attr-defined]
-            return GateView(R_W_C, make_T(R_C_G, t), camera.project(P))  # type: ignore[attr-defined]
+        if camera.visible(P, margin=margin_px).all():
+            return GateView(R_W_C, make_T(R_C_G, t), camera.project(P))
     raise RuntimeError("no visible gate pose found")  # pragma: no cover
 
 
 def random_cylinder_view(
     rng: np.random.Generator,
-    camera: object,
+    camera: Camera,
     distance: tuple[float, float] = (1.0, 8.0),
     max_off_axis: float = math.radians(60.0),
     length: float = 1.0,
@@ -103,8 +107,8 @@ def random_cylinder_view(
         up = R_W_C[2]  # world up in the camera frame
         base = mid - 0.5 * length * up
         P = base + cylinder_keypoints(length)[:, 2:3] * up
-        if camera.visible(P, margin=margin_px).all():  # type: ignore[attr-defined]
-            return CylinderView(R_W_C, base, camera.project(P))  # type: ignore[attr-defined]
+        if camera.visible(P, margin=margin_px).all():
+            return CylinderView(R_W_C, base, camera.project(P))
     raise RuntimeError("no visible cylinder pose found")  # pragma: no cover
 
 
