@@ -214,6 +214,7 @@ def run_detect(args: argparse.Namespace) -> int:
     if out is not None:
         atomic_write_text(out / "detections.json", json_dumps(res, indent=1) + "\n")
     if coco is not None:
+        assert out is not None  # --coco-gt needs --out (checked above)
         atomic_write_text(out / "coco_results.json", json_dumps(coco.results(results)) + "\n")
     if not emit_json(args, res):
         for r in results:

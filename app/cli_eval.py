@@ -123,7 +123,7 @@ def _run_traj(args: argparse.Namespace) -> int:
     from agilesight.errors import UsageError
     from agilesight.tracking.eval_report import ape_table
     from agilesight.tracking.evaluation import ape, estimate_offset
-    from agilesight.tracking.trajio import read_trajectory
+    from agilesight.tracking.trajio import Trajectory, read_trajectory
 
     if not args.gt or not args.est:
         raise UsageError("eval traj: --gt FILE and --est FILE are both required")
@@ -138,8 +138,8 @@ def _run_traj(args: argparse.Namespace) -> int:
     t_offset = args.t_offset
     extra: dict = {}
     if args.estimate_offset:
-        # the offset search interpolates the truth: one pose per stamp
-        ref_s, est_s = (ref.series(), est.series()) if keep else (ref, est)
+        # the offset search interpolates the truth: one pose per stamp (keep_duplicates read Trajectories)
+        ref_s, est_s = (t.series() if isinstance(t, Trajectory) else t for t in (ref, est))
         r = estimate_offset(ref_s, est_s, max_offset=args.max_offset, align=args.align or args.correct_scale)
         t_offset = r.t_offset
         extra = {

@@ -36,7 +36,7 @@ from agilesight.policy_runtime.loop import ControlLoop
 from agilesight.policy_runtime.observation import DroneKinematics, ObservationBuilder, TargetSequencer
 from agilesight.policy_runtime.tracks import estimates_from_tracks
 from agilesight.tracking.eval_report import flight_tables, plot_flight_errors
-from agilesight.tracking.evaluation import evaluate_flight
+from agilesight.tracking.evaluation import FlightEvaluation, evaluate_flight
 from agilesight.tracking.pipeline import TrackRunConfig, run_tracking
 
 __all__ = ["DemoConfig", "DemoResult", "PolicyReplay", "run_demo"]
@@ -179,13 +179,15 @@ def run_demo(
     t0 = time.perf_counter()
     log(f"[3/4] evaluating against the mocap truth → {out / 'report.md'}")
     tracks = FlightLog.read(tracks_path)
+    ev: FlightEvaluation | None = None
     try:
-        ev = evaluate_flight(flight, tracks)
+        found = evaluate_flight(flight, tracks)
     except TrackingError as e:  # e.g. the detector found nothing to track: say so in the report
-        ev, pngs, table = None, [], f"No pose error to report: {e}."
+        pngs, table = [], f"No pose error to report: {e}."
     else:
-        pngs = plot_flight_errors(ev, out)
-        table = flight_tables(ev)
+        ev = found
+        pngs = plot_flight_errors(found, out)
+        table = flight_tables(found)
     timings["eval_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -325,9 +325,9 @@ def check_dataset(path: str | Path, fix: bool = False, progress: Callable | None
             continue
         if not images:
             rep.issues.append(_empty_split_issue(dy.file, split, entries))
-        for e in entries:
-            if e.is_dir():
-                label_dirs.add(label_path_for(e / "x.png").parent)
+        for entry in entries:
+            if entry.is_dir():
+                label_dirs.add(label_path_for(entry / "x.png").parent)
         if progress is not None:
             images = progress(images, f"check {split}", total=len(images))
         has_cyl |= _check_split_images(images, dy, rep, fix, seen_labels)
@@ -520,6 +520,8 @@ def _duplicate_of(chk: _Line, kept: list[tuple[int, _Line]], nk: int, w: int, h:
             j
             for j, other in kept
             if other.cls == chk.cls
+            and other.row is not None
+            and chk.row is not None
             and np.array_equal(other.row[5:].reshape(nk, 3)[:, 2] > 0, chk.row[5:].reshape(nk, 3)[:, 2] > 0)
             and np.abs(
                 (other.row[5:].reshape(nk, 3)[:, :2] - chk.row[5:].reshape(nk, 3)[:, :2]) * (w, h)

@@ -212,7 +212,7 @@ def _coco_annotation(
             raise DatasetError(f"{where}.bbox: expected [x, y, w, h], got {b!r}")
         x, y, bw, bh = (_num(v, f"{where}.bbox[{j}]") for j, v in enumerate(b))
         box = np.array([x, y, x + bw, y + bh]) - FILE_OFFSET
-    attrs = a.get("attributes") if isinstance(a.get("attributes"), dict) else {}
+    attrs = a["attributes"] if isinstance(a.get("attributes"), dict) else {}
     obj = make_object(
         cls,
         kp,

@@ -93,6 +93,7 @@ def split_dataset(
     if not ds.images:
         raise DatasetError(f"{path}: no images to split")
     assert ds.root is not None  # read_yolo records the folder it read
+    assert ds.root is not None  # read_yolo records the folder it read
     root = Path(ds.root)
     groups = _groups(ds.images, path, val, block, cut)
     chosen = assign_groups({k: len(v) for k, v in groups.items()}, val, seed)
@@ -147,6 +148,7 @@ def _refuse_earlier_split(root: Path) -> None:
 
 def _copy_split(ds: KeypointDataset, out: Path, split_of: dict[int, str], block: int, cut: bool) -> Path:
     """Write the split as a new YOLO-pose dataset at ``out``; its data.yaml."""
+    assert ds.root is not None  # read_yolo records the folder it read
     root = Path(ds.root)
     if out.resolve() == root.resolve():
         raise DatasetError(f"{out}: --copy must be a new folder, not the dataset itself")
@@ -169,6 +171,7 @@ def _write_split_lists(ds: KeypointDataset, split_of: dict[int, str], settings: 
     ``split`` field) into the dataset's folder; the yaml's path."""
     import yaml
 
+    assert ds.root is not None  # read_yolo records the folder it read
     root = Path(ds.root)
     lists: dict[str, list[str]] = {"train": [], "val": []}
     for im in ds.images:

@@ -25,7 +25,7 @@ Convention: estimates are stamped with the image exposure time they refer to (no
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -43,6 +43,8 @@ from agilesight.tracking.tracker import MultiObjectTracker, TrackerConfig
 from agilesight.tracking.types import Track
 from agilesight.vision.detect import Detector
 from agilesight.vision.pose import camera_poses_at, solve_cylinder, solve_gate, to_world
+from agilesight.vision.pose.cylinder import CylinderResult
+from agilesight.vision.pose.gate import GateResult
 
 if TYPE_CHECKING:
     from agilesight.calib.camera import Camera
@@ -174,7 +176,7 @@ def _detector(
     refiner: str | None = "auto",
     corners: str | None = "auto",
     operating_point: dict | None = None,
-) -> Callable[[np.ndarray], list[KeypointObject]]:
+) -> Callable[[np.ndarray, Sequence[KeypointObject]], list[KeypointObject]]:
     for f, what in ((model, "detector model"), (refiner, "refiner"), (corners, "corner model")):
         if f not in (None, "auto") and not (Path(f).is_file() or (f is model and Path(f).is_dir())):
             raise TrackingError(f"{f}: {what} not found")
@@ -636,6 +638,7 @@ def _measure(
     length: float,
 ) -> tuple[Any, str]:
     """World measurement of one keypoint object (``vision.pose`` solve + frame chain), or the reason."""
+    r: GateResult | CylinderResult
     if o.class_name == "gate":
         prior = _prior_for(o, camera, T_C_W, live, c.prior_radius_px)
         r = solve_gate(

@@ -38,7 +38,7 @@ def onnx_bytes(
         torch.onnx.export(
             model,
             (x,),
-            buf,
+            buf,  # type: ignore[arg-type]  # torch.onnx.export writes to a file object too
             input_names=[input_name],
             output_names=["output"],
             dynamic_axes=axes,

@@ -466,7 +466,8 @@ def _train_candidates(a: RefinerTrainArgs, det, ims, out: Path) -> list[np.ndarr
             "paths": np.array([str(im.image_path) for im in ims]),
             "detector": np.array(str(a.detector or "shipped")),
         }
-        np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})
+        # numpy's stubs match ** of a dict against savez's allow_pickle too
+        np.savez(cache, **key, **{f"c{i}": c for i, c in enumerate(cands)})  # type: ignore[arg-type]
     return cands
 
 

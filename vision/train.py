@@ -303,7 +303,7 @@ def _model_config(a: TrainArgs, ds_tr, resume_ck: dict | None):
         check_kpt_shape(ds_tr, saved_cfg.kpt_shape, str(a.data))
         cfg = saved_cfg
         if a.imgsz is not None and resume_ck is None:
-            cfg = replace(cfg, imgsz=tuple(a.imgsz))
+            cfg = replace(cfg, imgsz=int_pair(a.imgsz))
     return cfg
 
 
@@ -326,7 +326,10 @@ def _loader(a: TrainArgs, cfg, nk: int, ims_tr: list, ims_va: list, ddp: bool):
     )
     PoseDataset(ims_va, cfg.imgsz, cfg.in_channels, nk, one_size=one_size)  # validates sizes
 
-    sampler = DistributedSampler(train_ds, seed=a.seed) if ddp else None
+    # PoseDataset is a map-style dataset by its __getitem__ and __len__, not a torch Dataset subclass
+    sampler: DistributedSampler | None = (
+        DistributedSampler(train_ds, seed=a.seed) if ddp else None  # type: ignore[arg-type]
+    )
     g = torch.Generator().manual_seed(a.seed)
     loader: DataLoader = DataLoader(
         train_ds,  # type: ignore[arg-type]
@@ -410,7 +413,7 @@ def _set_up(a: TrainArgs, proc: _Process, out: Path, resume_ck, ds_tr, ims_tr, i
     device = proc.device
     amp = device.type == "cuda"
     cfg = _model_config(a, ds_tr, resume_ck)
-    a.imgsz = tuple(cfg.imgsz)
+    a.imgsz = cfg.imgsz
     model = build_model(cfg).to(device)
     train_ds, loader, sampler = _loader(a, cfg, ds_tr.kpt_shape[0], ims_tr, ims_va, proc.ddp)
     nb = len(loader)
@@ -429,7 +432,7 @@ def _set_up(a: TrainArgs, proc: _Process, out: Path, resume_ck, ds_tr, ims_tr, i
         init_ck = load_checkpoint(a.init)
         model.load_state_dict(init_ck["model"])
         ema = ModelEMA(model, tau=ema.tau)
-    train_model = model
+    train_model: torch.nn.Module = model
     if proc.ddp:
         from torch.nn.parallel import DistributedDataParallel
 
@@ -534,7 +537,7 @@ def _end_epoch(
         "history": history,
         "best_fitness": max(best, fit),
         "elapsed_s": spent_now(),
-        "train_args": {**asdict(a), "imgsz": list(a.imgsz), "world_size": f.proc.world},
+        "train_args": {**asdict(a), "imgsz": list(f.cfg.imgsz), "world_size": f.proc.world},
         "sigmas": list(f.crit.sigmas.tolist()),
     }
     save_checkpoint(out / "last.pt", ck)

@@ -281,4 +281,4 @@ def _stepped(
     if frame_C_W is None:
         return matmul3(exp_so3(-dl[3], -dl[4], -dl[5]), R), t_new, psi
     psi_new = psi - dl[3]
-    return upright_R(frame_C_W, psi_new), t_new, psi_new  # type: ignore[arg-type]
+    return upright_R(frame_C_W, psi_new), t_new, psi_new

@@ -698,7 +698,7 @@ def _used_keypoints(
 
 
 def _keypoint_rays(
-    camera: object,
+    camera: Camera,
     obs: list[tuple[float, float]],
     idx: Sequence[int],
     min_separation_px: float,
@@ -734,7 +734,7 @@ def _keypoint_rays(
 
 
 def _vertical_fit(
-    camera: object,
+    camera: Camera,
     rays: list,
     s: list[float],
     obs: list[tuple[float, float]],
@@ -747,7 +747,7 @@ def _vertical_fit(
     and axis, residuals, cost, iterations, 'vertical', 3)``, or the reason it failed."""
     up = tuple(R_wc[2].tolist())
     step_tol = 1e-2 * sigma_px * sigma_px
-    out = _vertical(camera, rays, s, obs, up, refine, max_iterations, step_tol)  # type: ignore[arg-type]
+    out = _vertical(camera, rays, s, obs, up, refine, max_iterations, step_tol)
     if isinstance(out, str):
         return out
     p, N, res, cost, it = out
@@ -763,7 +763,7 @@ def _vertical_fit(
 
 
 def _collinear_fit(
-    camera: object,
+    camera: Camera,
     rays: list,
     length: float,
     obs: list[tuple[float, float]],
@@ -775,7 +775,7 @@ def _collinear_fit(
     ``(base, axis, the 18 covariance entries of base and axis, residuals, cost, iterations,
     'collinear', 5)``, or the reason it failed."""
     step_tol = 1e-2 * sigma_px * sigma_px
-    out = _collinear_solve(camera, rays, length, obs, refine, max_iterations, step_tol)  # type: ignore[arg-type]
+    out = _collinear_solve(camera, rays, length, obs, refine, max_iterations, step_tol)
     if isinstance(out, str):
         return out
     p, ax_l, L5, E, res, cost, it = out

@@ -188,7 +188,7 @@ def _gate_to_world(
 ) -> WorldMeasurement:
     """The gate's ``[x, y, z, yaw]`` in the world with its 4×4 covariance (see :func:`to_world`)."""
     R_W_C = T_W_C[:3, :3]
-    T_W_G = T_W_C @ result.T_C_G  # type: ignore[operator]
+    T_W_G = T_W_C @ result.T_C_G
     R_W_G = T_W_G[:3, :3]
     # Observation part: δp_W = R_W_C δt_C, δφ_W = R_W_C δθ_C.
     J = np.zeros((6, 6))
@@ -233,12 +233,12 @@ def _cylinder_to_world(
     """The pole's base ``[x, y, z]`` in the world with its 3×3 covariance (see :func:`to_world`)."""
     R_W_C = T_W_C[:3, :3]
     p_C = result.p_C_base
-    p_W = R_W_C @ p_C + T_W_C[:3, 3]  # type: ignore[operator]
-    C3 = R_W_C @ result.covariance @ R_W_C.T  # type: ignore[operator]
+    p_W = R_W_C @ p_C + T_W_C[:3, 3]
+    C3 = R_W_C @ result.covariance @ R_W_C.T
     if cov_T_W_C is not None:
-        Jc = np.hstack([np.eye(3), -_skew(R_W_C @ p_C)])  # type: ignore[operator]
+        Jc = np.hstack([np.eye(3), -_skew(R_W_C @ p_C)])
         C3 = C3 + Jc @ cov_T_W_C @ Jc.T
-    axis_W = R_W_C @ result.axis_C  # type: ignore[operator]
+    axis_W = R_W_C @ result.axis_C
     T_W_O = np.eye(4)
     T_W_O[:3, :3] = _rotation_z_to(axis_W)
     T_W_O[:3, 3] = p_W

@@ -396,7 +396,7 @@ def solve_gate(
         err = _check_corner_count(n, vis, R_wc is not None, R_prior is not None, upright)
     if err:
         return _fail(err, vis)
-    obs: list[tuple[float, float]] = pts if n == 4 else [pts[i] for i in idx]  # type: ignore[assignment]
+    obs: list[tuple[float, float]] = pts if n == 4 else [pts[i] for i in idx]
     rays, mean_ray, V, nv, err = _corner_geometry(camera, obs, idx, min_separation_px, circle_margin_px)
     if err:
         return _fail(err, vis)
@@ -429,7 +429,7 @@ def _gate_corners(size: float, idx: list[int]) -> tuple | list:
 
 
 def _refine(
-    camera: object,
+    camera: Camera,
     obj: Sequence,
     obs: list[tuple[float, float]],
     R0: Mat3,
@@ -486,7 +486,7 @@ def _check_corner_count(n: int, vis: tuple[bool, ...], attitude: bool, prior: bo
 
 
 def _corner_geometry(
-    camera: object,
+    camera: Camera,
     obs: list[tuple[float, float]],
     idx: list[int],
     min_separation_px: float,
@@ -504,7 +504,7 @@ def _corner_geometry(
 
 
 def _corner_rays(
-    camera: object,
+    camera: Camera,
     obs: list[tuple[float, float]],
     idx: list[int],
     min_separation_px: float,
@@ -566,7 +566,7 @@ def _virtual_view(
 
 
 def _ippe_start(
-    camera: object,
+    camera: Camera,
     size: float,
     nv: list[tuple[float, float]],
     mean_ray: tuple[float, float, float],
