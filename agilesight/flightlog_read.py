@@ -30,8 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from agilesight.calib.camera import Camera
-from agilesight.calib.formats import camera_from_camera_info
+from agilesight.calib.camera import Camera, camera_from_camera_info
 from agilesight.detection import KeypointObject
 from agilesight.errors import CameraFileError, FlightLogError
 from agilesight.flightlog_msgs import (
@@ -705,7 +704,7 @@ def _decode_metadata(raw: dict[str, str], path: Path) -> dict[str, Any]:
 
 
 def _camera_from_info(msg: Any, where: str) -> Any:
-    """The camera of a CameraInfo message (:func:`agilesight.calib.formats.camera_from_camera_info`),
+    """The camera of a CameraInfo message (:func:`agilesight.calib.camera.camera_from_camera_info`),
     or None with a warning naming what it cannot read."""
     header = getattr(msg, "header", None)
     fields = {

@@ -17,13 +17,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, cast, runtime_checkable
 
 import numpy as np
 
-from agilesight.calib import kb4
+from agilesight.calib import formats, kb4
+from agilesight.calib.formats import CameraSpec
+from agilesight.errors import CameraFileError
 
-__all__ = ["Camera", "FisheyeCamera", "PinholeCamera"]
+__all__ = [
+    "Camera",
+    "FisheyeCamera",
+    "PinholeCamera",
+    "camera_from_camera_info",
+    "camera_from_dict",
+    "camera_from_spec",
+    "loads_camera",
+    "read_camera",
+]
 
 # T265 fisheye 1 factory calibration at 848×800 (librealsense #3621).
 _T265_FULL: dict[str, Any] = dict(
@@ -105,15 +116,11 @@ class Camera(Protocol):
 
     def save(self, path: str | Path, fmt: str = "agilesight") -> None:
         """Write the camera file (``fmt``: agilesight, kalibr, opencv or ros)."""
-        from agilesight.calib.formats import write_camera
-
-        write_camera(self, path, fmt)
+        formats.write_camera(self, path, fmt)
 
     @staticmethod
     def load(path: str | Path) -> Camera:
         """Read any camera file agilesight knows (format detected from content)."""
-        from agilesight.calib.formats import read_camera
-
         return read_camera(path)
 
 
@@ -131,6 +138,8 @@ class FisheyeCamera(Camera):
             are invalid.
     """
 
+    #: the camera files' name of the model (the agilesight schema's ``model``)
+    model: ClassVar[str] = "kb4"
     fx: float
     fy: float
     cx: float
@@ -250,6 +259,7 @@ class FisheyeCamera(Camera):
 class PinholeCamera(Camera):
     """Plain pinhole camera without distortion (same conventions as :class:`FisheyeCamera`)."""
 
+    model: ClassVar[str] = "pinhole"
     fx: float
     fy: float
     cx: float
@@ -322,3 +332,39 @@ class PinholeCamera(Camera):
         uv = _as_points(uv, 2, "uv")
         r = np.stack([(uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy, np.ones(len(uv))], 1)
         return r / np.linalg.norm(r, axis=1, keepdims=True)
+
+
+def camera_from_spec(spec: CameraSpec, source: str = "<dict>") -> Camera:
+    """The camera of a camera file's numbers (:mod:`agilesight.calib.formats`); a CameraFileError naming
+    ``source`` and the field when the model refuses them (e.g. a focal length ≤ 0)."""
+    try:
+        if spec.model == "kb4":
+            k = cast("tuple[float, float, float, float]", spec.k)  # the model checks that there are 4
+            return FisheyeCamera(spec.fx, spec.fy, spec.cx, spec.cy, k, spec.width, spec.height)
+        return PinholeCamera(spec.fx, spec.fy, spec.cx, spec.cy, spec.width, spec.height)
+    except ValueError as e:
+        where = f"{source}: field '{spec.field}'" if spec.field is not None else source
+        raise CameraFileError(f"{where}: {e}") from None
+
+
+def read_camera(path: str | Path, camera: str | None = None) -> Camera:
+    """Read a camera file in any format :mod:`agilesight.calib.formats` knows (detected from its
+    content; ``camera``: the entry of a Kalibr camchain, default ``cam0``)."""
+    return camera_from_spec(formats.read_spec(path, camera), str(path))
+
+
+def loads_camera(text: str, source: str = "<string>", camera: str | None = None) -> Camera:
+    """The camera of the text of a camera file (see :func:`read_camera`)."""
+    return camera_from_spec(formats.loads_spec(text, source, camera), source)
+
+
+def camera_from_dict(d: dict, source: str = "<dict>") -> Camera:
+    """The camera of an agilesight schema dictionary; errors name the source and field."""
+    return camera_from_spec(formats.spec_from_dict(d, source), source)
+
+
+def camera_from_camera_info(info: dict, source: str = "<CameraInfo>") -> Camera:
+    """The camera of a ROS CameraInfo message's fields (by the rules of
+    :func:`agilesight.calib.formats.spec_from_camera_info`: equidistant as KB4, plumb_bob zeros as a pinhole,
+    realsense-ros's ``plumb_bob`` T265 as equidistant)."""
+    return camera_from_spec(formats.spec_from_camera_info(info, source), source)

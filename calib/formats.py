@@ -1,6 +1,7 @@
 """Camera files: agilesight's own YAML, Kalibr camchain, OpenCV FileStorage YAML, ROS camera_info.
 
-:func:`read_camera` detects the format from the file's content; :func:`write_camera` writes any of
+:func:`read_spec` reads the numbers of any of them (the format detected from the file's content),
+:func:`agilesight.calib.camera.read_camera` the camera; :func:`write_camera` writes any of
 them (``fmt``: ``agilesight``, ``kalibr``, ``opencv``, ``ros``) atomically.
 
 agilesight schema (``model: kb4`` or ``model: pinhole``)::
@@ -51,29 +52,33 @@ is (0, 0)), so the numbers are copied unchanged; Kalibr's ``pu, pv`` are OpenCV'
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import yaml
 
-from agilesight.calib.camera import Camera, FisheyeCamera, PinholeCamera
 from agilesight.errors import CameraFileError
 from agilesight.fileio import atomic_write_text
 
+if TYPE_CHECKING:
+    from agilesight.calib.camera import Camera, FisheyeCamera
+
 __all__ = [
     "FORMATS",
-    "camera_from_camera_info",
-    "camera_from_dict",
+    "CameraSpec",
     "camera_info_fields",
     "camera_to_dict",
     "detect_format",
     "dumps_camera",
-    "loads_camera",
-    "read_camera",
+    "loads_spec",
+    "read_spec",
+    "spec_from_camera_info",
+    "spec_from_dict",
     "write_camera",
 ]
 
-#: The formats :func:`write_camera` writes (and :func:`read_camera` detects).
+#: The formats :func:`write_camera` writes (and :func:`read_spec` detects).
 FORMATS: tuple[str, ...] = ("agilesight", "kalibr", "opencv", "ros")
 
 _FISHEYE_NAMES = ("equidistant", "fisheye", "kannala_brandt", "kannala-brandt", "kb4", "equi")
@@ -81,10 +86,38 @@ _RADTAN_NAMES = ("plumb_bob", "radtan", "radial-tangential", "rational_polynomia
 _T265_SIZES = ((848, 800), (424, 400))
 
 
+@dataclass(frozen=True)
+class CameraSpec:
+    """The numbers of a camera file, read and checked but not yet a camera:
+    :func:`agilesight.calib.camera.camera_from_spec` builds the ``model``'s class from them (``kb4``:
+    :class:`~agilesight.calib.camera.FisheyeCamera`, ``pinhole``:
+    :class:`~agilesight.calib.camera.PinholeCamera`). ``field`` names the file's field the numbers
+    came from, for the error when the camera refuses them (None: the agilesight schema's fields)."""
+
+    model: str
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    k: tuple[float, ...]
+    width: int
+    height: int
+    field: str | None = None
+
+
+def _kb4(cam: Camera) -> bool:
+    """Whether ``cam`` is a Kannala-Brandt camera (its ``model``, as the agilesight schema names it)."""
+    return getattr(cam, "model", None) == "kb4"
+
+
+def _coefficients(cam: Camera) -> list[float]:
+    return [float(v) for v in cast("FisheyeCamera", cam).k]
+
+
 # ---------------------------------------------------------------------------------- agilesight
 def camera_to_dict(cam: Camera) -> dict:
     """agilesight schema dictionary of a camera."""
-    if isinstance(cam, FisheyeCamera):
+    if _kb4(cam):
         return {
             "model": "kb4",
             "width": cam.width,
@@ -93,9 +126,9 @@ def camera_to_dict(cam: Camera) -> dict:
             "fy": cam.fy,
             "cx": cam.cx,
             "cy": cam.cy,
-            "k": list(cam.k),
+            "k": list(cast("FisheyeCamera", cam).k),
         }
-    if isinstance(cam, PinholeCamera):
+    if getattr(cam, "model", None) == "pinhole":
         return {
             "model": "pinhole",
             "width": cam.width,
@@ -108,8 +141,8 @@ def camera_to_dict(cam: Camera) -> dict:
     raise TypeError(f"not a camera: {type(cam).__name__}")
 
 
-def camera_from_dict(d: dict, source: str = "<dict>") -> Camera:
-    """Camera from an agilesight schema dictionary; errors name the source and field."""
+def spec_from_dict(d: dict, source: str = "<dict>") -> CameraSpec:
+    """The camera of an agilesight schema dictionary; errors name the source and field."""
     if not isinstance(d, dict):
         raise CameraFileError(f"{source}: expected a mapping, got {type(d).__name__}")
     model = d.get("model", "kb4")
@@ -122,22 +155,19 @@ def camera_from_dict(d: dict, source: str = "<dict>") -> Camera:
         except (TypeError, ValueError):
             raise CameraFileError(f"{source}: field '{name}' is not a number: {d[name]!r}") from None
 
-    try:
-        fx, fy, cx, cy = num("fx"), num("fy"), num("cx"), num("cy")
-        width, height = int(num("width")), int(num("height"))
-        if model == "kb4":
-            k = d.get("k")
-            if not isinstance(k, list | tuple) or len(k) != 4:
-                raise CameraFileError(f"{source}: field 'k' must be a list of 4 numbers")
-            try:
-                k1, k2, k3, k4 = (float(v) for v in k)
-            except (TypeError, ValueError):
-                raise CameraFileError(f"{source}: field 'k' must be a list of 4 numbers") from None
-            return FisheyeCamera(fx, fy, cx, cy, (k1, k2, k3, k4), width, height)
-        if model == "pinhole":
-            return PinholeCamera(fx, fy, cx, cy, width, height)
-    except ValueError as e:
-        raise CameraFileError(f"{source}: {e}") from None
+    fx, fy, cx, cy = num("fx"), num("fy"), num("cx"), num("cy")
+    width, height = int(num("width")), int(num("height"))
+    if model == "kb4":
+        k = d.get("k")
+        if not isinstance(k, list | tuple) or len(k) != 4:
+            raise CameraFileError(f"{source}: field 'k' must be a list of 4 numbers")
+        try:
+            k1, k2, k3, k4 = (float(v) for v in k)
+        except (TypeError, ValueError):
+            raise CameraFileError(f"{source}: field 'k' must be a list of 4 numbers") from None
+        return CameraSpec("kb4", fx, fy, cx, cy, (k1, k2, k3, k4), width, height)
+    if model == "pinhole":
+        return CameraSpec("pinhole", fx, fy, cx, cy, (), width, height)
     raise CameraFileError(f"{source}: field 'model' must be 'kb4' or 'pinhole', got {model!r}")
 
 
@@ -220,13 +250,10 @@ class _Fields:
         return default if v is None else str(v)
 
 
-def _build(source: str, field: str, fisheye: bool, fx, fy, cx, cy, k, w, h) -> Camera:
-    try:
-        if fisheye:
-            return FisheyeCamera(fx=fx, fy=fy, cx=cx, cy=cy, k=tuple(k), width=w, height=h)
-        return PinholeCamera(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
-    except ValueError as e:
-        raise CameraFileError(f"{source}: field '{field}': {e}") from None
+def _build(field: str, fisheye: bool, fx, fy, cx, cy, k, w, h) -> CameraSpec:
+    if fisheye:
+        return CameraSpec("kb4", fx, fy, cx, cy, tuple(k), w, h, field)
+    return CameraSpec("pinhole", fx, fy, cx, cy, (), w, h, field)
 
 
 def _K_parts(K: list[float], f: _Fields, field: str) -> tuple[float, float, float, float]:
@@ -252,7 +279,7 @@ def _kalibr_block(d: dict, source: str, camera: str | None) -> tuple[dict, str]:
     return d, ""
 
 
-def _from_kalibr(d: dict, source: str, camera: str | None) -> Camera:
+def _from_kalibr(d: dict, source: str, camera: str | None) -> CameraSpec:
     block, prefix = _kalibr_block(d, source, camera)
     f = _Fields(block, source, prefix)
     cam_model = f.text("camera_model", default="pinhole")
@@ -265,23 +292,23 @@ def _from_kalibr(d: dict, source: str, camera: str | None) -> Camera:
     if dist in _FISHEYE_NAMES:
         if len(coeffs) != 4:
             raise f.fail(f.name("distortion_coeffs"), f"must have 4 numbers, got {len(coeffs)}")
-        return _build(source, prefix + "intrinsics", True, fu, fv, pu, pv, coeffs, w, h)
+        return _build(prefix + "intrinsics", True, fu, fv, pu, pv, coeffs, w, h)
     if dist in ("none", *_RADTAN_NAMES):
         if any(c != 0 for c in coeffs):
             raise f.fail(
                 f.name("distortion_model"),
                 f"is {dist!r} with non-zero coefficients: only equidistant or zero distortion is supported",
             )
-        return _build(source, prefix + "intrinsics", False, fu, fv, pu, pv, [], w, h)
+        return _build(prefix + "intrinsics", False, fu, fv, pu, pv, [], w, h)
     raise f.fail(f.name("distortion_model"), f"is {dist!r}: expected 'equidistant' (or none/radtan zeros)")
 
 
 def _to_kalibr(cam: Camera) -> str:
-    fisheye = isinstance(cam, FisheyeCamera)
+    fisheye = _kb4(cam)
     block = {
         "camera_model": "pinhole",
         "distortion_model": "equidistant" if fisheye else "radtan",
-        "distortion_coeffs": list(cam.k) if isinstance(cam, FisheyeCamera) else [0.0, 0.0, 0.0, 0.0],
+        "distortion_coeffs": _coefficients(cam) if fisheye else [0.0, 0.0, 0.0, 0.0],
         "intrinsics": [cam.fx, cam.fy, cam.cx, cam.cy],
         "resolution": [cam.width, cam.height],
         "rostopic": "/cam0/image_raw",
@@ -325,7 +352,7 @@ def _matrix(f: _Fields, name: str, shape: tuple[int, int] | None) -> list[float]
     return f.numbers(name, n=None if shape is None else shape[0] * shape[1])
 
 
-def _from_opencv(d: dict, source: str) -> Camera:
+def _from_opencv(d: dict, source: str) -> CameraSpec:
     f = _Fields(d, source, case_insensitive=True)
     K = _matrix(f, f.name("camera_matrix"), (3, 3))
     fx, fy, cx, cy = _K_parts(K, f, f.name("camera_matrix"))
@@ -346,10 +373,10 @@ def _from_opencv(d: dict, source: str) -> Camera:
     if fisheye:
         if len(D) != 4:
             raise f.fail(dname, f"must have 4 numbers for a fisheye camera, got {len(D)}")
-        return _build(source, f.name("camera_matrix"), True, fx, fy, cx, cy, D, w, h)
+        return _build(f.name("camera_matrix"), True, fx, fy, cx, cy, D, w, h)
     if any(c != 0 for c in D):
         raise f.fail(dname, "holds radial-tangential distortion (not supported: fisheye or zero only)")
-    return _build(source, f.name("camera_matrix"), False, fx, fy, cx, cy, [], w, h)
+    return _build(f.name("camera_matrix"), False, fx, fy, cx, cy, [], w, h)
 
 
 def _fmt_matrix(name: str, rows: int, cols: int, data: list[float]) -> str:
@@ -358,9 +385,9 @@ def _fmt_matrix(name: str, rows: int, cols: int, data: list[float]) -> str:
 
 
 def _to_opencv(cam: Camera) -> str:
-    fisheye = isinstance(cam, FisheyeCamera)
+    fisheye = _kb4(cam)
     K = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
-    D = list(cam.k) if isinstance(cam, FisheyeCamera) else [0.0] * 5
+    D = _coefficients(cam) if fisheye else [0.0] * 5
     return (
         "%YAML:1.0\n---\n"
         f"image_width: {cam.width}\n"
@@ -380,7 +407,7 @@ def _is_t265(f: _Fields, w: int, h: int) -> bool:
     return "fisheye" in names or "t265" in names or (w, h) in _T265_SIZES
 
 
-def _from_ros(d: dict, source: str) -> Camera:
+def _from_ros(d: dict, source: str) -> CameraSpec:
     f = _Fields(d, source)
     kname = "camera_matrix" if f.has("camera_matrix") else ("K" if f.has("K") else "k")
     K = _matrix(f, kname, (3, 3))
@@ -393,14 +420,14 @@ def _from_ros(d: dict, source: str) -> Camera:
     if model in _FISHEYE_NAMES:
         if len(D) != 4:
             raise f.fail(f.name(dname), f"must have 4 numbers for equidistant, got {len(D)}")
-        return _build(source, f.name(kname), True, fx, fy, cx, cy, D, w, h)
+        return _build(f.name(kname), True, fx, fy, cx, cy, D, w, h)
     if model in _RADTAN_NAMES or model in ("", "none"):
         if all(c == 0 for c in D):
-            return _build(source, f.name(kname), False, fx, fy, cx, cy, [], w, h)
+            return _build(f.name(kname), False, fx, fy, cx, cy, [], w, h)
         t265_shape = len(D) == 4 or (len(D) == 5 and D[4] == 0)
         if model == "plumb_bob" and t265_shape and _is_t265(f, w, h):
             # realsense-ros's mislabelled T265 (see the module docstring).
-            return _build(source, f.name(kname), True, fx, fy, cx, cy, D[:4], w, h)
+            return _build(f.name(kname), True, fx, fy, cx, cy, D[:4], w, h)
         raise f.fail(
             f.name("distortion_model"),
             f"is {model or 'missing'!r} with non-zero coefficients: radial-tangential distortion is not "
@@ -413,20 +440,20 @@ def camera_info_fields(cam: Camera) -> dict:
     """The calibration fields of a ROS ``sensor_msgs/msg/CameraInfo`` for ``cam``: ``equidistant``
     with ``d`` = k1..k4 for a FisheyeCamera, ``plumb_bob`` with zeros for a PinholeCamera; ``k``,
     ``r``, ``p`` row-major."""
-    fisheye = isinstance(cam, FisheyeCamera)
+    fisheye = _kb4(cam)
     fx, fy, cx, cy = float(cam.fx), float(cam.fy), float(cam.cx), float(cam.cy)
     return {
         "height": int(cam.height),
         "width": int(cam.width),
         "distortion_model": "equidistant" if fisheye else "plumb_bob",
-        "d": [float(v) for v in cam.k] if isinstance(cam, FisheyeCamera) else [0.0] * 5,
+        "d": _coefficients(cam) if fisheye else [0.0] * 5,
         "k": [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
         "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         "p": [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
     }
 
 
-def camera_from_camera_info(info: dict, source: str = "<CameraInfo>") -> Camera:
+def spec_from_camera_info(info: dict, source: str = "<CameraInfo>") -> CameraSpec:
     """The camera of a ROS CameraInfo message's fields (``k``, ``d``, ``distortion_model``,
     ``width``, ``height``, optionally ``header.frame_id``), by the rules of the ROS camera files:
     equidistant as KB4, plumb_bob zeros as a pinhole, realsense-ros's ``plumb_bob`` T265 (4
@@ -486,8 +513,8 @@ def detect_format(d: Any, opencv_syntax: bool = False) -> str | None:
     return None
 
 
-def loads_camera(text: str, source: str = "<string>", camera: str | None = None) -> Camera:
-    """Camera from the text of a camera file in any known format (see the module docstring).
+def loads_spec(text: str, source: str = "<string>", camera: str | None = None) -> CameraSpec:
+    """The camera of the text of a camera file in any known format (see the module docstring).
 
     ``camera`` picks a camera of a Kalibr camchain (default ``cam0``).
     """
@@ -504,10 +531,10 @@ def loads_camera(text: str, source: str = "<string>", camera: str | None = None)
         return _from_kalibr(d, source, camera)
     if fmt == "ros":
         return _from_ros(d, source)
-    return camera_from_dict(d, source)
+    return spec_from_dict(d, source)
 
 
-def read_camera(path: str | Path, camera: str | None = None) -> Camera:
+def read_spec(path: str | Path, camera: str | None = None) -> CameraSpec:
     """Read a camera file (format detected from its content; ``camera``: Kalibr camchain entry)."""
     path = Path(path)
     try:
@@ -516,7 +543,7 @@ def read_camera(path: str | Path, camera: str | None = None) -> Camera:
         raise CameraFileError(f"{path}: cannot read camera file ({e.strerror})") from None
     except UnicodeDecodeError:
         raise CameraFileError(f"{path}: not a text file") from None
-    return loads_camera(text, str(path), camera)
+    return loads_spec(text, str(path), camera)
 
 
 def dumps_camera(cam: Camera, fmt: str = "agilesight") -> str:

@@ -19,9 +19,9 @@ import numpy as np
 
 from agilesight.calib.board import CheckerBoard
 from agilesight.calib.calibrate import CalibrationResult, ViewObservation, calibrate
-from agilesight.calib.camera import Camera, FisheyeCamera
+from agilesight.calib.camera import Camera, FisheyeCamera, read_camera
 from agilesight.calib.detect import detect_corners
-from agilesight.calib.formats import dumps_camera, read_camera
+from agilesight.calib.formats import dumps_camera
 from agilesight.calib.report import coverage, write_report
 from agilesight.calib.synth import RenderSettings, SubpixelRays, render_view, sample_board_poses
 from agilesight.errors import CalibrationError, UsageError

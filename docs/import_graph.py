@@ -7,7 +7,8 @@ Layers, lowest first: ``core`` (``agilesight/`` less the flight log), ``calib``,
 modules of ``agilesight/``, which carry a camera), ``datasets``, ``vision``, ``tracking``,
 ``policy_runtime``, and ``app`` on top (the ``app/`` folder: the command line, the demo, the viewer; and
 ``agilesight/__main__.py``). An edge is *upward* when a module imports one of a higher layer; *deferred*
-when the import sits inside a function (it runs only when that code does).
+when the import sits inside a function (it runs only when that code does). Imports under ``if TYPE_CHECKING:``
+never run and are not counted.
 """
 
 from __future__ import annotations
@@ -57,6 +58,16 @@ def _resolve(module: str, is_pkg: bool, node: ast.ImportFrom, known: set[str]) -
     return sorted({f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names})
 
 
+def _is_type_checking(node: ast.AST) -> bool:
+    """Whether ``node`` is an ``if TYPE_CHECKING:`` block."""
+    if not isinstance(node, ast.If):
+        return False
+    t = node.test
+    return (isinstance(t, ast.Name) and t.id == "TYPE_CHECKING") or (
+        isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING"
+    )
+
+
 def edges() -> list[dict]:
     """Every import of one agilesight module by another: importer, imported, line, deferred."""
     files = [p for d in ["agilesight", *FOLDERS] for p in sorted((ROOT / d).rglob("*.py"))]
@@ -71,12 +82,15 @@ def edges() -> list[dict]:
             if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
             for n in ast.walk(f)
         }
+        typing_only = {id(n) for b in ast.walk(tree) if _is_type_checking(b) for n in ast.walk(b)}
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom):
                 targets = _resolve(mod, path.name == "__init__.py", node, known)
             else:
+                continue
+            if id(node) in typing_only:  # ``if TYPE_CHECKING:`` imports never run
                 continue
             for t in targets:
                 if t.split(".")[0] != "agilesight" or t == "agilesight":

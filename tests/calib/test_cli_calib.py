@@ -11,7 +11,7 @@ import pytest
 
 from agilesight.app.cli import main
 from agilesight.calib import FisheyeCamera, PinholeCamera
-from agilesight.calib.formats import read_camera
+from agilesight.calib.camera import read_camera
 
 BOARD = "checker:9x6:0.03"
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from agilesight.calib import FisheyeCamera, PinholeCamera
-from agilesight.calib.formats import FORMATS, read_camera, write_camera
+from agilesight.calib.camera import read_camera
+from agilesight.calib.formats import FORMATS, write_camera
 from agilesight.errors import CameraFileError
 
 T265 = FisheyeCamera.t265()

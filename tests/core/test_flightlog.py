@@ -563,7 +563,7 @@ def _realsense_camera_info(path: Path, model: str, d: list[float], frame_id: str
 
 
 def test_camera_info_reads_as_the_ros_camera_file_reader_reads_it(tmp_path: Path) -> None:
-    from agilesight.calib.formats import loads_camera
+    from agilesight.calib.camera import loads_camera
 
     k = [-0.0077, 0.0435, -0.0407, 0.0077]
     p = tmp_path / "rs.mcap"
