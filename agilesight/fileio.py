@@ -23,6 +23,7 @@ __all__ = [
     "json_default",
     "json_dumps",
     "json_finite",
+    "read_json",
 ]
 
 
@@ -104,3 +105,17 @@ def json_dumps(obj: Any, indent: int | None = 2) -> str:
     """Strict JSON text of ``obj``: non-finite floats are written ``null`` (never ``NaN`` or
     ``Infinity``, which strict parsers reject); numpy values and paths as :func:`json_default`."""
     return json.dumps(json_finite(obj), indent=indent, default=json_default, allow_nan=False)
+
+
+def read_json(path: str | os.PathLike[str], error: type[Exception], what: str = "file") -> Any:
+    """The JSON document in ``path``; ``error`` (an :class:`~agilesight.errors.AgilesightError`) with one
+    line naming the file (and the line of a syntax error) when it is missing, unreadable or not JSON."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{p}: {what} not found") from None
+    except json.JSONDecodeError as e:
+        raise error(f"{p}:{e.lineno}: corrupt JSON ({e.msg})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"{p}: unreadable JSON ({type(e).__name__})") from None

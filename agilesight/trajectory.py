@@ -13,7 +13,21 @@ from scipy.spatial.transform import Rotation
 
 from agilesight.geometry import interpolate_poses
 
-__all__ = ["PoseSeries"]
+__all__ = ["PoseSeries", "checked_poses"]
+
+
+def checked_poses(
+    stamps_ns: np.ndarray, T: np.ndarray, what: str, repeats: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(stamps_ns, T)`` as (N,) int64 and (N, 4, 4) float; a ValueError naming ``what`` when the shapes
+    disagree or the stamps go back in time (or, without ``repeats``, repeat)."""
+    s = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+    T = np.asarray(T, dtype=float)
+    if T.shape != (len(s), 4, 4):
+        raise ValueError(f"{what}: T must be N×4×4 for N={len(s)}, got {T.shape}")
+    if len(s) > 1 and np.any(np.diff(s) < 0 if repeats else np.diff(s) <= 0):
+        raise ValueError(f"{what}: stamps must be {'sorted' if repeats else 'strictly increasing'}")
+    return s, T
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,12 +45,7 @@ class PoseSeries:
     name: str = ""
 
     def __post_init__(self) -> None:
-        s = np.asarray(self.stamps_ns, dtype=np.int64).reshape(-1)
-        T = np.asarray(self.T, dtype=float)
-        if T.shape != (len(s), 4, 4):
-            raise ValueError(f"{self.name or 'PoseSeries'}: T must be N×4×4 for N={len(s)}, got {T.shape}")
-        if len(s) > 1 and np.any(np.diff(s) <= 0):
-            raise ValueError(f"{self.name or 'PoseSeries'}: stamps must be strictly increasing")
+        s, T = checked_poses(self.stamps_ns, self.T, self.name or "PoseSeries", repeats=False)
         object.__setattr__(self, "stamps_ns", s)
         object.__setattr__(self, "T", T)
 

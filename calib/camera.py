@@ -57,6 +57,17 @@ def _as_points(P: np.ndarray, dim: int, name: str) -> np.ndarray:
     return P
 
 
+def _set_intrinsics(cam: Any, names: tuple[str, ...]) -> None:
+    """Make a frozen camera's ``names`` floats, refusing non-finite ones and focal lengths ≤ 0."""
+    for name in names:
+        v = float(getattr(cam, name))
+        if not np.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v}")
+        object.__setattr__(cam, name, v)
+    if cam.fx <= 0 or cam.fy <= 0:
+        raise ValueError(f"fx and fy must be positive, got {cam.fx}, {cam.fy}")
+
+
 @runtime_checkable
 class Camera(Protocol):
     """What the solvers, renderer labels, trackers and datasets use of a camera model.
@@ -154,13 +165,7 @@ class FisheyeCamera(Camera):
         if len(k) != 4:
             raise ValueError(f"k must have 4 coefficients, got {len(k)}")
         object.__setattr__(self, "k", k)
-        for name in ("fx", "fy", "cx", "cy", "max_fov"):
-            v = float(getattr(self, name))
-            if not np.isfinite(v):
-                raise ValueError(f"{name} must be finite, got {v}")
-            object.__setattr__(self, name, v)
-        if self.fx <= 0 or self.fy <= 0:
-            raise ValueError(f"fx and fy must be positive, got {self.fx}, {self.fy}")
+        _set_intrinsics(self, ("fx", "fy", "cx", "cy", "max_fov"))
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise ValueError(f"width and height must be positive, got {self.width}×{self.height}")
         object.__setattr__(self, "width", int(self.width))
@@ -268,13 +273,7 @@ class PinholeCamera(Camera):
     height: int
 
     def __post_init__(self) -> None:
-        for name in ("fx", "fy", "cx", "cy"):
-            v = float(getattr(self, name))
-            if not np.isfinite(v):
-                raise ValueError(f"{name} must be finite, got {v}")
-            object.__setattr__(self, name, v)
-        if self.fx <= 0 or self.fy <= 0:
-            raise ValueError(f"fx and fy must be positive, got {self.fx}, {self.fy}")
+        _set_intrinsics(self, ("fx", "fy", "cx", "cy"))
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
 

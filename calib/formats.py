@@ -117,28 +117,12 @@ def _coefficients(cam: Camera) -> list[float]:
 # ---------------------------------------------------------------------------------- agilesight
 def camera_to_dict(cam: Camera) -> dict:
     """agilesight schema dictionary of a camera."""
-    if _kb4(cam):
-        return {
-            "model": "kb4",
-            "width": cam.width,
-            "height": cam.height,
-            "fx": cam.fx,
-            "fy": cam.fy,
-            "cx": cam.cx,
-            "cy": cam.cy,
-            "k": list(cast("FisheyeCamera", cam).k),
-        }
-    if getattr(cam, "model", None) == "pinhole":
-        return {
-            "model": "pinhole",
-            "width": cam.width,
-            "height": cam.height,
-            "fx": cam.fx,
-            "fy": cam.fy,
-            "cx": cam.cx,
-            "cy": cam.cy,
-        }
-    raise TypeError(f"not a camera: {type(cam).__name__}")
+    model = getattr(cam, "model", None)
+    if model not in ("kb4", "pinhole"):
+        raise TypeError(f"not a camera: {type(cam).__name__}")
+    d = {"model": model, "width": cam.width, "height": cam.height}
+    d.update(fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy)
+    return {**d, "k": list(cast("FisheyeCamera", cam).k)} if model == "kb4" else d
 
 
 def spec_from_dict(d: dict, source: str = "<dict>") -> CameraSpec:

@@ -20,7 +20,6 @@ top-left pixel's centre (see :mod:`agilesight.datasets.labels`).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,7 @@ from agilesight.datasets.labels import (
 from agilesight.datasets.yolo import _refuse_inside, image_size
 from agilesight.detection import KeypointObject
 from agilesight.errors import DatasetError
-from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps
+from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps, read_json
 from agilesight.objects import CLASS_IDS, CLASS_NAMES, NUM_KEYPOINTS
 
 __all__ = [
@@ -54,14 +53,7 @@ _SHORT = {"tl": "top_left", "tr": "top_right", "br": "bottom_right", "bl": "bott
 
 
 def _load_json(path: Path) -> object:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: file not found") from None
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{path}:{e.lineno}: corrupt JSON ({e.msg})") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{path}: unreadable JSON ({type(e).__name__})") from None
+    return read_json(path, DatasetError)
 
 
 def detect_json_kind(path: str | Path) -> str:

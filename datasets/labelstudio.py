@@ -42,7 +42,7 @@ from agilesight.datasets.labels import (
 )
 from agilesight.datasets.yolo import image_size
 from agilesight.errors import DatasetError
-from agilesight.fileio import atomic_write_bytes, atomic_write_text
+from agilesight.fileio import atomic_write_bytes, atomic_write_text, read_json
 from agilesight.objects import CLASS_IDS, CLASS_NAMES
 
 __all__ = [
@@ -215,14 +215,7 @@ def export_label_studio(
 
 
 def _load(path: Path) -> object:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: file not found") from None
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{path}:{e.lineno}: corrupt JSON ({e.msg})") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{path}: unreadable JSON ({type(e).__name__})") from None
+    return read_json(path, DatasetError)
 
 
 def _number(v: object, where: str) -> float:

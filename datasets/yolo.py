@@ -179,24 +179,24 @@ def _parse_names(v: object, f: Path) -> dict[int, str]:
 
 def label_path_for(image_path: str | Path) -> Path:
     """The label file of an image, as Ultralytics finds it (last /images/ → /labels/, .txt)."""
-    p = Path(image_path)
-    parts = list(p.parts)
-    for i in range(len(parts) - 2, -1, -1):
-        if parts[i] == "images":
-            parts[i] = "labels"
-            return Path(*parts).with_suffix(".txt")
-    return p.with_suffix(".txt")
+    return _beside(image_path, "labels", ".txt")
 
 
 def meta_path_for(image_path: str | Path) -> Path:
     """Our per-image metadata JSON: last /images/ → /meta/, suffix .json."""
+    return _beside(image_path, "meta", ".json")
+
+
+def _beside(image_path: str | Path, folder: str, suffix: str) -> Path:
+    """``image_path`` with its last ``images`` folder (not the file name) renamed ``folder`` and
+    ``suffix`` for its own; with no such folder, only the suffix changes."""
     p = Path(image_path)
     parts = list(p.parts)
     for i in range(len(parts) - 2, -1, -1):
         if parts[i] == "images":
-            parts[i] = "meta"
-            return Path(*parts).with_suffix(".json")
-    return p.with_suffix(".json")
+            parts[i] = folder
+            return Path(*parts).with_suffix(suffix)
+    return p.with_suffix(suffix)
 
 
 def list_split_images(entries: Iterable[Path]) -> list[Path]:

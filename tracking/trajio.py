@@ -39,7 +39,7 @@ from agilesight.flightlog_read import (
     clean_pose_series,
     read_pose_topic,
 )
-from agilesight.trajectory import PoseSeries
+from agilesight.trajectory import PoseSeries, checked_poses
 
 __all__ = [
     "FORMATS",
@@ -71,12 +71,7 @@ class Trajectory:
     name: str = ""
 
     def __post_init__(self) -> None:
-        s = np.asarray(self.stamps_ns, dtype=np.int64).reshape(-1)
-        T = np.asarray(self.T, dtype=float)
-        if T.shape != (len(s), 4, 4):
-            raise ValueError(f"{self.name or 'Trajectory'}: T must be N×4×4 for N={len(s)}, got {T.shape}")
-        if len(s) > 1 and np.any(np.diff(s) < 0):
-            raise ValueError(f"{self.name or 'Trajectory'}: stamps must be sorted")
+        s, T = checked_poses(self.stamps_ns, self.T, self.name or "Trajectory", repeats=True)
         object.__setattr__(self, "stamps_ns", s)
         object.__setattr__(self, "T", T)
 

@@ -14,7 +14,6 @@ sigmas, and the overall AP averages the categories' precision as ``COCOeval`` do
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import cast
 import numpy as np
 
 from agilesight.errors import VisionError
+from agilesight.fileio import read_json
 
 __all__ = [
     "STRICT_SIGMAS",
@@ -251,15 +251,7 @@ def _mean_valid(a: np.ndarray) -> float:
 
 
 def _load_json(path: str | Path, what: str):
-    p = Path(path)
-    try:
-        return json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise VisionError(f"{p}: {what} not found") from None
-    except json.JSONDecodeError as e:
-        raise VisionError(f"{p}:{e.lineno}: not valid JSON ({e.msg})") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise VisionError(f"{p}: unreadable ({type(e).__name__})") from None
+    return read_json(path, VisionError, what)
 
 
 def _category_keypoints(gt: dict, gt_path: str | Path) -> dict[int, tuple[str, int]]:
