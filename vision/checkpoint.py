@@ -15,7 +15,7 @@ from pathlib import Path
 from agilesight.errors import VisionError
 from agilesight.fileio import atomic_write_bytes
 
-__all__ = ["load_checkpoint", "load_model", "save_checkpoint"]
+__all__ = ["built_from", "load_checkpoint", "load_model", "save_checkpoint"]
 
 
 def save_checkpoint(path: str | Path, ckpt: dict) -> None:
@@ -50,15 +50,23 @@ def load_model(path: str | Path, key: str = "model"):
     from agilesight.vision.model import ModelConfig, build_model
 
     ck = load_checkpoint(path)
+    model, _ = built_from(path, ck, ModelConfig.from_dict, build_model, "the recorded config", key)
+    model.eval()
+    return model, ck
+
+
+def built_from(path, ck: dict, config_from_dict, build, what: str, key: str = "model"):
+    """``(model, config)``: the network ``build(config)`` of checkpoint ``ck`` (read from ``path``) with
+    its weights ``ck[key]``; a VisionError naming the file when the config or the weights do not fit
+    (``what``: the config, as the message names it)."""
     try:
-        cfg = ModelConfig.from_dict(ck["config"])
+        cfg = config_from_dict(ck["config"])
     except (KeyError, TypeError, ValueError) as e:
         raise VisionError(f"{path}: field config is invalid ({e})") from None
-    model = build_model(cfg)
+    model = build(cfg)
     try:
         model.load_state_dict(ck[key])
     except (RuntimeError, KeyError, TypeError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise VisionError(f"{path}: weights do not fit the recorded config ({first[:120]})") from None
-    model.eval()
-    return model, ck
+        raise VisionError(f"{path}: weights do not fit {what} ({first[:120]})") from None
+    return model, cfg

@@ -46,7 +46,7 @@ import numpy as np
 from agilesight.detection import KeypointObject
 from agilesight.errors import VisionError
 from agilesight.vision.backend import _load_onnx, _onnx_session, _torch_runner, onnx_bytes
-from agilesight.vision.checkpoint import load_checkpoint
+from agilesight.vision.checkpoint import built_from, load_checkpoint
 from agilesight.vision.data import grey_of
 from agilesight.vision.nms import nms
 from agilesight.vision.operating_point import OperatingPoint
@@ -628,17 +628,7 @@ def load_refiner_checkpoint(path):
         raise VisionError(
             f"{path}: not a refiner checkpoint (field kind is {ck.get('kind')!r}, needs 'refiner')"
         )
-    try:
-        cfg = RefinerConfig.from_dict(ck["config"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise VisionError(f"{path}: field config is invalid ({e})") from None
-    model = build_refiner(cfg)
-    try:
-        model.load_state_dict(ck["model"])
-    except RuntimeError as e:
-        raise VisionError(
-            f"{path}: weights do not fit the refiner config ({str(e).splitlines()[0][:120]})"
-        ) from None
+    model, cfg = built_from(path, ck, RefinerConfig.from_dict, build_refiner, "the refiner config")
     return model.eval(), cfg
 
 

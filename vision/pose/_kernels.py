@@ -21,7 +21,15 @@ import numpy as np
 from agilesight.calib import kb4
 from agilesight.calib.camera import Camera, FisheyeCamera, PinholeCamera
 
-__all__ = ["pixel_scale", "project", "project_jacobian", "rays_near_circle", "unproject"]
+__all__ = [
+    "MAX_DAMPING",
+    "next_damping",
+    "pixel_scale",
+    "project",
+    "project_jacobian",
+    "rays_near_circle",
+    "unproject",
+]
 
 Vec3 = tuple[float, float, float]
 #: ``[u, v, du/dx, du/dy, du/dz, dv/dx, dv/dy, dv/dz]`` of one point.
@@ -144,3 +152,15 @@ def rays_near_circle(
         if gap <= margin_px:
             out[i] = unproject(camera, [(camera.cx + xd * s * camera.fx, camera.cy + yd * s * camera.fy)])[0]
     return out
+
+
+#: Levenberg–Marquardt gives up when the damping grows past this
+MAX_DAMPING = 1e6
+
+
+def next_damping(lam: float, accepted: bool) -> float:
+    """The Levenberg–Marquardt damping after a step: towards Gauss–Newton (0) while steps are
+    accepted, 1e-4 and then ×10 after each rejected one."""
+    if accepted:
+        return 0.0 if lam <= 1e-6 else lam * 0.1
+    return 1e-4 if lam == 0.0 else lam * 10.0

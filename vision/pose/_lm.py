@@ -242,14 +242,13 @@ def lm_pose(
             lam = 1e-4
             continue
         M_new, res_new, cost_new = _eval(camera, R_new, t_new, obj_a, obs_a, up)
-        if cost_new < cost:
+        accepted = cost_new < cost
+        if accepted:
             R, t, psi, M, res, cost = R_new, t_new, psi_new, M_new, res_new, cost_new
             inv = None
-            lam = 0.0 if lam <= 1e-6 else lam * 0.1
-        else:
-            lam = 1e-4 if lam == 0.0 else lam * 10.0
-            if lam > 1e6:
-                break
+        lam = _kernels.next_damping(lam, accepted)
+        if lam > _kernels.MAX_DAMPING:
+            break
     return LMOutcome(R, t, psi, res, M[:n, :n], cost, it, cost0, inv)
 
 

@@ -356,14 +356,13 @@ def _collinear_solve(
         na = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
         axis_n = [x0 / na, x1 / na, x2 / na]
         N_n, g_n, res_n, cost_n, E_n = _collinear_eval(camera, base_n, axis_n, s, obs_a)
-        if cost_n < cost:
+        accepted = cost_n < cost
+        if accepted:
             base, axis, N, g, res, cost, E = base_n, axis_n, N_n, g_n, res_n, cost_n, E_n
             L = None
-            lam = 0.0 if lam <= 1e-6 else lam * 0.1
-        else:
-            lam = 1e-4 if lam == 0 else lam * 10
-            if lam > 1e6:
-                break
+        lam = _kernels.next_damping(lam, accepted)
+        if lam > _kernels.MAX_DAMPING:
+            break
     if not math.isfinite(cost):
         return "keypoints put the pole behind the camera"
     if L is None:
