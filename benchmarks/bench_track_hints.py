@@ -2,14 +2,18 @@
 
 Renders synthetic flights (``data flight``, mono T265 frames with true keypoints), runs the
 shipped two-stage detector → pose → tracker over each twice: with the second stage also handed
-where every confirmed track projects (``TrackRunConfig.track_hints``, ``--track-hints``) and without.
+where every confirmed track projects (``TrackRunConfig.track_hints``, ``--track-hints``; a track the
+first stage has not seen for 15 frames gets none, :class:`~agilesight.tracking.pipeline.HintGate`) and
+without. ``--drop-candidates P`` drops each first-stage candidate with probability P (seeded), the
+regime of real photographs where the first stage misses objects the refiner would find.
 An object counts as *tracked* in a frame when a confirmed track of its class lies within 0.5 m of
 its true position; it is *found* when a detection of its class matches it by corners (the mean
 distance of its visible true keypoints to the detection's is within 10 % of their bounding box's
 diagonal). Prints per class the recall over tracked object-frames, the recall over all visible
 object-frames, false positives per frame, and the time per frame, with and without hints.
 
-Usage: ``python benchmarks/bench_track_hints.py [--flights real1:0,real2:3,real3:1] [--seconds 8]``
+Usage: ``python benchmarks/bench_track_hints.py [--flights real1:0,real2:3,real3:1] [--seconds 8]
+[--drop-candidates 0.3]``
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import numpy as np
 from agilesight.datasets.synth.flight import FlightConfig, render_flight
 from agilesight.flightlog import FlightLog
 from agilesight.tracking.pipeline import TrackRunConfig, replay
+from agilesight.vision.detect import Detector
 
 CLASSES = ("gate", "cylinder")
 
@@ -77,12 +82,32 @@ def score(log: FlightLog, hints: bool) -> dict:
     return {"counts": counts, "fp_per_frame": fp / max(frames, 1), "ms_per_frame": ms, "frames": frames}
 
 
+class CandidateDrop:
+    """Makes the first stage lose each of its candidates with probability ``p``; :meth:`restart`
+    draws the same losses again, so that runs with and without hints meet the same misses."""
+
+    def __init__(self, p: float, seed: int = 0) -> None:
+        self.p, self.seed = p, seed
+        self.restart()
+        first_stage = Detector._candidates
+
+        def candidates(det, image):
+            return [c for c in first_stage(det, image) if self.rng.random() >= self.p]
+
+        Detector._candidates = candidates
+
+    def restart(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", default="real1:0,real2:3,real3:1", help="scenario:seed,…")
     ap.add_argument("--seconds", type=float, default=8.0)
+    ap.add_argument("--drop-candidates", type=float, default=0.0, metavar="P")
     ap.add_argument("--json", default=None, metavar="FILE")
     args = ap.parse_args()
+    drop = CandidateDrop(args.drop_candidates) if args.drop_candidates > 0 else None
     total = {
         h: {c: {"tracked": 0, "tracked_found": 0, "visible": 0, "found": 0} for c in CLASSES}
         for h in (True, False)
@@ -95,6 +120,8 @@ def main() -> None:
             render_flight(path, FlightConfig(scenario=name, seed=int(seed), seconds=args.seconds, mono=True))
             log = FlightLog.read(path)
             for h in (False, True):
+                if drop is not None:
+                    drop.restart()
                 r = score(log, h)
                 for c in CLASSES:
                     for k, v in r["counts"][c].items():

@@ -28,7 +28,7 @@ from agilesight.policy_runtime.observation import DroneKinematics, ObjectEstimat
 from agilesight.policy_runtime.sim import SimObject
 from agilesight.policy_runtime.tracks import estimates_from_tracks
 from agilesight.tracking import MultiObjectTracker
-from agilesight.tracking.pipeline import object_sigma_px, track_hints
+from agilesight.tracking.pipeline import HintGate, object_sigma_px
 from agilesight.vision.detect import Detector
 
 if TYPE_CHECKING:
@@ -370,6 +370,7 @@ class DetectorPerception(_TrackedPerception):
         self.min_score = (float(min_score[0]), float(min_score[1]))
         self.detector.set_operating_point(conf=min(self.min_score))
         self.track_hints = bool(track_hints)
+        self.hint_gate = HintGate() if self.track_hints else None
         self._app_seed = int(rng.integers(0, 2**31 - 1))
 
     def close(self) -> None:
@@ -390,19 +391,18 @@ class DetectorPerception(_TrackedPerception):
         # would otherwise become a gate track the sequencer may pick).
         left = {c: sum(o.cls == c for o in self.world.objects) for c in sizes}
         hints = []
-        if self.track_hints:
+        if self.hint_gate is not None:
             g, c = sizes.get("gate"), sizes.get("cylinder")
             live = [tk for tk in self.tracker.tracks(t) if tk.is_confirmed]
-            hints = track_hints(
+            hints = self.hint_gate.hints(
                 live, self.camera, invert_T(T_W_C), g.size if g else 1.5, c.length if c else 1.0
             )
+        found = self.detector.detect(img, hints)
+        if self.hint_gate is not None:
+            self.hint_gate.observe(found)
         ms = []
         dets = sorted(
-            (
-                d
-                for d in self.detector.detect(img, hints)
-                if d.score >= self.min_score[min(int(d.class_id), 1)]
-            ),
+            (d for d in found if d.score >= self.min_score[min(int(d.class_id), 1)]),
             key=lambda d: -float(d.score),
         )
         for k, obj in enumerate(dets):

@@ -42,6 +42,7 @@ from agilesight.tracking.metrics import gospa, identity_metrics
 from agilesight.tracking.tracker import MultiObjectTracker, TrackerConfig
 from agilesight.tracking.types import Track
 from agilesight.vision.detect import Detector
+from agilesight.vision.nms import box_iou_matrix
 from agilesight.vision.pose import camera_poses_at, solve_cylinder, solve_gate, to_world
 from agilesight.vision.pose.cylinder import CylinderResult
 from agilesight.vision.pose.gate import GateResult
@@ -51,6 +52,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FrameResult",
+    "HintGate",
     "TrackRunConfig",
     "TrackRunResult",
     "noisy_keypoints",
@@ -234,6 +236,45 @@ def track_hints(
     return out
 
 
+class HintGate:
+    """Which confirmed tracks hand the detector's second stage a hint (:func:`track_hints`): those
+    that a detection from the first stage's own candidates overlapped within the last ``max_gap``
+    frames. A true object the first stage misses for a few frames is still looked for where its
+    track predicts it; a false track, which only the hints would keep alive, stops getting them.
+
+    Per frame: :meth:`hints` before the detector runs, :meth:`observe` with its detections.
+    """
+
+    def __init__(self, max_gap: int = 15, iou: float = 0.3) -> None:
+        self.max_gap, self.iou = int(max_gap), float(iou)
+        self._frame = 0
+        self._seen: dict[str, int] = {}
+        self._predicted: list[KeypointObject] = []
+
+    def hints(
+        self,
+        tracks: Iterable[Track],
+        camera: Camera,
+        T_C_W: np.ndarray,
+        gate_size: float = 1.5,
+        cylinder_length: float = 1.0,
+    ) -> list[KeypointObject]:
+        """The hints of this frame's confirmed ``tracks`` that the first stage saw recently."""
+        self._frame += 1
+        self._predicted = track_hints(tracks, camera, T_C_W, gate_size, cylinder_length)
+        for h in self._predicted:  # a track the gate has not met yet was confirmed by detections
+            self._seen.setdefault(str(h.name), self._frame - 1)
+        return [h for h in self._predicted if self._frame - self._seen[str(h.name)] <= self.max_gap]
+
+    def observe(self, detections: Iterable[KeypointObject]) -> None:
+        """Mark the tracks whose predicted box a detection not born of a hint overlaps."""
+        own = [d for d in detections if not d.meta.get("hint")]
+        for h in self._predicted:
+            boxes = [d.box_xyxy for d in own if d.class_id == h.class_id]
+            if boxes and float(box_iou_matrix(h.box_xyxy, np.array(boxes)).max()) >= self.iou:
+                self._seen[str(h.name)] = self._frame
+
+
 class _Frames:
     """Yields ``(stamp_ns, keypoint objects)`` per image in stamp order."""
 
@@ -340,6 +381,7 @@ def replay(log: Any, config: TrackRunConfig | None = None, tracker: MultiObjectT
     gate_size, gate_size0, cyl_len, cyl_len0 = _sizes(log)
     tracker = tracker or MultiObjectTracker(c.tracker)
     camera, T_B_C = log.camera, log.T_B_C
+    gate = HintGate() if c.track_hints and c.oracle_noise_px is None else None
     for stamp, keypoints in _Frames(log, c):
         T_W_Cs, valid = camera_poses_at(drone, T_B_C, np.array([stamp], dtype=np.int64))
         if not bool(valid[0]):
@@ -349,8 +391,10 @@ def replay(log: Any, config: TrackRunConfig | None = None, tracker: MultiObjectT
         T_C_W = invert_T(T_W_C)
         t = stamp * 1e-9
         live = [tk for tk in tracker.tracks(t) if tk.is_confirmed]
-        hints = track_hints(live, camera, T_C_W, gate_size0, cyl_len0) if c.track_hints else []
+        hints = gate.hints(live, camera, T_C_W, gate_size0, cyl_len0) if gate is not None else []
         objects = keypoints(hints)
+        if gate is not None:
+            gate.observe(objects)
         ms: list[Any] = []
         fails: list[str] = []
         for o in objects:

@@ -10,7 +10,7 @@ import pytest
 from agilesight.app.cli import main
 from agilesight.flightlog import FlightLog
 from agilesight.geometry import invert_T
-from agilesight.tracking.pipeline import TrackRunConfig, replay, track_hints
+from agilesight.tracking.pipeline import HintGate, TrackRunConfig, replay, track_hints
 
 
 @pytest.fixture(scope="module")
@@ -72,3 +72,25 @@ def test_the_refiner_finds_a_tracked_gate_the_first_stage_misses(rendered: Path)
     vis = truth[0].keypoints[:, 2] > 0
     err = np.linalg.norm(found[0].keypoints[vis, :2] - truth[0].keypoints[vis, :2], axis=1)
     assert err.mean() < 2.0, err
+
+
+def test_a_track_gets_hints_only_while_the_first_stage_sees_it(rendered: Path) -> None:
+    from dataclasses import replace
+
+    log = FlightLog.read(rendered)
+    fr, _, T_C_W, truth = _last_tracked_frame(log)
+    gate = HintGate(max_gap=2)
+
+    def gate_hints() -> list:
+        return [h for h in gate.hints(fr.tracks, log.camera, T_C_W) if h.class_id == 0]
+
+    assert gate_hints()  # a track the gate has not met yet: confirmed by detections
+    gate.observe([])
+    assert gate_hints()  # missed by the first stage for 2 frames: still looked for
+    gate.observe([replace(truth[0], meta={"hint": True})])  # found only through its own hint
+    assert not gate_hints()  # 3 frames without a first-stage detection: no more hints
+    gate.observe([truth[0]])  # the first stage finds it again
+    assert gate_hints()
+    gate.observe([truth[1]] if 1 in truth else [])  # a pole does not count for the gate
+    gate.observe([])
+    assert gate_hints() and not gate_hints()
