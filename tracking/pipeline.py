@@ -92,9 +92,11 @@ class TrackRunConfig:
             handed: ``max_candidates``, ``candidate_conf``, ``second_pass_min``); empty: the defaults.
         track_hints: hand the detector's second stage, besides the first stage's candidates, where
             each confirmed track projects in the image (:func:`track_hints`), so that a tracked
-            object the first stage misses can still be found. Off by default: on rendered flights
-            it finds nothing more (the objects still missed are the refiner's misses, not the first
-            stage's) and a false track's hints keep it alive (``benchmarks/bench_track_hints.py``).
+            object the first stage misses can still be found; only tracks the first stage saw within
+            15 frames get them (:class:`HintGate`). With 30 % of the first stage's candidates lost,
+            gate recall over tracked frames goes from 0.83 to 0.95; on flights the first stage
+            sees whole it adds false positives (0.20 → 0.30 per frame), so it is off by default
+            (``benchmarks/bench_track_hints.py``).
     """
 
     oracle_noise_px: float | None = None
