@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import importlib
+import shutil
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from agilesight.errors import UsageError
-from agilesight.fileio import json_dumps
+from agilesight.fileio import atomic_write_text, json_dumps
 
 __all__ = [
     "register_modules",
@@ -21,14 +23,10 @@ __all__ = [
     "prepare_out_dir",
 ]
 
-T = TypeVar("T")
-
 
 def register_modules(sub: argparse._SubParsersAction, names: Iterable[str]) -> None:
     """Call ``register(sub)`` of each module in ``names`` (imported here: the parser imports only
     the command modules, which import their libraries when a command runs)."""
-    import importlib
-
     for name in names:
         importlib.import_module(name).register(sub)
 
@@ -61,8 +59,6 @@ def emit_json(args: argparse.Namespace, result: dict[str, Any]) -> bool:
     if dest == "-":
         print(text)
         return True
-    from agilesight.fileio import atomic_write_text
-
     atomic_write_text(dest, text + "\n")
     return False
 
@@ -130,8 +126,6 @@ def prepare_out_dir(
             raise UsageError(f"{p}: --overwrite would delete {g}; choose another {option} folder")
     if (rp / ".git").exists():
         raise UsageError(f"{p}: holds a git repository; --overwrite will not empty it")
-    import shutil
-
     for child in sorted(rp.iterdir()):
         if child.is_dir() and not child.is_symlink():
             shutil.rmtree(child)
