@@ -3,6 +3,7 @@ between modules, and the page names every layer the import graph (docs/import_gr
 
 from __future__ import annotations
 
+import ast
 import importlib.util
 from pathlib import Path
 
@@ -87,3 +88,16 @@ def test_imports_of_our_modules_sit_at_the_top_below_the_app_layer() -> None:
         if e["deferred"] and g.layer(e["from"]) != "app" and e["to"] not in g.TORCH_MODULES
     ]
     assert not inside, "\n".join(inside)
+
+
+def test_functions_fit_on_a_screen() -> None:
+    # 80 lines from def to the last line, docstring included
+    long = []
+    for folder in ["agilesight", *_graph().FOLDERS]:
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    n = node.end_lineno - node.lineno + 1
+                    if n > 80:
+                        long.append(f"{path.relative_to(ROOT)}:{node.lineno}: {node.name} is {n} lines")
+    assert not long, "\n".join(long)
