@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from agilesight.calib.camera import Camera
 from agilesight.calib.formats import camera_info_fields
 from agilesight.fileio import json_default
 from agilesight.flightlog_msgs import (
@@ -194,7 +195,7 @@ class FlightLogWriter:
         self._metadata = md
 
     def camera_info(
-        self, stamp_ns: int, camera: Any, topic: str = "/camera/camera_info", frame_id: str = "camera"
+        self, stamp_ns: int, camera: Camera, topic: str = "/camera/camera_info", frame_id: str = "camera"
     ) -> None:
         """``sensor_msgs/msg/CameraInfo`` of a camera (:func:`agilesight.calib.formats.camera_info_fields`:
         a FisheyeCamera ``equidistant``, d = k1..k4; a PinholeCamera ``plumb_bob``, zeros)."""

@@ -271,7 +271,7 @@ class FlightLog:
     def __init__(self, path: Path, profile: LogProfile | None) -> None:
         self.path = path
         self.profile = profile
-        self.camera: Any = None
+        self.camera: Camera | None = None
         self.T_B_C: np.ndarray | None = None
         self.drone = "drone"
         self.objects: list[ObjectInfo] = []

@@ -454,8 +454,8 @@ def run_tracking(
         for fr in it:
             stamp = fr.stamp_ns
             if n_frames == 0:
+                assert log.camera is not None and log.T_B_C is not None  # _check_log
                 w.camera_info(stamp, log.camera)
-                assert log.T_B_C is not None  # _check_log
                 w.tf_static(stamp, "body", "camera", log.T_B_C)
             w.keypoints(stamp, fr.keypoints, topic="/detections")
             n_frames += 1
