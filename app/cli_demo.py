@@ -50,6 +50,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="also hand the detector's second stage where each confirmed track projects (see 'track')",
     )
+    p.add_argument(
+        "--colour",
+        action="store_true",
+        help="render colour frames (default: 8-bit grey, as the T265 and the detector's training renders)",
+    )
     add_overwrite_arg(p)
     add_json_arg(p)
     p.set_defaults(func=run)
@@ -75,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         planner=args.planner,
         image_stride=args.image_stride,
         track_hints=args.track_hints,
+        mono=not args.colour,
     )
     quiet = args.json == "-"
     res = run_demo(args.out, cfg, progress=progress, log=(lambda s: None) if quiet else print)

@@ -55,6 +55,8 @@ class DemoConfig:
         planner: ``apf``, ``policy`` (the shipped policy) or ``policy:PATH``.
         image_stride: log every N-th image into the rerun recording.
         track_hints: also hand the detector's second stage where each confirmed track projects.
+        mono: render the flight's frames 8-bit grey, as the T265 gives them (and as the shipped
+            detector's training renders and ``agilesight fly`` are); False: colour frames.
     """
 
     scenario: str = "real2"
@@ -65,6 +67,7 @@ class DemoConfig:
     planner: str = "policy"
     image_stride: int = 1
     track_hints: bool = False
+    mono: bool = True
 
 
 @dataclass(frozen=True)
@@ -159,7 +162,9 @@ def run_demo(
 
     t0 = time.perf_counter()
     log(f"[1/4] rendering flight '{c.scenario}' (seed {c.seed}) → {flight_path}")
-    summary = render_flight(flight_path, FlightConfig(scenario=c.scenario, seed=c.seed, seconds=c.seconds))
+    summary = render_flight(
+        flight_path, FlightConfig(scenario=c.scenario, seed=c.seed, seconds=c.seconds, mono=c.mono)
+    )
     timings["render_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
