@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agilesight.datasets.coco import _find_image, _load_json
+from agilesight.datasets.coco import find_image_file, load_json
 from agilesight.datasets.labels import IMAGE_SUFFIXES, KeypointDataset, LabelledImage, make_object
 from agilesight.datasets.yolo import image_size
 from agilesight.detection import box_from_keypoints
@@ -79,7 +79,7 @@ def read_alphapilot(
         split: the split every image goes to.
     """
     p = Path(path)
-    data = _load_json(p)
+    data = load_json(p)
     if not isinstance(data, dict):
         raise DatasetError(
             f"{p}: expected an AlphaPilot object {{image: [[x1, y1, …, x4, y4], …]}}, "
@@ -96,7 +96,7 @@ def read_alphapilot(
         where = f"{p}: {name}"
         if not isinstance(gates, list):
             raise DatasetError(f"{where}: expected a list of gates, got {type(gates).__name__}")
-        found = _find_image(name, dirs)
+        found = find_image_file(name, dirs)
         if found is None and images_dir is not None:  # e.g. a YOLO layout's images/train, images/val
             index = _image_index(Path(images_dir)) if index is None else index
             found = index.get(Path(name).name)

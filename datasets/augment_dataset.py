@@ -18,7 +18,7 @@ import numpy as np
 from agilesight.datasets.augment import AugmentConfig, augment, mosaic
 from agilesight.datasets.formats import read_dataset
 from agilesight.datasets.labels import make_object
-from agilesight.datasets.yolo import YoloWriter, _refuse_inside
+from agilesight.datasets.yolo import YoloWriter, refuse_inside
 from agilesight.errors import DatasetError
 
 __all__ = ["augment_dataset", "load_image"]
@@ -67,7 +67,7 @@ def augment_dataset(
     """
     ds = read_dataset(src)
     out = Path(out)
-    _refuse_inside(ds.root, out)
+    refuse_inside(ds.root, out)
     aug_splits = set(splits)
     n_img = n_obj = 0
     it = enumerate(ds.images)

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from agilesight.datasets.augment import canonical_gate_order, gate_order_ok
-from agilesight.datasets.yolo import _fmt, label_path_for, list_split_images, read_data_yaml
+from agilesight.datasets.yolo import label_number, label_path_for, list_split_images, read_data_yaml
 from agilesight.fileio import atomic_write_bytes, atomic_write_text
 from agilesight.objects import CLASS_NAMES, FLIP_IDX, KPT_SHAPE, NUM_KEYPOINTS
 
@@ -297,9 +297,9 @@ def _isnum(s: str) -> bool:
 
 
 def _fmt_row(row: np.ndarray, nk: int) -> str:
-    parts = [str(int(row[0]))] + [_fmt(v) for v in row[1:5]]
+    parts = [str(int(row[0]))] + [label_number(v) for v in row[1:5]]
     for x, y, v in row[5:].reshape(nk, 3):
-        parts += [_fmt(x), _fmt(y), str(int(v))]
+        parts += [label_number(x), label_number(y), str(int(v))]
     return " ".join(parts)
 
 

@@ -31,7 +31,7 @@ from agilesight.datasets.labels import (
     LabelledImage,
     make_object,
 )
-from agilesight.datasets.yolo import _refuse_inside, image_size
+from agilesight.datasets.yolo import image_size, refuse_inside
 from agilesight.detection import KeypointObject
 from agilesight.errors import DatasetError
 from agilesight.fileio import atomic_write_bytes, atomic_write_text, json_dumps, read_json
@@ -52,14 +52,14 @@ SKELETON: dict[int, list[list[int]]] = {0: [[1, 2], [2, 3], [3, 4], [4, 1]], 1: 
 _SHORT = {"tl": "top_left", "tr": "top_right", "br": "bottom_right", "bl": "bottom_left"}
 
 
-def _load_json(path: Path) -> object:
+def load_json(path: Path) -> object:
     return read_json(path, DatasetError)
 
 
 def detect_json_kind(path: str | Path) -> str:
     """ "coco" or "label-studio" for a JSON file (DatasetError if it is neither)."""
     p = Path(path)
-    d = _load_json(p)
+    d = load_json(p)
     if isinstance(d, dict) and "annotations" in d and "images" in d:
         return "coco"
     if isinstance(d, list) and (not d or (isinstance(d[0], dict) and "data" in d[0])):
@@ -69,7 +69,7 @@ def detect_json_kind(path: str | Path) -> str:
     )
 
 
-def _find_image(name: str, dirs: list[Path]) -> Path | None:
+def find_image_file(name: str, dirs: list[Path]) -> Path | None:
     cand = Path(name)
     if cand.is_absolute() and cand.is_file():
         return cand
@@ -107,7 +107,7 @@ def read_coco(
         require_images: raise if an image file cannot be found (needed to copy images).
     """
     p = Path(path)
-    d = _load_json(p)
+    d = load_json(p)
     if not isinstance(d, dict):
         raise DatasetError(f"{p}: COCO JSON must be an object with images, annotations, categories")
     for key in ("images", "annotations", "categories"):
@@ -161,7 +161,7 @@ def _coco_image(
         if key not in im:
             raise DatasetError(f"{where}.{key}: missing")
     w, h = _num(im["width"], f"{where}.width"), _num(im["height"], f"{where}.height")
-    found = _find_image(str(im["file_name"]), dirs)
+    found = find_image_file(str(im["file_name"]), dirs)
     if found is None and require_images:
         raise DatasetError(
             f"{where}.file_name: image {im['file_name']!r} not found in {', '.join(map(str, dirs))}"
@@ -291,7 +291,7 @@ def write_coco(ds: KeypointDataset, out: str | Path, copy_images: bool = True) -
     Returns the JSON files written. Image names must be unique per split.
     """
     out = Path(out)
-    _refuse_inside(ds.root, out)
+    refuse_inside(ds.root, out)
     written = []
     for split in ds.splits:
         items = []
@@ -352,7 +352,7 @@ def read_label_studio(
     image size; points without visibility become v = 2, missing points v = 0.
     """
     p = Path(path)
-    d = _load_json(p)
+    d = load_json(p)
     if not isinstance(d, list):
         raise DatasetError(f"{p}: Label Studio JSON must be a list of tasks")
     dirs = [Path(images_dir)] if images_dir is not None else [p.parent, p.parent / "images"]
@@ -377,7 +377,7 @@ def _ls_task(task: object, ti: int, where: str, dirs: list[Path], split: str) ->
     if not isinstance(results, list):
         raise DatasetError(f"{where}.annotations[0].result: not a list")
     size, rects, points = _ls_results(results, where)
-    found = _find_image(img_name, dirs)
+    found = find_image_file(img_name, dirs)
     if size is None:
         if found is None:
             raise DatasetError(f"{where}: no original_width/height and image {img_name!r} not found")

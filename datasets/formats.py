@@ -34,7 +34,7 @@ def detect_format(path: str | Path) -> str:
         try:
             return coco.detect_json_kind(p)
         except DatasetError:
-            if alphapilot.is_alphapilot(coco._load_json(p)):
+            if alphapilot.is_alphapilot(coco.load_json(p)):
                 return "alphapilot"
             raise
     raise DatasetError(f"{p}: not a dataset (expected a folder with data.yaml, a data.yaml or a JSON file)")

@@ -323,7 +323,7 @@ def read_label_file(
     return out
 
 
-def _fmt(v: float) -> str:
+def label_number(v: float) -> str:
     s = f"{v + 0.0:.8f}".rstrip("0").rstrip(".")
     return "0" if s in ("", "-0") else s
 
@@ -354,9 +354,9 @@ def format_label_line(obj: KeypointObject, width: int, height: int, nkpt: int = 
     kp = padded_keypoints(o, nkpt)
     xy = np.where(kp[:, 2:3] > 0, np.clip(px_to_norm(kp[:, :2], width, height), 0.0, 1.0), 0.0)
     vals = [*np.clip(c, 0, 1), *np.clip(wh, 0, 1)]
-    parts = [str(o.class_id)] + [_fmt(v) for v in vals]
+    parts = [str(o.class_id)] + [label_number(v) for v in vals]
     for (x, y), v in zip(xy, kp[:, 2], strict=True):
-        parts += [_fmt(x), _fmt(y), str(int(v))]
+        parts += [label_number(x), label_number(y), str(int(v))]
     return " ".join(parts)
 
 
@@ -532,7 +532,7 @@ def write_yolo(
     given, is applied to every object on the way out.
     """
     out = Path(out)
-    _refuse_inside(ds.root, out)
+    refuse_inside(ds.root, out)
     with YoloWriter(out, ds.names, ds.kpt_shape, ds.flip_idx) as w:
         seen: set[tuple[str, str]] = set()
         for im in ds.images:
@@ -545,6 +545,6 @@ def write_yolo(
     return out / "data.yaml"
 
 
-def _refuse_inside(src: Path | None, out: Path) -> None:
+def refuse_inside(src: Path | None, out: Path) -> None:
     if src is not None and out.resolve() == Path(src).resolve():
         raise DatasetError(f"{out}: output is the source dataset; choose another --out")

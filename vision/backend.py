@@ -2,9 +2,9 @@
 
 - :func:`onnx_bytes` / :func:`export_onnx_bytes`: ONNX bytes of a torch module (a :class:`PoseModel`
   with its config as metadata);
-- :func:`_onnx_session`, :func:`_torch_runner`: an ONNX Runtime session or a torch module as
+- :func:`onnx_session`, :func:`torch_runner`: an ONNX Runtime session or a torch module as
   ``(B, …) float32 array → output array``;
-- :func:`_load_onnx`: the config and runner of an agilesight ONNX export.
+- :func:`load_onnx`: the config and runner of an agilesight ONNX export.
 
 torch, onnx and onnxruntime load when a function here first needs them.
 """
@@ -19,7 +19,7 @@ import numpy as np
 
 from agilesight.errors import VisionError
 
-__all__ = ["export_onnx_bytes", "onnx_bytes"]
+__all__ = ["export_onnx_bytes", "load_onnx", "onnx_bytes", "onnx_session", "torch_runner"]
 
 
 def onnx_bytes(
@@ -61,7 +61,7 @@ def export_onnx_bytes(model, opset: int = 17) -> bytes:
     return onnx_bytes(model, x, "images", "agilesight_config", model.cfg.to_dict(), opset=opset)
 
 
-def _onnx_session(model: str | bytes, threads: int, where: str):
+def onnx_session(model: str | bytes, threads: int, where: str):
     import onnxruntime as ort
 
     so = ort.SessionOptions()
@@ -80,7 +80,7 @@ def _onnx_session(model: str | bytes, threads: int, where: str):
     return run, sess
 
 
-def _torch_runner(model):
+def torch_runner(model):
     """``(B, …) float32 array → output array`` through a torch module, without autograd."""
     import torch
 
@@ -91,7 +91,7 @@ def _torch_runner(model):
     return run
 
 
-def _load_onnx(
+def load_onnx(
     p: Path,
     threads: int,
     key: str = "agilesight_config",
@@ -104,7 +104,7 @@ def _load_onnx(
     from agilesight.vision.model import ModelConfig
 
     parse = parse or ModelConfig.from_dict
-    run, sess = _onnx_session(str(p), threads, str(p))
+    run, sess = onnx_session(str(p), threads, str(p))
     meta = sess.get_modelmeta().custom_metadata_map
     if key not in meta:
         raise VisionError(f"{p}: ONNX file lacks the {key} metadata ({hint})")

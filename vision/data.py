@@ -212,8 +212,8 @@ def _external_augment():
 
 
 def load_split(data: str | Path, split: str):
-    """``(dataset, images)``: the dataset and the :class:`agilesight.datasets.labels.LabelledImage` list of one
-    split; DatasetError if the split is empty."""
+    """``(dataset, images)``: the dataset and the :class:`~agilesight.datasets.labels.LabelledImage` list of
+    one split; DatasetError if the split is empty."""
     ds = read_yolo(data, splits=[split], read_meta=False)
     ims = ds.split(split)
     if not ims:

@@ -25,7 +25,7 @@ import numpy as np
 
 from agilesight.detection import KeypointObject
 from agilesight.errors import VisionError
-from agilesight.vision.backend import _load_onnx, _onnx_session, _torch_runner, export_onnx_bytes
+from agilesight.vision.backend import export_onnx_bytes, load_onnx, onnx_session, torch_runner
 from agilesight.vision.checkpoint import load_model
 from agilesight.vision.data import letterbox, to_channels
 from agilesight.vision.model_folder import check_input, read_model_folder
@@ -185,18 +185,18 @@ class Detector:
         if is_onnx and backend == "torch":
             raise VisionError(f"{p}: an ONNX file runs only with the onnx backend")
         if is_onnx:
-            cfg, run = _load_onnx(p, threads)
+            cfg, run = load_onnx(p, threads)
         elif backend == "onnx":
             model, _ = load_model(p)
             cfg = model.cfg
-            run, _ = _onnx_session(export_onnx_bytes(model), threads, str(p))
+            run, _ = onnx_session(export_onnx_bytes(model), threads, str(p))
         else:
             import torch
 
             torch.set_num_threads(threads)
             model, _ = load_model(p)
             cfg = model.cfg
-            run = _torch_runner(model)
+            run = torch_runner(model)
 
         return Detector(cfg, run, backend)
 

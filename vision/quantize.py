@@ -26,7 +26,7 @@ import numpy as np
 
 from agilesight.errors import VisionError
 from agilesight.vision.detect import Detector, shipped_refiner_path
-from agilesight.vision.refiner import _load_one
+from agilesight.vision.refiner import load_refiner_file
 
 __all__ = ["TRUNK_PATTERNS", "calibration_inputs", "quantize_onnx_bytes"]
 
@@ -62,7 +62,7 @@ def calibration_inputs(
         if ref is None:
             raise VisionError("a corner model is calibrated behind the shipped refiner; the package has none")
         det = Detector.load(detector, refiner=ref, corners=None, backend="onnx", threads=1)
-        det.refiner.corners = _load_one(model_path, 1, "onnx")
+        det.refiner.corners = load_refiner_file(model_path, 1, "onnx")
         stage = det.refiner.corners
     rows: list[np.ndarray] = []
     run = stage._run

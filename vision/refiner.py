@@ -45,7 +45,7 @@ import numpy as np
 
 from agilesight.detection import KeypointObject
 from agilesight.errors import VisionError
-from agilesight.vision.backend import _load_onnx, _onnx_session, _torch_runner, onnx_bytes
+from agilesight.vision.backend import load_onnx, onnx_bytes, onnx_session, torch_runner
 from agilesight.vision.checkpoint import built_from, load_checkpoint
 from agilesight.vision.data import grey_of
 from agilesight.vision.nms import nms
@@ -635,28 +635,28 @@ def load_refiner_checkpoint(path):
 def load_refiner(path, threads: int = 2, backend: str | None = None, corners=None) -> Refiner:
     """A :class:`Refiner` from an ONNX export or a checkpoint (.pt); ``corners``: the file of a
     keypoint-crop model (role "corners") to use for its zoom pass."""
-    ref = _load_one(path, threads, backend)
+    ref = load_refiner_file(path, threads, backend)
     if ref.cfg.role != "object":
         raise VisionError(f"{path}: a {ref.cfg.role!r} model, not an object refiner")
     if corners is not None:
-        c = _load_one(corners, threads, backend)
+        c = load_refiner_file(corners, threads, backend)
         if c.cfg.role != "corners":
             raise VisionError(f"{corners}: an {c.cfg.role!r} refiner, not a corner model")
         ref.corners = c
     return ref
 
 
-def _load_one(path, threads: int, backend: str | None) -> Refiner:
+def load_refiner_file(path, threads: int, backend: str | None) -> Refiner:
     p = Path(path)
     if not p.is_file():
         raise VisionError(f"{p}: refiner file not found")
     if p.suffix.lower() == ".onnx":
-        cfg, run = _load_onnx(
+        cfg, run = load_onnx(
             p, threads, "agilesight_refiner", RefinerConfig.from_dict, "not a refiner export"
         )
         return Refiner(cfg, run)
     model, cfg = load_refiner_checkpoint(p)
     if backend == "onnx":
-        run, _ = _onnx_session(export_refiner_onnx_bytes(model, cfg), threads, str(p))
+        run, _ = onnx_session(export_refiner_onnx_bytes(model, cfg), threads, str(p))
         return Refiner(cfg, run)
-    return Refiner(cfg, _torch_runner(model))
+    return Refiner(cfg, torch_runner(model))

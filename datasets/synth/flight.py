@@ -31,7 +31,7 @@ from agilesight.calib import Camera, FisheyeCamera
 from agilesight.datasets.synth.dynamics import DroneModel, DroneState
 from agilesight.datasets.synth.labels import label_objects
 from agilesight.datasets.synth.planner import ScriptedPlanner
-from agilesight.datasets.synth.randomize import _appearance, _color
+from agilesight.datasets.synth.randomize import random_appearance, random_color
 from agilesight.datasets.synth.render import FisheyeRenderer, Lighting
 from agilesight.datasets.synth.scenarios import Scenario, make_scenario
 from agilesight.datasets.synth.scene import (
@@ -124,20 +124,20 @@ def flight_scene(scenario: Scenario, t: float, rng: np.random.Generator):
     fresh Generator from the same seed for every frame so the appearance stays fixed)."""
     gates, cyls = [], []
     for o in scenario.objects:
-        app = _appearance(rng, 0.3)
+        app = random_appearance(rng, 0.3)
         if o.cls == "gate":
             spec = GateSpec(size=o.size, bar_width=o.bar_width, depth=o.depth)
             gates.append(GateObject(o.name, o.T_W_O(t), spec, app, stand=False))
         else:
             cyls.append(CylinderObject(o.name, o.T_W_O(t), CylinderSpec(o.length, o.diameter), app))
     env = Environment(
-        floor=_appearance(rng, 1.0),
+        floor=random_appearance(rng, 1.0),
         floor_tile_m=float(rng.uniform(0.5, 2.0)),
         walls=True,
-        wall=_appearance(rng, 0.8),
+        wall=random_appearance(rng, 0.8),
         room_size=24.0,
         wall_height=5.0,
-        sky_rgb=_color(rng),
+        sky_rgb=random_color(rng),
     )
     return SceneSpec(tuple(gates), tuple(cyls), (), env)
 

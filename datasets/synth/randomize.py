@@ -137,11 +137,11 @@ def texture_photos(source: str) -> tuple[str, ...]:
     return tuple(str(f.resolve()) for f in files)
 
 
-def _color(rng: np.random.Generator) -> tuple[int, int, int]:
+def random_color(rng: np.random.Generator) -> tuple[int, int, int]:
     return tuple(int(v) for v in rng.integers(0, 256, 3))  # type: ignore[return-value]
 
 
-def _appearance(
+def random_appearance(
     rng: np.random.Generator, p_texture: float = 0.5, cfg: RandomizationConfig | None = None
 ) -> Appearance:
     tex: TextureSpec | None
@@ -157,8 +157,8 @@ def _appearance(
     if rng.random() < p_texture:
         tex = TextureSpec(
             kind=str(rng.choice(_TEXTURE_KINDS)),
-            color_a=_color(rng),
-            color_b=_color(rng),
+            color_a=random_color(rng),
+            color_b=random_color(rng),
             scale=int(rng.integers(2, 17)),
             seed=int(rng.integers(0, 2**31)),
         )
@@ -238,7 +238,7 @@ def _sample_gate(
         name=f"gate_{i + 1}",
         T_W_O=make_T(rot_z(yaw), [xy[0], xy[1], z]),
         spec=spec,
-        appearance=_appearance(rng, 0.4, cfg),
+        appearance=random_appearance(rng, 0.4, cfg),
         stand=bool(rng.random() < 0.5),
     )
 
@@ -258,7 +258,7 @@ def _sample_cylinder(
         name=f"cylinder_{i + 1}",
         T_W_O=make_T(np.eye(3), [xy[0], xy[1], z]),
         spec=CylinderSpec(),
-        appearance=_appearance(rng, 0.4),
+        appearance=random_appearance(rng, 0.4),
     )
 
 
@@ -290,7 +290,8 @@ def _sample_distractors(
         if kind == "frame":
             zc = he[2] + 0.1 + float(rng.uniform(0.0, 0.8))
         R = rot_z(float(rng.uniform(-np.pi, np.pi)))
-        distractors.append(Distractor(kind, make_T(R, [xy[0], xy[1], zc]), he, _appearance(rng, 0.6, cfg)))  # type: ignore[arg-type]
+        T = make_T(R, [xy[0], xy[1], zc])
+        distractors.append(Distractor(kind, T, he, random_appearance(rng, 0.6, cfg)))  # type: ignore[arg-type]
     return distractors
 
 
@@ -298,13 +299,13 @@ def _sample_environment(rng: np.random.Generator, cfg: RandomizationConfig) -> E
     """Floor, walls (or none), room size and sky colour."""
     walls = bool(rng.random() < cfg.p_walls)
     return Environment(
-        floor=_appearance(rng, 0.85, cfg),
+        floor=random_appearance(rng, 0.85, cfg),
         floor_tile_m=float(rng.uniform(0.5, 4.0)),
         walls=walls,
-        wall=_appearance(rng, 0.7, cfg),
+        wall=random_appearance(rng, 0.7, cfg),
         room_size=float(rng.uniform(20.0, 40.0)),
         wall_height=float(rng.uniform(3.0, 8.0)),
-        sky_rgb=_color(rng),
+        sky_rgb=random_color(rng),
     )
 
 

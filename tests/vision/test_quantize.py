@@ -13,7 +13,7 @@ import pytest
 from agilesight.app.cli import main
 from agilesight.vision.data import load_split, read_image
 from agilesight.vision.detect import WEIGHTS_DIR, Detector
-from agilesight.vision.refiner import CORNER_ZOOM_SIDE, _load_one, crop_image, pyramid, split_rows
+from agilesight.vision.refiner import CORNER_ZOOM_SIDE, crop_image, load_refiner_file, pyramid, split_rows
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_int8_corner_model_keeps_its_keypoints_and_metadata(rendered, tmp_path, 
     assert json.loads(meta["agilesight_refiner"])["role"] == "corners"
     note = json.loads(meta["agilesight_int8"])
     assert note["images"] == 12 and note["rows"] > 0 and note["quantized_nodes"] > 20
-    q, f = _load_one(out, 1, None), _load_one(pt, 1, None)
+    q, f = load_refiner_file(out, 1, None), load_refiner_file(pt, 1, None)
     d = _corner_shift(q, f, _corner_crops(rendered, CORNER_ZOOM_SIDE * 32))
     assert np.median(d) < 0.15 and np.percentile(d, 90) < 0.4, (np.median(d), np.percentile(d, 90))
 
@@ -102,7 +102,7 @@ def test_shipped_corner_model_is_int8_and_matches_its_checkpoint(rendered):
     onnx_path = WEIGHTS_DIR / "corners.onnx"
     meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
     assert "agilesight_int8" in meta and _int8_nodes(onnx_path) > 20
-    q, f = _load_one(onnx_path, 1, None), _load_one(onnx_path.with_suffix(".pt"), 1, None)
+    q, f = load_refiner_file(onnx_path, 1, None), load_refiner_file(onnx_path.with_suffix(".pt"), 1, None)
     assert q.cfg == f.cfg
     d = _corner_shift(q, f, _corner_crops(rendered, CORNER_ZOOM_SIDE * 32))
     assert np.median(d) < 0.15 and np.percentile(d, 90) < 0.4

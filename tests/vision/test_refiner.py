@@ -264,11 +264,11 @@ def test_corner_model_zooms_every_object_and_roles_are_checked(refiner_run, corn
 def test_shipped_refiner_onnx_matches_its_checkpoint():
     """(The shipped corner model is int8: tests/vision/test_quantize.py compares it.)"""
     from agilesight.vision.detect import shipped_refiner_path
-    from agilesight.vision.refiner import _load_one
+    from agilesight.vision.refiner import load_refiner_file
 
     onnx_path = shipped_refiner_path("refiner")
-    ro = _load_one(onnx_path, 1, None)
-    rt = _load_one(onnx_path.with_suffix(".pt"), 1, None)
+    ro = load_refiner_file(onnx_path, 1, None)
+    rt = load_refiner_file(onnx_path.with_suffix(".pt"), 1, None)
     assert ro.cfg == rt.cfg and ro.cfg.role == "object"
     x = np.random.default_rng(1).random((4, 1, ro.cfg.crop, ro.cfg.crop)).astype(np.float32)
     np.testing.assert_allclose(ro._run(x), rt._run(x), atol=5e-4)
