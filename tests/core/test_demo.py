@@ -77,7 +77,11 @@ def test_demo_with_the_shipped_detector_reports_figures_that_match_the_logs(tmp_
     out = tmp_path / "det"
     assert main(["demo", "--out", str(out), "--seconds", "3", "--image-stride", "5"]) == 0
     assert "the shipped detector" in (out / "report.md").read_text()
-    _check_figures_against_logs(out)
+    res = _check_figures_against_logs(out)
+    # the shipped detector on the demo's mono frames: gate 0.035 m, pole 0.046 m (colour frames through
+    # grey_of, unlike the detector's training renders: 0.060 m and 0.213 m)
+    assert res["gate_1"]["position"]["rmse"] < 0.05
+    assert res["cylinder_1"]["position"]["rmse"] < 0.1
     tracks = FlightLog.read(out / "tracks.mcap")
     detections = tracks.keypoints("/detections")
     assert sum(len(v) for v in detections.values()) > 0  # the detector saw something
