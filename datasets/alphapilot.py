@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agilesight.datasets.coco import find_image_file, load_json
+from agilesight.datasets.coco import find_image_file
 from agilesight.datasets.labels import IMAGE_SUFFIXES, KeypointDataset, LabelledImage, make_object
 from agilesight.datasets.yolo import image_size
 from agilesight.detection import box_from_keypoints
 from agilesight.errors import DatasetError
-from agilesight.fileio import atomic_write_text
+from agilesight.fileio import atomic_write_text, read_json
 from agilesight.objects import CLASS_IDS
 
 __all__ = ["is_alphapilot", "read_alphapilot", "write_alphapilot"]
@@ -79,7 +79,7 @@ def read_alphapilot(
         split: the split every image goes to.
     """
     p = Path(path)
-    data = load_json(p)
+    data = read_json(p, DatasetError)
     if not isinstance(data, dict):
         raise DatasetError(
             f"{p}: expected an AlphaPilot object {{image: [[x1, y1, …, x4, y4], …]}}, "

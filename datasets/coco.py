@@ -52,14 +52,10 @@ SKELETON: dict[int, list[list[int]]] = {0: [[1, 2], [2, 3], [3, 4], [4, 1]], 1: 
 _SHORT = {"tl": "top_left", "tr": "top_right", "br": "bottom_right", "bl": "bottom_left"}
 
 
-def load_json(path: Path) -> object:
-    return read_json(path, DatasetError)
-
-
 def detect_json_kind(path: str | Path) -> str:
     """ "coco" or "label-studio" for a JSON file (DatasetError if it is neither)."""
     p = Path(path)
-    d = load_json(p)
+    d = read_json(p, DatasetError)
     if isinstance(d, dict) and "annotations" in d and "images" in d:
         return "coco"
     if isinstance(d, list) and (not d or (isinstance(d[0], dict) and "data" in d[0])):
@@ -107,7 +103,7 @@ def read_coco(
         require_images: raise if an image file cannot be found (needed to copy images).
     """
     p = Path(path)
-    d = load_json(p)
+    d = read_json(p, DatasetError)
     if not isinstance(d, dict):
         raise DatasetError(f"{p}: COCO JSON must be an object with images, annotations, categories")
     for key in ("images", "annotations", "categories"):
@@ -352,7 +348,7 @@ def read_label_studio(
     image size; points without visibility become v = 2, missing points v = 0.
     """
     p = Path(path)
-    d = load_json(p)
+    d = read_json(p, DatasetError)
     if not isinstance(d, list):
         raise DatasetError(f"{p}: Label Studio JSON must be a list of tasks")
     dirs = [Path(images_dir)] if images_dir is not None else [p.parent, p.parent / "images"]

@@ -8,6 +8,7 @@ from pathlib import Path
 from agilesight.datasets import alphapilot, coco, yolo
 from agilesight.datasets.labels import KeypointDataset
 from agilesight.errors import DatasetError
+from agilesight.fileio import read_json
 
 __all__ = ["detect_format", "read_dataset"]
 
@@ -34,7 +35,7 @@ def detect_format(path: str | Path) -> str:
         try:
             return coco.detect_json_kind(p)
         except DatasetError:
-            if alphapilot.is_alphapilot(coco.load_json(p)):
+            if alphapilot.is_alphapilot(read_json(p, DatasetError)):
                 return "alphapilot"
             raise
     raise DatasetError(f"{p}: not a dataset (expected a folder with data.yaml, a data.yaml or a JSON file)")

@@ -214,10 +214,6 @@ def export_label_studio(
     }
 
 
-def _load(path: Path) -> object:
-    return read_json(path, DatasetError)
-
-
 def _number(v: object, where: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
         raise DatasetError(f"{where}: expected a finite number, got {v!r}")
@@ -319,7 +315,7 @@ def read_label_studio_export(path: str | Path, images_dir: str | Path) -> tuple[
     components); the split is the task's ``data.split`` when it names one (else ``train``).
     """
     p = Path(path)
-    d = _load(p)
+    d = read_json(p, DatasetError)
     if not isinstance(d, list):
         raise DatasetError(f"{p}: a Label Studio JSON export is a list of tasks, got {type(d).__name__}")
     dirs = [Path(images_dir)]

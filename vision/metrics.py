@@ -250,10 +250,6 @@ def _mean_valid(a: np.ndarray) -> float:
     return float(np.mean(v)) if v.size else -1.0
 
 
-def _load_json(path: str | Path, what: str):
-    return read_json(path, VisionError, what)
-
-
 def _category_keypoints(gt: dict, gt_path: str | Path) -> dict[int, tuple[str, int]]:
     """Category id → (name, keypoint count): the category's keypoint names, else its annotations'."""
     cats: dict[int, tuple[str, int | None]] = {}
@@ -328,10 +324,10 @@ def eval_keypoints_json(
     none given default to 1/K per keypoint (Ultralytics' default). The result adds per category
     its ``name``, ``keypoints`` and ``sigmas``.
     """
-    gt = _load_json(gt_path, "ground-truth JSON")
+    gt = read_json(gt_path, VisionError, "ground-truth JSON")
     if not isinstance(gt, dict) or "annotations" not in gt or "images" not in gt:
         raise VisionError(f"{gt_path}: not a COCO keypoints file (needs images, annotations, categories)")
-    pr = _load_json(pred_path, "prediction JSON")
+    pr = read_json(pred_path, VisionError, "prediction JSON")
     if isinstance(pr, dict):
         pr = pr.get("annotations", [])
     if not isinstance(pr, list):
